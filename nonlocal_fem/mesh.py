@@ -1,0 +1,157 @@
+"""Domains: a mesh with named, tagged boundaries.
+
+Builders for intervals and rectangles tag their sides; user meshes come from gmsh
+``.msh`` files (physical names become boundary names) or XDMF files (tags, with names
+given by the user).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nonlocal_fem._dolfinx import MPI, dolfinx
+
+__all__ = ["Domain", "interval", "rectangle", "read_gmsh", "read_xdmf"]
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A mesh and its boundary tags.
+
+    Attributes:
+        mesh: The DOLFINx mesh (coordinates in m).
+        facet_tags: Facet MeshTags (None when the mesh has no tagged boundary).
+        names: Boundary name -> facet tag value.
+    """
+
+    mesh: object
+    facet_tags: object | None
+    names: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def gdim(self) -> int:
+        return self.mesh.geometry.dim
+
+    @property
+    def tdim(self) -> int:
+        return self.mesh.topology.dim
+
+    def tag(self, where: str | int) -> int:
+        """The facet tag of a boundary given by name or tag value.
+
+        Raises:
+            ValueError: naming the boundary and listing those that exist.
+        """
+        known = sorted(set(self.names) | {str(v) for v in self.tag_values()})
+        if isinstance(where, str) and where in self.names:
+            return self.names[where]
+        try:
+            value = int(where)
+        except (TypeError, ValueError):
+            value = None
+        if value is not None and value in self.tag_values():
+            return value
+        raise ValueError(f"boundary {where!r} does not exist on this mesh; known boundaries: "
+                         f"{', '.join(known) or 'none (the mesh has no facet tags)'}")
+
+    def tag_values(self) -> set[int]:
+        """All facet tag values present on any rank."""
+        local = set() if self.facet_tags is None else set(np.unique(self.facet_tags.values).tolist())
+        return set().union(*self.mesh.comm.allgather(local))
+
+    def facets(self, where: str | int) -> np.ndarray:
+        """Local facet indices of a boundary."""
+        return self.facet_tags.find(self.tag(where))
+
+
+def _tag_sides(mesh, sides: dict[str, tuple[int, callable]]) -> Domain:
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+    ents, vals = [], []
+    for value, marker in sides.values():
+        f = dolfinx.mesh.locate_entities_boundary(mesh, fdim, marker)
+        ents.append(f)
+        vals.append(np.full(len(f), value, dtype=np.int32))
+    ents, vals = np.concatenate(ents), np.concatenate(vals)
+    order = np.argsort(ents)
+    tags = dolfinx.mesh.meshtags(mesh, fdim, ents[order].astype(np.int32), vals[order])
+    return Domain(mesh, tags, {name: v for name, (v, _) in sides.items()})
+
+
+def _count(name: str, n) -> int:
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"{name} must be an integer >= 1, got {n!r}")
+    return int(n)
+
+
+def interval(H: float, n: int, y0: float = 0.0, comm=MPI.COMM_WORLD) -> Domain:
+    """The interval [y0, y0 + H] with n cells; boundaries "bottom" (1) and "top" (2)."""
+    if not H > 0:
+        raise ValueError(f"interval length H must be > 0, got {H!r}")
+    n = _count("number of cells", n)
+    mesh = dolfinx.mesh.create_interval(comm, n, [y0, y0 + H])
+    tol = 1e-12 * H
+    return _tag_sides(mesh, {
+        "bottom": (1, lambda x: np.isclose(x[0], y0, atol=tol)),
+        "top": (2, lambda x: np.isclose(x[0], y0 + H, atol=tol)),
+    })
+
+
+def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
+              comm=MPI.COMM_WORLD) -> Domain:
+    """[0, Lx] x [0, H]; boundaries "left" (1), "right" (2), "bottom" (3), "top" (4)."""
+    if not (Lx > 0 and H > 0):
+        raise ValueError(f"rectangle sizes must be > 0, got Lx={Lx!r}, H={H!r}")
+    cells = {"triangle": dolfinx.mesh.CellType.triangle,
+             "quadrilateral": dolfinx.mesh.CellType.quadrilateral}
+    if cell not in cells:
+        raise ValueError(f"cell must be one of {sorted(cells)}, got {cell!r}")
+    mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [Lx, H]],
+                                         [_count("nx", nx), _count("ny", ny)], cells[cell])
+    tx, ty = 1e-12 * Lx, 1e-12 * H
+    return _tag_sides(mesh, {
+        "left": (1, lambda x: np.isclose(x[0], 0.0, atol=tx)),
+        "right": (2, lambda x: np.isclose(x[0], Lx, atol=tx)),
+        "bottom": (3, lambda x: np.isclose(x[1], 0.0, atol=ty)),
+        "top": (4, lambda x: np.isclose(x[1], H, atol=ty)),
+    })
+
+
+def _readable(path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file {str(path)!r} does not exist or is not a file")
+    return path
+
+
+def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
+    """Read a gmsh ``.msh`` file; its physical groups of facets become named boundaries."""
+    path = _readable(path)
+    if gdim not in (1, 2):
+        raise ValueError(f"gdim must be 1 or 2, got {gdim!r}")
+    try:
+        data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
+    except Exception as exc:  # gmsh raises bare Exceptions on unreadable files
+        raise ValueError(f"could not read gmsh mesh {str(path)!r}: {exc}") from exc
+    tdim = data.mesh.topology.dim
+    names = {name: int(tag) for name, (dim, tag) in data.physical_groups.items() if dim == tdim - 1}
+    return Domain(data.mesh, data.facet_tags, names)
+
+
+def read_xdmf(path, mesh_name: str = "mesh", facet_name: str | None = "facets",
+              names: dict[str, int] | None = None, comm=MPI.COMM_WORLD) -> Domain:
+    """Read a mesh (and its facet tags, if ``facet_name``) from an XDMF file.
+
+    XDMF stores no boundary names: pass ``names`` (name -> tag value) to use them.
+    """
+    path = _readable(path)
+    with dolfinx.io.XDMFFile(comm, str(path), "r") as f:
+        mesh = f.read_mesh(name=mesh_name)
+        tags = None
+        if facet_name is not None:
+            mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
+            tags = f.read_meshtags(mesh, name=facet_name)
+    return Domain(mesh, tags, dict(names or {}))

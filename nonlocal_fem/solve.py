@@ -1,0 +1,338 @@
+"""The SNES driver for the decoupled non-local problem (stress known beforehand).
+
+A :class:`Problem` bundles the domain, the model, the stress field and the boundary
+conditions; :func:`solve` returns a :class:`Solution` or raises
+:class:`ConvergenceError` with the residual history. It never returns the jammed
+root (gdot = 0) or a field with negative shear rates silently.
+
+Strategy: Newton (``newtonls`` with a backtracking line search) started from the local
+solution ``gdot_b`` lifted by the wall data. If that fails for the non-linear closure,
+continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2``, from the
+linear problem at s = 0 (ell_0 the closure evaluated on the initial guess).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.forms import Flux, Robin, ShearRate, nonlocal_residual
+from nonlocal_fem.mesh import Domain
+from nonlocal_fem.rheology import NonlocalModel, ProfileLength, local_shear_rate
+
+__all__ = ["Problem", "SolverOptions", "Solution", "ConvergenceError", "solve"]
+
+
+class ConvergenceError(RuntimeError):
+    """Newton did not converge, or converged to an unphysical field.
+
+    Attributes:
+        history: Residual norms of the last attempt.
+        reason: PETSc SNES converged reason (<= 0 on failure).
+    """
+
+    def __init__(self, message: str, history=(), reason: int = 0):
+        super().__init__(message)
+        self.history = list(history)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Numerical options (one source of defaults for API, CLI and case files).
+
+    Attributes:
+        degree: Lagrange degree of the shear-rate space (1 or 2).
+        rtol: Newton relative tolerance on the residual norm.
+        max_it: Newton iterations per attempt.
+        linear_solver: "auto" (LU below ``lu_max_dofs``, else CG + GAMG), "lu", "cg-gamg"
+            or "gmres-gamg".
+        lu_max_dofs: DOF count up to which "auto" picks LU (MUMPS).
+        continuation_steps: Steps of the closure continuation tried after a failure
+            (0 disables it).
+        negative_tol: Largest allowed negative shear rate, relative to the scale.
+    """
+
+    degree: int = 1
+    rtol: float = 1e-10
+    max_it: int = 50
+    linear_solver: str = "auto"
+    lu_max_dofs: int = 200_000
+    continuation_steps: int = 8
+    negative_tol: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if self.degree not in (1, 2, 3):
+            raise ValueError(f"degree must be 1, 2 or 3, got {self.degree!r}")
+        if self.linear_solver not in ("auto", "lu", "cg-gamg", "gmres-gamg"):
+            raise ValueError(f"linear_solver must be auto, lu, cg-gamg or gmres-gamg, got "
+                             f"{self.linear_solver!r}")
+        if not (0 < self.rtol < 1):
+            raise ValueError(f"rtol must lie in (0, 1), got {self.rtol!r}")
+        if not (isinstance(self.max_it, int) and self.max_it >= 1):
+            raise ValueError(f"max_it must be an integer >= 1, got {self.max_it!r}")
+        if not (isinstance(self.continuation_steps, int) and self.continuation_steps >= 0):
+            raise ValueError(f"continuation_steps must be an integer >= 0, got "
+                             f"{self.continuation_steps!r}")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A decoupled non-local problem.
+
+    Attributes:
+        domain: Mesh with named boundaries.
+        model: Grain, local law, closure, window factor.
+        flow: Stress field (``nonlocal_fem.flows``): gives mu and P.
+        bcs: Boundary conditions (ShearRate, Flux, Robin); untouched boundaries have
+            zero flux.
+        wall_velocity: Velocity [m/s] at the lowest coordinate (1D velocity profile).
+    """
+
+    domain: Domain
+    model: NonlocalModel
+    flow: object
+    bcs: tuple = ()
+    wall_velocity: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "bcs", tuple(self.bcs))
+        seen = {}
+        for bc in self.bcs:
+            if not isinstance(bc, (ShearRate, Flux, Robin)):
+                raise TypeError(f"boundary conditions must be ShearRate, Flux or Robin, got "
+                                f"{type(bc).__name__}")
+            tag = self.domain.tag(bc.where)  # raises on an unknown boundary
+            if tag in seen:
+                raise ValueError(f"boundary {bc.where!r} has two conditions "
+                                 f"({type(seen[tag]).__name__} and {type(bc).__name__})")
+            seen[tag] = bc
+        if getattr(self.flow, "radial", False) and self.domain.gdim != 1:
+            raise ValueError("the axisymmetric (radial) operator is for 1D domains; on a 2D "
+                             "mesh use the annulus itself")
+
+
+@dataclass
+class Solution:
+    """Fields of a converged solve and its diagnostics.
+
+    Attributes:
+        problem: The problem solved.
+        gdot: Shear rate [1/s] (DOLFINx Function).
+        gdot_b: Local shear rate [1/s].
+        inertial_number: I = gdot t0 [-].
+        ell: Cluster size [m] (capped at 1e30 where infinite).
+        mu, pressure: The stress field.
+        info: Newton iterations, residual history, timings, attempts.
+    """
+
+    problem: Problem
+    gdot: object
+    gdot_b: object
+    inertial_number: object
+    ell: object
+    mu: object
+    pressure: object
+    info: dict = field(default_factory=dict)
+
+    def fields(self) -> dict:
+        return {"shear_rate": self.gdot, "local_shear_rate": self.gdot_b,
+                "inertial_number": self.inertial_number, "cluster_size": self.ell,
+                "stress_ratio": self.mu, "pressure": self.pressure}
+
+    def profile(self) -> dict[str, np.ndarray]:
+        """1D profile on every rank: sorted coordinate ``y`` [m] and the fields at the
+        DOFs, plus the velocity [m/s] integrated from the shear rate."""
+        if self.problem.domain.gdim != 1:
+            raise ValueError("profile() is for 1D domains; sample a 2D solution with post.sample")
+        from nonlocal_fem.post import gather_dofs, velocity_profile
+        y, vals = gather_dofs({k: f for k, f in self.fields().items()})
+        x = np.zeros((3, len(y)))
+        x[0] = y
+        sign = self.problem.flow.shear_sign(x, 1)
+        vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign, self.problem.wall_velocity,
+                                            radial=getattr(self.problem.flow, "radial", False))
+        return {"y": y, **vals}
+
+
+def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
+    base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": opts.rtol,
+            "snes_max_it": opts.max_it, "snes_stol": 0.0}
+    kind = opts.linear_solver
+    if kind == "auto":
+        kind = "lu" if ndofs <= opts.lu_max_dofs else "cg-gamg"
+    if kind == "lu":
+        return base | {"ksp_type": "preonly", "pc_type": "lu",
+                       "pc_factor_mat_solver_type": "mumps"}
+    return base | {"ksp_type": kind.split("-")[0], "pc_type": "gamg", "ksp_rtol": 1e-9,
+                   "ksp_norm_type": "unpreconditioned"}
+
+
+def _check_drive(gb_max: float, bcs) -> float:
+    """Scale of the shear rate; raises when nothing can drive flow (only gdot = 0)."""
+    data = [bc.value for bc in bcs if isinstance(bc, (ShearRate, Robin))]
+    data += [abs(bc.value) for bc in bcs if isinstance(bc, Flux)]
+    scale = max([gb_max, *data])
+    if not scale > 0:
+        raise ValueError(
+            "nothing drives flow: the local shear rate is zero everywhere (mu below yield) and "
+            "every boundary datum is zero, so the only solution is the jammed one, gdot = 0. "
+            "Raise the stress or impose a positive wall shear rate.")
+    return scale
+
+
+def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solution:
+    """Solve the non-local relation for the shear rate.
+
+    Raises:
+        ValueError: bad or non-driving data (before any solve).
+        ConvergenceError: Newton and the continuation failed, or the result is unphysical.
+    """
+    t_start = time.perf_counter()
+    domain, model = problem.domain, problem.model
+    mesh, comm = domain.mesh, domain.mesh.comm
+    V = dolfinx.fem.functionspace(mesh, ("Lagrange", options.degree))
+    gdim = domain.gdim
+
+    def field_of(values_fn, name):
+        f = dolfinx.fem.Function(V, name=name)
+        f.interpolate(values_fn)
+        return f
+
+    mu_f, P_f = _stress_functions(problem.flow, V, gdim)
+    P_vals = P_f.x.array
+    if np.any(~(P_vals > 0)):
+        raise ValueError(f"pressure must be > 0 on the whole domain, got min {P_vals.min():.4g} Pa")
+    t0_f = dolfinx.fem.Function(V, name="inertial_time")
+    t0_f.x.array[:] = model.grain.inertial_time(P_vals)
+    gb = dolfinx.fem.Function(V, name="local_shear_rate")
+    gb.x.array[:] = local_shear_rate(model.law, model.grain, mu_f.x.array, P_vals)
+    gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
+    scale = _check_drive(gb_max, problem.bcs)
+
+    # Boundary conditions.
+    fdim = domain.tdim - 1
+    mesh.topology.create_connectivity(fdim, domain.tdim)
+    dirichlet, boundary_terms = [], []
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags)
+    for bc in problem.bcs:
+        tag = domain.tag(bc.where)
+        if isinstance(bc, ShearRate):
+            dofs = dolfinx.fem.locate_dofs_topological(V, fdim, domain.facets(bc.where))
+            dirichlet.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(bc.value), dofs, V))
+        else:
+            boundary_terms.append((ds(tag), bc))
+
+    # Initial guess: local solution lifted by the wall data, floored to stay on the
+    # flowing branch where the local law predicts no flow.
+    g = dolfinx.fem.Function(V, name="shear_rate")
+    g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
+    for bc in dirichlet:
+        bc.set(g.x.array)
+    g.x.scatter_forward()
+
+    x = ufl.SpatialCoordinate(mesh)
+    weight = x[0] if getattr(problem.flow, "radial", False) else 1.0
+    closure = model.closure
+    if isinstance(closure, ProfileLength):
+        inv_fixed = field_of(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx), "inv_ell2")
+        inv_of = lambda gg: inv_fixed  # noqa: E731
+    else:
+        inv_of = lambda gg: closure.inv_ell2(gg, t0_f, model.grain)  # noqa: E731
+
+    v = ufl.TestFunction(V)
+    ndofs = V.dofmap.index_map.size_global
+    petsc_opts = _petsc_options(options, ndofs)
+    attempts = []
+
+    def newton(inv_ell2, prefix):
+        F = nonlocal_residual(g, v, inv_ell2, gb, model.c, weight, boundary_terms)
+        prob = dolfinx.fem.petsc.NonlinearProblem(F, g, bcs=dirichlet, petsc_options_prefix=prefix,
+                                                  petsc_options=petsc_opts)
+        snes = prob.solver
+        snes.setConvergenceHistory()
+        snes.setTolerances(atol=1e-13 * scale * _abs_scale(model, t0_f, mesh))
+        prob.solve()
+        reason = snes.getConvergedReason()
+        hist = list(snes.getConvergenceHistory()[0])
+        its = snes.getIterationNumber()
+        attempts.append({"kind": prefix.rstrip("_"), "reason": int(reason), "iterations": int(its),
+                         "residuals": [float(r) for r in hist]})
+        return reason > 0
+
+    ok = newton(inv_of(g), "nl_direct_")
+    if not ok and closure.nonlinear and options.continuation_steps > 0:
+        g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
+        for bc in dirichlet:
+            bc.set(g.x.array)
+        inv0 = dolfinx.fem.Function(V)
+        inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
+        s = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+        for k, sk in enumerate(np.linspace(0.0, 1.0, options.continuation_steps + 1)):
+            s.value = sk
+            ok = newton((1 - s) * inv0 + s * inv_of(g), f"nl_cont{k}_")
+            if not ok:
+                break
+    if not ok:
+        last = attempts[-1]
+        raise ConvergenceError(
+            f"Newton did not converge (SNES reason {last['reason']} after {last['iterations']} "
+            f"iterations; attempts: {[a['kind'] for a in attempts]}); residual history of the last "
+            f"attempt: {np.array2string(np.array(last['residuals']), precision=3)}",
+            last["residuals"], last["reason"])
+
+    gmin = comm.allreduce(float(np.min(g.x.array, initial=np.inf)), op=MPI.MIN)
+    gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
+    if gmin < -options.negative_tol * scale:
+        raise ConvergenceError(
+            f"Newton converged to a field with negative shear rate (min {gmin:.3e} 1/s, scale "
+            f"{scale:.3e} 1/s): an unphysical root. Refine the mesh or check the boundary data.",
+            attempts[-1]["residuals"], attempts[-1]["reason"])
+    if gmax < 1e-6 * scale:
+        raise ConvergenceError(
+            f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the data "
+            f"drive flow at {scale:.3e} 1/s)", attempts[-1]["residuals"], attempts[-1]["reason"])
+
+    # Derived fields.
+    I_f = dolfinx.fem.Function(V, name="inertial_number")
+    I_f.x.array[:] = g.x.array * t0_f.x.array
+    ell_f = dolfinx.fem.Function(V, name="cluster_size")
+    if isinstance(closure, ProfileLength):
+        inv = inv_fixed.x.array
+    else:
+        inv = np.asarray(closure.inv_ell2(g.x.array, t0_f.x.array, model.grain), dtype=float)
+    with np.errstate(divide="ignore"):
+        ell_f.x.array[:] = np.minimum(1.0 / np.sqrt(inv), 1e30)
+    info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in attempts),
+            "attempts": attempts, "ndofs": int(ndofs), "ranks": comm.size,
+            "linear_solver": petsc_opts.get("pc_factor_mat_solver_type", petsc_opts["ksp_type"]),
+            "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
+            "shear_rate_min": gmin, "shear_rate_max": gmax}
+    return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
+
+
+def _abs_scale(model: NonlocalModel, t0_f, mesh) -> float:
+    """A residual magnitude: (1/(c d^2)) times the domain measure, for the absolute tolerance."""
+    one = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
+    vol = mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * ufl.dx)),
+                              op=MPI.SUM)
+    return vol / (model.c * model.grain.d**2)
+
+
+def _stress_functions(flow, V, gdim):
+    """mu and P as Functions on V: from the flow's NumPy stress, or from DOLFINx Functions."""
+    mu_f = dolfinx.fem.Function(V, name="stress_ratio")
+    P_f = dolfinx.fem.Function(V, name="pressure")
+    given = [getattr(flow, k, None) for k in ("mu", "P")]
+    if all(isinstance(f, dolfinx.fem.Function) for f in given):
+        mu_f.interpolate(given[0])
+        P_f.interpolate(given[1])
+        return mu_f, P_f
+    x = V.tabulate_dof_coordinates().T
+    mu, P = flow.stress(x, gdim)
+    mu_f.x.array[:] = mu
+    P_f.x.array[:] = P
+    return mu_f, P_f
