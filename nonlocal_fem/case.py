@@ -109,9 +109,7 @@ def _check(table: str, values: dict, target, skip=("kind",)) -> dict:
         if not ok:
             raise CaseError(f"[{table}]: {key} = {value!r} has type {type(value).__name__}; "
                             f"allowed: {', '.join(t.__name__ for t in allowed)}")
-        kwargs[key] = float(value) if (float in allowed and isinstance(value, int)
-                                       and not isinstance(value, bool) and int not in allowed
-                                       ) else value
+        kwargs[key] = value
     return kwargs
 
 

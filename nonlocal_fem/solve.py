@@ -271,11 +271,22 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         inv0 = dolfinx.fem.Function(V)
         inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
         s = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
-        for k, sk in enumerate(np.linspace(0.0, 1.0, options.continuation_steps + 1)):
-            s.value = sk
-            ok = newton((1 - s) * inv0 + s * inv_of(g), f"nl_cont{k}_")
-            if not ok:
-                break
+        form_inv = (1 - s) * inv0 + s * inv_of(g)
+        ok = newton(form_inv, "nl_cont0_")  # s = 0: the linear problem
+        s_done, ds, k = 0.0, 1.0 / options.continuation_steps, 0
+        while ok and s_done < 1.0:
+            saved = g.x.array.copy()
+            k += 1
+            s.value = min(1.0, s_done + ds)
+            if newton(form_inv, f"nl_cont{k}_"):
+                s_done = float(s.value)
+                ds = min(2 * ds, 1.0 - s_done) if s_done < 1 else ds
+            else:  # halve the step, back to the last converged field
+                g.x.array[:] = saved
+                ds /= 2
+                if ds < 1.0 / (64 * options.continuation_steps):
+                    ok = False
+        ok = ok and s_done >= 1.0
     if not ok:
         last = attempts[-1]
         raise ConvergenceError(

@@ -1,0 +1,120 @@
+"""Bad input is rejected before any solve, with a message naming the value."""
+
+import numpy as np
+import pytest
+
+from nonlocal_fem.case import CaseError, parse_case
+from nonlocal_fem.flows import Annular, Incline, PlaneShear, Poiseuille
+from nonlocal_fem.forms import Flux, Robin, ShearRate
+from nonlocal_fem.mesh import interval, read_gmsh, read_xdmf, rectangle
+from nonlocal_fem.rheology import ClusterLength, ConstantLength, Grain, JopLaw, LinearLaw, \
+    NonlocalModel, ProfileLength
+from nonlocal_fem.solve import Problem, SolverOptions, solve
+
+
+@pytest.mark.parametrize("make,match", [
+    (lambda: Grain(d=0.0), r"Grain.d must be a finite number > 0, got 0.0"),
+    (lambda: Grain(d=-1e-3), r"Grain.d .* got -0.001"),
+    (lambda: Grain(rho=-1.0), r"Grain.rho .* got -1.0"),
+    (lambda: LinearLaw(mu0=1.2), r"mu0 must lie in \(0, 1\), got 1.2"),
+    (lambda: LinearLaw(mu0=0.0), r"mu0 must lie in \(0, 1\), got 0.0"),
+    (lambda: LinearLaw(b=0.0), r"LinearLaw.b .* got 0.0"),
+    (lambda: JopLaw(mu_s=0.4, mu_2=0.3), r"mu_2 must be > mu_s"),
+    (lambda: ClusterLength(A=-0.5), r"ClusterLength.A .* got -0.5"),
+    (lambda: ClusterLength(ell_max=0.0), r"ell_max .* got 0.0"),
+    (lambda: ConstantLength(ell=-1.0), r"ConstantLength.ell .* got -1.0"),
+    (lambda: ProfileLength(np.array([0.0, 1.0]), np.array([1.0, -1.0])), r"ell must be > 0"),
+    (lambda: ProfileLength(np.array([1.0, 0.0]), np.array([1.0, 1.0])), r"strictly increasing"),
+    (lambda: PlaneShear(mu=0.3, P=0.0), r"PlaneShear.P .* got 0.0"),
+    (lambda: PlaneShear(mu=-0.3, P=1.0), r"PlaneShear.mu must be >= 0, got -0.3"),
+    (lambda: Poiseuille(H=1.0, P=-5.0, g=1.0, rho=1.0), r"Poiseuille.P .* got -5.0"),
+    (lambda: Incline(angle_deg=95.0, h=1.0), r"angle_deg must lie in \(0, 90\), got 95.0"),
+    (lambda: Annular(mu_in=0.4, R_in=0.0, P=1.0), r"Annular.R_in"),
+    (lambda: ShearRate("bottom", -1.0), r"must be >= 0 .* got -1.0"),
+    (lambda: Robin("top", -1.0), r"alpha >= 0"),
+    (lambda: SolverOptions(degree=4), r"degree must be 1, 2 or 3, got 4"),
+    (lambda: SolverOptions(linear_solver="hypre"), r"got 'hypre'"),
+    (lambda: interval(0.0, 10), r"H must be > 0, got 0.0"),
+    (lambda: interval(1.0, 0), r"integer >= 1, got 0"),
+    (lambda: rectangle(1.0, 1.0, 4, 4, cell="hex"), r"cell must be one of .* got 'hex'"),
+])
+def test_parameters_are_validated(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_jop_inverse_rejects_stress_above_mu2():
+    with pytest.raises(ValueError, match="reaches mu_2"):
+        JopLaw(mu_s=0.3, mu_2=0.6).inertial_number(np.array([0.4, 0.7]))
+
+
+def test_missing_and_unreadable_mesh_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.msh"):
+        read_gmsh(tmp_path / "nope.msh")
+    with pytest.raises(FileNotFoundError, match="nope.xdmf"):
+        read_xdmf(tmp_path / "nope.xdmf")
+    bad = tmp_path / "bad.msh"
+    bad.write_text("this is not a mesh\n")
+    with pytest.raises(ValueError, match="could not read gmsh mesh"):
+        read_gmsh(bad)
+
+
+def test_unknown_boundary_names_the_known_ones():
+    with pytest.raises(ValueError, match=r"boundary 'wall' does not exist .* bottom, top"):
+        Problem(interval(1.0, 10), NonlocalModel(), PlaneShear(0.3, 1000.0), [ShearRate("wall", 1.0)])
+    with pytest.raises(ValueError, match=r"boundary 7 does not exist"):
+        Problem(interval(1.0, 10), NonlocalModel(), PlaneShear(0.3, 1000.0), [Flux(7)])
+
+
+def test_two_conditions_on_one_boundary():
+    with pytest.raises(ValueError, match="two conditions"):
+        Problem(interval(1.0, 10), NonlocalModel(), PlaneShear(0.3, 1000.0),
+                [ShearRate("top", 1.0), Flux(2)])
+
+
+def test_data_that_cannot_drive_flow():
+    """Below yield with zero wall data the only solution is gdot = 0: refused up front."""
+    prob = Problem(interval(0.02, 10), NonlocalModel(), PlaneShear(0.1, 1000.0),
+                   [ShearRate("bottom", 0.0), Flux("top")])
+    with pytest.raises(ValueError, match="nothing drives flow"):
+        solve(prob)
+
+
+GOOD = {
+    "mesh": {"kind": "interval", "H": 0.02, "n": 20},
+    "flow": {"kind": "plane-shear", "mu": 0.3, "P": 1000.0},
+    "bc": [{"where": "bottom", "type": "shear_rate", "value": 1.0}],
+}
+
+
+def _with(table, **kv):
+    data = {k: (dict(v) if isinstance(v, dict) else list(v)) for k, v in GOOD.items()}
+    data.setdefault(table, {}).update(kv)
+    return data
+
+
+@pytest.mark.parametrize("data,match", [
+    (_with("mesh", cels=10), r"\[mesh\]: unknown key 'cels' = 10; allowed keys: H, n, y0"),
+    (_with("mesh", n=2.5), r"\[mesh\]: n = 2.5 has type float; allowed: int"),
+    (_with("mesh", kind="cube"), r"\[mesh\]: kind = 'cube'; allowed: interval"),
+    (_with("flow", mu="high"), r"\[flow\]: mu = 'high' has type str; allowed: float, int"),
+    (_with("flow", P=-3.0), r"\[flow\]: PlaneShear.P .* got -3.0"),
+    (_with("material", d=0), r"\[material\]: Grain.d .* got 0$"),
+    (_with("law", kind="linear", mu0=1.5), r"\[law\]: .*mu0 must lie in \(0, 1\), got 1.5"),
+    (_with("closure", kind="cluster", A=True), r"\[closure\]: A = True has type bool"),
+    (_with("solver", degre=2), r"\[solver\]: unknown key 'degre'"),
+    (_with("output", vtk=True), r"\[output\]: vtk = True"),
+    ({**GOOD, "meshh": {}}, r"unknown table\(s\) \['meshh'\]"),
+    ({**GOOD, "bc": [{"where": "top", "type": "dirichlet", "value": 1.0}]},
+     r"\[\[bc\]\] #1: type = 'dirichlet'; allowed: shear_rate, flux, robin"),
+    ({**GOOD, "bc": [{"where": "top", "type": "shear_rate", "value": -1.0}]},
+     r"\[bc #1\]: .*must be >= 0"),
+])
+def test_case_file_errors_name_key_value_and_allowed(data, match):
+    with pytest.raises(CaseError, match=match):
+        parse_case(data)
+
+
+def test_good_case_parses():
+    case = parse_case(GOOD)
+    assert case.mesh_args == {"H": 0.02, "n": 20} and case.bcs[0].value == 1.0
