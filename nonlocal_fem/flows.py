@@ -146,8 +146,8 @@ class Annular:
     """Cylindrical Couette flow between r = R_in (rotating) and a fixed outer wall.
 
     ``mu(r) = mu_in (R_in / r)^2`` at uniform pressure. In 1D the coordinate is r and
-    the operator is the axisymmetric Laplacian ``(1/r) d/dr (r d/dr)``; on a 2D annulus
-    r = |x|.
+    the solver uses the axisymmetric Laplacian ``(1/r) d/dr (r d/dr)`` (``radial``); on
+    a 2D mesh of the annulus r = |x| and the plain 2D Laplacian applies.
 
     Attributes:
         mu_in: Stress ratio at the inner wall.
@@ -171,7 +171,8 @@ class Annular:
 
     def stress(self, x, gdim):
         r = self.radius(x, gdim)
-        if np.any(r < self.R_in * (1 - 1e-12)):
+        # 2 %: points of a straight-edged mesh of the circle lie slightly inside it
+        if np.any(r < self.R_in * 0.98):
             raise ValueError(f"Annular flow: the domain reaches r = {r.min():.4g} m inside "
                              f"R_in = {self.R_in} m")
         return self.mu_in * (self.R_in / r) ** 2, np.full(x.shape[1], float(self.P))

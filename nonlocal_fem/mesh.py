@@ -14,7 +14,7 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, dolfinx
 
-__all__ = ["Domain", "interval", "rectangle", "read_gmsh", "read_xdmf"]
+__all__ = ["Domain", "interval", "rectangle", "read_gmsh", "read_xdmf", "write_annulus"]
 
 
 @dataclass(frozen=True)
@@ -128,17 +128,78 @@ def _readable(path) -> Path:
 
 
 def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
-    """Read a gmsh ``.msh`` file; its physical groups of facets become named boundaries."""
+    """Read a gmsh mesh: a ``.msh`` file, or a ``.geo`` script that gmsh meshes first.
+
+    Physical groups of facets become named boundaries (physical names, or their tag
+    numbers as names when a group has no name).
+    """
     path = _readable(path)
     if gdim not in (1, 2):
         raise ValueError(f"gdim must be 1 or 2, got {gdim!r}")
     try:
-        data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
+        if path.suffix == ".geo":
+            data = _mesh_geo(path, gdim, comm)
+        else:
+            data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
     except Exception as exc:  # gmsh raises bare Exceptions on unreadable files
         raise ValueError(f"could not read gmsh mesh {str(path)!r}: {exc}") from exc
     tdim = data.mesh.topology.dim
-    names = {name: int(tag) for name, (dim, tag) in data.physical_groups.items() if dim == tdim - 1}
+    if data.facet_tags is None:
+        raise ValueError(f"gmsh mesh {str(path)!r} has no physical group of boundary facets: "
+                         "tag the boundaries (Physical Curve in 2D, Physical Point in 1D)")
+    names = {name: int(tag) for name, (dim, tag) in data.physical_groups.items()
+             if dim == tdim - 1 and name}
     return Domain(data.mesh, data.facet_tags, names)
+
+
+def _mesh_geo(path: Path, gdim: int, comm):
+    import gmsh
+
+    initialized = gmsh.isInitialized()
+    if not initialized:
+        gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        if comm.rank == 0:
+            gmsh.open(str(path))
+            gmsh.model.mesh.generate(gdim)
+        return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
+    finally:
+        gmsh.clear()
+        if not initialized:
+            gmsh.finalize()
+
+
+def write_annulus(path, R_in: float, R_out: float, h: float) -> Path:
+    """Write a gmsh ``.msh`` annulus R_in < r < R_out with element size h [m] and
+    boundaries "inner" and "outer" (a ready user-style mesh for demos and tests)."""
+    import gmsh
+
+    if not (0 < R_in < R_out and h > 0):
+        raise ValueError(f"need 0 < R_in < R_out and h > 0, got {R_in!r}, {R_out!r}, {h!r}")
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        occ = gmsh.model.occ
+        disk = occ.cut([(2, occ.addDisk(0, 0, 0, R_out, R_out))],
+                       [(2, occ.addDisk(0, 0, 0, R_in, R_in))])[0]
+        occ.synchronize()
+        curves = [c[1] for c in gmsh.model.getBoundary(disk, oriented=False)]
+        # each boundary curve is a circle: its bounding-box half-width is its radius
+        radius = {c: 0.5 * (gmsh.model.getBoundingBox(1, c)[3] - gmsh.model.getBoundingBox(1, c)[0])
+                  for c in curves}
+        for name, tag, R in (("inner", 1, R_in), ("outer", 2, R_out)):
+            gmsh.model.addPhysicalGroup(1, [c for c in curves if abs(radius[c] - R) < 1e-3 * R],
+                                        tag, name)
+        gmsh.model.addPhysicalGroup(2, [disk[0][1]], 1, "granular")
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
+        gmsh.model.mesh.generate(2)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    return path
 
 
 def read_xdmf(path, mesh_name: str = "mesh", facet_name: str | None = "facets",

@@ -110,9 +110,6 @@ class Problem:
                 raise ValueError(f"boundary {bc.where!r} has two conditions "
                                  f"({type(seen[tag]).__name__} and {type(bc).__name__})")
             seen[tag] = bc
-        if getattr(self.flow, "radial", False) and self.domain.gdim != 1:
-            raise ValueError("the axisymmetric (radial) operator is for 1D domains; on a 2D "
-                             "mesh use the annulus itself")
 
 
 @dataclass
@@ -235,7 +232,8 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     g.x.scatter_forward()
 
     x = ufl.SpatialCoordinate(mesh)
-    weight = x[0] if getattr(problem.flow, "radial", False) else 1.0
+    # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
+    weight = x[0] if getattr(problem.flow, "radial", False) and gdim == 1 else 1.0
     closure = model.closure
     if isinstance(closure, ProfileLength):
         inv_fixed = field_of(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx), "inv_ell2")
