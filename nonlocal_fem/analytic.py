@@ -161,6 +161,11 @@ def poiseuille(y, H: float, k: float, y_c: float, ell: float, wall: Wall,
     x = np.abs(y - H / 2) / lam
     sg = np.maximum(x - a, 0.0)                    # s/lam in the sheared zone, 0 in the plug
     plug = x <= a
+    with np.errstate(over="ignore"):               # np.where evaluates both branches
+        return _poiseuille(x, sg, plug, a, b, m, lam, k, L, wall)
+
+
+def _poiseuille(x, sg, plug, a, b, m, lam, k, L, wall):
     if wall.kind == "rate":
         out = (wall.value - k * L) * _ch(x, m) + k * np.maximum(x - a, 0) * lam
         out += np.where(plug, k * lam * 0.5 * (_sh(b + x, m) + _sh(b - x, m)),

@@ -229,8 +229,7 @@ def compare_with_eq4(problem: Problem1D, y, *, tol: float = 1e-10, bvp_tol: floa
     """
     p3 = solve_integral(problem, y, tol=tol)
     p4 = solve_reference(problem, p3.y, tol=bvp_tol)
-    sgn = problem.sign(p3.y)
-    v3, v4 = velocity(p3.y, p3.gdot, sgn), velocity(p3.y, p4.gdot, sgn)
+    v3, v4 = velocity(p3.y, p3.gdot, problem.sign), velocity(p3.y, p4.gdot, problem.sign)
 
     def l2(f):
         return np.sqrt(np.trapezoid(f**2, p3.y))

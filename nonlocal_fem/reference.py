@@ -206,11 +206,20 @@ def velocity(y, gdot, sign=1.0, v0: float = 0.0) -> np.ndarray:
     """``v(y) = v0 + Int_{y[0]}^{y} sign * gdot dy'`` [m/s] by the trapezoid rule.
 
     Args:
-        y: (n,) nodes [m]. gdot: (n,) shear rate [1/s]. sign: scalar or (n,) sign of dv/dy.
+        y: (n,) nodes [m]. gdot: (n,) shear rate [1/s].
+        sign: Sign of dv/dy per element: a number, an (n-1,) array, or a callable
+            ``f(y) -> (m,)`` evaluated at the element mid-points (exact for a sign change
+            at a node, such as the centre line of a Poiseuille flow).
         v0: Velocity at y[0] [m/s].
+
+    Returns:
+        (n,) velocity [m/s].
     """
-    f = np.asarray(sign, float) * np.asarray(gdot, float)
-    return v0 + np.concatenate([[0.0], np.cumsum(0.5 * np.diff(y) * (f[1:] + f[:-1]))])
+    y, g = np.asarray(y, float), np.asarray(gdot, float)
+    if g.shape != y.shape:
+        raise ValueError(f"gdot must have the shape of y {y.shape}, got {g.shape}")
+    sgn = sign(0.5 * (y[1:] + y[:-1])) if callable(sign) else np.broadcast_to(sign, y[1:].shape)
+    return v0 + np.concatenate([[0.0], np.cumsum(0.5 * np.diff(y) * sgn * (g[1:] + g[:-1]))])
 
 
 # --- solve_bvp ---
@@ -233,7 +242,8 @@ def solve_reference(problem: Problem1D, y, *, guess=None, tol: float = 1e-6,
 
     Returns:
         Profile with ``diagnostics``: ``dgdot`` (n,) [1/(s m)], ``max_rms_residual``,
-        ``nodes``, ``method``.
+        ``nodes``, ``method``, ``sol`` (scipy's result, scaled variables) and ``gdot_at``
+        (callable: the C1 cubic interpolant of gdot [1/s] at any y [m]).
 
     Raises:
         RuntimeError: solve_bvp did not converge (its message and max residual), or the
@@ -271,7 +281,8 @@ def solve_reference(problem: Problem1D, y, *, guess=None, tol: float = 1e-6,
     g = S * u[0]
     check_branch(problem, g, S, "solve_bvp")
     return Profile(y, g, {"method": "solve_bvp", "dgdot": S / H * u[1], "max_rms_residual": res,
-                          "nodes": int(sol.x.size), "sol": sol})
+                          "nodes": int(sol.x.size), "sol": sol,
+                          "gdot_at": lambda z: S * sol.sol((np.asarray(z, float) - a) / H)[0]})
 
 
 # --- finite volumes + Newton ---
