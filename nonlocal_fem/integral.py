@@ -53,9 +53,12 @@ def _windows(y, ell, left: Wall, right: Wall):
         if w.kind == "flux" and w.value != 0:
             raise ValueError(f"the integral form supports a rate wall or zero flux (truncated "
                              f"window), got a flux {w.value!r}")
-    ell = np.broadcast_to(np.asarray(ell, dtype=float), y.shape)
+    ell = np.asarray(ell, dtype=float)
+    if ell.shape not in ((), y.shape):
+        raise ValueError(f"ell must be a number or have the shape of y {y.shape}, got {ell.shape}")
+    ell = np.broadcast_to(ell, y.shape)
     if np.any(np.isnan(ell)) or np.any(ell < 0):
-        bad = ell[np.isnan(ell) | (ell < 0)][0]
+        bad = float(ell[np.isnan(ell) | (ell < 0)][0])
         raise ValueError(f"ell must be >= 0 (inf allowed), got {bad!r} m")
     ell = np.minimum(ell, _BIG * (y[-1] - y[0]))
     lo, hi = y - ell / 2, y + ell / 2
@@ -223,10 +226,15 @@ def compare_with_eq4(problem: Problem1D, y, *, tol: float = 1e-10, bvp_tol: floa
 
     The velocities integrate ``sign * gdot`` from v = 0 at the left wall.
 
+    Raises:
+        ValueError: ``problem.c`` is not 1/24 (eq. 4 would not be the expansion of eq. 3).
+
     Returns:
         dict with ``eq3``, ``eq4`` (Profiles), ``v3``, ``v4`` (n,) [m/s] and the relative
         L2 (trapezoid) distances ``rel_l2_gdot``, ``rel_l2_velocity`` (eq. 4 as reference).
     """
+    if not np.isclose(problem.c, 1 / 24, rtol=1e-12):
+        raise ValueError(f"eq. 3 uses the square window, whose eq. 4 has c = 1/24; got c = {problem.c!r}")
     p3 = solve_integral(problem, y, tol=tol)
     p4 = solve_reference(problem, p3.y, tol=bvp_tol)
     v3, v4 = velocity(p3.y, p3.gdot, problem.sign), velocity(p3.y, p4.gdot, problem.sign)
