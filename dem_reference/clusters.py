@@ -148,11 +148,15 @@ def _periodic_delaunay(pos, box: Box, margin: float):
             ux = (ac[:, 1] * (ab ** 2).sum(1) - ab[:, 1] * (ac ** 2).sum(1)) / den
             uy = (ab[:, 0] * (ac ** 2).sum(1) - ac[:, 0] * (ab ** 2).sum(1)) / den
         cc, rad = a + np.column_stack([ux, uy]), np.hypot(ux, uy)
+        # only the part of a circumdisk inside the points' band can hold a missing image
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
         ok = np.ones(len(tri), bool)
-        if box.periodic_x:
-            ok &= (cc[:, 0] - rad >= -margin) & (cc[:, 0] + rad <= box.lx + margin)
-        if box.periodic_y:
-            ok &= (cc[:, 1] - rad >= box.y0 - margin) & (cc[:, 1] + rad <= box.y0 + box.ly + margin)
+        for ax, per, a0, a1 in ((0, box.periodic_x, 0.0, box.lx), (1, box.periodic_y, box.y0, box.y0 + box.ly)):
+            if per:
+                o = 1 - ax
+                gap = np.clip(np.maximum(lo[o] - cc[:, o], cc[:, o] - hi[o]), 0, None)
+                half = np.sqrt(np.clip(rad**2 - gap**2, 0, None))
+                ok &= (cc[:, ax] - half >= a0 - margin) & (cc[:, ax] + half <= a1 + margin)
         if ok.all() or not (box.periodic_x or box.periodic_y):
             return pts, real, kx, ky, tri
         margin *= 2.0
@@ -198,7 +202,7 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         shuffle_seed: If given, first permute the velocities randomly among the included
             grains (``np.random.default_rng(shuffle_seed)``): the random-floor baseline.
         rtol: ``|dv| <= rtol * max|v|`` counts as zero (round-off of rigid motion).
-        margin: Initial image margin [m]; default 3 maximum diameters.
+        margin: Initial image margin [m]; default 2 maximum diameters (doubled as needed).
 
     Returns:
         :class:`Clusters`.
@@ -226,7 +230,7 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         vel = vel.copy()
         vel[sel] = vel[np.random.default_rng(shuffle_seed).permutation(sel)]
     pos, vel = _fold(pos, vel, box)
-    margin = 6.0 * float(rad.max()) if margin is None else float(margin)
+    margin = 4.0 * float(rad.max()) if margin is None else float(margin)
     pts, real, kx, ky, tri = _periodic_delaunay(pos, box, margin)
     edges, tri_edges = _unique_edges(tri, real, kx, ky, n)
 

@@ -60,9 +60,9 @@ def as_array(name: str, value, shape: tuple, *, dtype=float, positive: bool = Fa
         want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise ValueError(f"{name} must have shape {want}, got {a.shape}")
     if finite and a.size and not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.ravel()[~np.isfinite(a.ravel())][0]!r}")
+        raise ValueError(f"{name} must be finite, got {a.ravel()[~np.isfinite(a.ravel())][0].item()!r}")
     if positive and a.size and not np.all(a > 0):
-        raise ValueError(f"{name} must be > 0, got {a.ravel()[~(a.ravel() > 0)][0]!r}")
+        raise ValueError(f"{name} must be > 0, got {a.ravel()[~(a.ravel() > 0)][0].item()!r}")
     return a
 
 
