@@ -166,8 +166,9 @@ def poiseuille(y, H: float, k: float, y_c: float, ell: float, wall: Wall,
 
 
 def _poiseuille(x, sg, plug, a, b, m, lam, k, L, wall):
+    """The two branches of :func:`poiseuille` in scaled variables (x = |y'|/lam)."""
     if wall.kind == "rate":
-        out = (wall.value - k * L) * _ch(x, m) + k * np.maximum(x - a, 0) * lam
+        out = (wall.value - k * L) * _ch(x, m) + k * lam * sg
         out += np.where(plug, k * lam * 0.5 * (_sh(b + x, m) + _sh(b - x, m)),
                         k * lam * 0.5 * (_sh(b - sg + a, m) + _sh(b - sg - a, m)))
         return out
