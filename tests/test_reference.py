@@ -109,12 +109,13 @@ def test_paper_poiseuille_nonlinear(wall_factor):
     yy = np.linspace(2 * h, Hp - 2 * h, 400)
     r = G(yy) - pr.gdot_b(yy) - C / pr.inv_ell2(G(yy), yy) * (G(yy + h) - 2 * G(yy) + G(yy - h)) / h**2
     kink = np.abs(np.abs(yy - Hp / 2) - model.law.mu0 / (2 * 0.5 / Hp)) < 3 * h
-    # relative to the largest rate: the 3-point stencil on a C1 cubic spline has O(h^2)
-    # truncation plus the spline's own O(tol) error; bound 2e-3.
-    assert np.max(np.abs(r[~kink])) < 2e-3 * np.max(gb), np.max(np.abs(r[~kink])) / np.max(gb)
-    # and agreement with the second method (FV, 2401 nodes: O(h^2) ~ 1e-4)
+    # relative to the largest rate: O(h^2) stencil truncation plus the spline's O(tol)
+    # error; measured 1.3e-5 (wall rate) and 3.6e-5 (zero flux), bound 2e-4.
+    assert np.max(np.abs(r[~kink])) < 2e-4 * np.max(gb), np.max(np.abs(r[~kink])) / np.max(gb)
+    # and agreement with the second method (FV, 2401 nodes, O(h^2)): measured 3e-7 and
+    # 2e-5 relative, bound 2e-4
     q = solve_fd(pr, np.linspace(0, Hp, 2401))
-    assert np.max(np.abs(q.gdot[::8] - p.gdot)) < 1e-3 * np.max(gb)
+    assert np.max(np.abs(q.gdot[::8] - p.gdot)) < 2e-4 * np.max(gb)
     if wall_factor is None:
         # integrating eq. 4 / ell^2 across the layer: Int (g - gdot_b)/ell^2 dy = 0
         inv = pr.inv_ell2(q.gdot, q.y)
