@@ -66,10 +66,13 @@ def as_array(name: str, value, shape: tuple, *, dtype=float, positive: bool = Fa
     return a
 
 
-def _check_edges(edges) -> np.ndarray:
+def _check_edges(edges, box=None) -> np.ndarray:
     e = as_array("edges", edges, (None,))
     if len(e) < 2 or np.any(np.diff(e) <= 0):
         raise ValueError(f"edges must be >= 2 strictly increasing values [m], got {e!r}")
+    if box is not None and box.periodic_y and e[-1] - e[0] > box.ly * (1 + 1e-12):
+        raise ValueError(f"edges must span at most one period ly={box.ly!r} m of the y-periodic box, "
+                         f"got {float(e[0])!r} to {float(e[-1])!r}")
     return e
 
 
@@ -129,14 +132,33 @@ def _interp_linear(x, xp, fp) -> np.ndarray:
     return fp[k] + t[:, None] * (fp[k + 1] - fp[k])
 
 
+def _mean_flow(y, mass, ymass, momentum) -> np.ndarray:
+    """(len(y), 2) layer-mean velocity [m/s], linear between the layers' mass centroids.
+
+    Layers fed by the same grains share a centroid; they are merged first.
+    """
+    ok = np.flatnonzero(mass > 0)
+    ok = ok[np.argsort(ymass[ok] / mass[ok], kind="stable")]
+    yc = ymass[ok] / mass[ok]
+    start = np.flatnonzero(np.r_[True, np.diff(yc) > 1e-9 * (np.ptp(yc) + np.abs(yc).max())])
+    m, ym, mom = (np.add.reduceat(a[ok], start, axis=0) for a in (mass, ymass, momentum))
+    return _interp_linear(y, ym / m, mom / m[:, None])
+
+
+def _radii(snap: Snapshot) -> np.ndarray:
+    r = np.asarray(snap.radii, float)
+    if r.size and not np.all(r > 0):
+        raise ValueError(f"Snapshot.radii must be > 0 [m], got min {float(np.min(r))!r}")
+    return r
+
+
 def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls: bool) -> dict:
     """Per-layer extensive sums of one snapshot (not divided by the layer area).
 
-    Returns a dict of: ``mass`` (L,) [kg], ``momentum`` (L, 2) [kg m/s], ``grain_area``
+    Returns a dict of: ``mass`` (L,) [kg], ``ymass`` (L,) [kg m], ``momentum`` (L, 2) [kg m/s], ``grain_area``
     (L,) [m^2], ``contact`` (L, 2, 2) and ``kinetic`` (L, 2, 2) [N m].
     """
-    if np.any(np.asarray(snap.radii) <= 0):
-        raise ValueError(f"Snapshot.radii must be > 0, got min {np.min(snap.radii)!r}")
+    _radii(snap)
     shifts = _shifts(snap)
     sel = np.ones(snap.n_grains, bool) if include_walls else np.asarray(snap.kind) == FLOWING
     y, r, m = snap.positions[sel, 1], snap.radii[sel], snap.masses[sel]
@@ -146,13 +168,9 @@ def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls:
     wm = w * m[:, None]
     mass = wm.sum(0)
     momentum = wm.T @ v
+    ymass = sum(((wi * m[:, None]).T @ (y + s)) for wi, s in zip(ws, shifts))
     if mean_velocity is None:
-        ycent = sum(((wi * m[:, None]).T @ (y + s)) for wi, s in zip(ws, shifts))
-        ok = mass > 0
-        if ok.any():
-            u = _interp_linear(y, ycent[ok] / mass[ok], momentum[ok] / mass[ok][:, None])
-        else:
-            u = np.zeros_like(v)
+        u = _mean_flow(y, mass, ymass, momentum) if np.any(mass > 0) else np.zeros_like(v)
     else:
         u = as_array("mean_velocity", mean_velocity, (snap.n_grains, 2))[sel]
     dv = v - u
@@ -162,7 +180,7 @@ def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls:
     br = np.asarray(snap.contact_branches, float).reshape(-1, 2)
     wc = _contact_weights(snap.positions[pairs[:, 0], 1], br[:, 1], edges, shifts)
     contact = np.einsum("cl,ca,cb->lab", wc, f, br)
-    return dict(mass=mass, momentum=momentum, grain_area=w.T @ (np.pi * r * r),
+    return dict(mass=mass, ymass=ymass, momentum=momentum, grain_area=w.T @ (np.pi * r * r),
                 contact=contact, kinetic=kinetic)
 
 
@@ -180,7 +198,7 @@ def layer_stress(snap: Snapshot, edges, *, mean_velocity=None, include_walls: bo
     Returns:
         (L, 2, 2) stress [N/m], compression positive, ``[.., i, j] = sum f_i r_j / A + ...``.
     """
-    e = _check_edges(edges)
+    e = _check_edges(edges, snap.box)
     s = _layer_sums(snap, e, mean_velocity, include_walls)
     return (s["contact"] + s["kinetic"]) / (snap.box.lx * np.diff(e))[:, None, None]
 
@@ -205,7 +223,7 @@ def love_weber_stress(snap: Snapshot, y_range: tuple[float, float] | None = None
     """
     box = snap.box
     lo, hi = (box.y0, box.y0 + box.ly) if y_range is None else y_range
-    width = 2 * float(np.mean(snap.radii)) if bin_width is None else bin_width
+    width = 2 * float(np.mean(_radii(snap))) if bin_width is None else bin_width
     return layer_stress(snap, layer_edges(lo, hi, width), mean_velocity=mean_velocity,
                         include_walls=include_walls).mean(axis=0)
 
@@ -217,7 +235,9 @@ class LayerProfiles:
     Attributes:
         y: (L,) layer centres [m].
         edges: (L + 1,) layer edges [m].
-        v_x: (L,) mass-weighted mean velocity along x [m/s].
+        v_x: (L,) mean velocity along x at the layer centres [m/s]: the mass-weighted
+            layer means, placed at the layers' mass centroids and interpolated linearly
+            (so a linear profile is exact whatever the packing); NaN in empty layers.
         shear_rate: (L,) ``dv_x/dy`` [1/s] (``np.gradient`` over ``y``: central
             differences inside, one-sided at the ends).
         solid_fraction: (L,) grain area / layer area [-].
@@ -250,8 +270,8 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
     """Layer profiles averaged over snapshots (taken after steady state).
 
     Extensive sums (mass, momentum, grain area, stress sums) are added over snapshots and
-    divided at the end, so ``v_x`` is the mass-weighted mean over all snapshots and
-    ``mu`` the ratio of time-averaged stresses.
+    divided at the end, so ``v_x`` comes from the mass-weighted means over all snapshots
+    and ``mu`` is the ratio of time-averaged stresses.
 
     Args:
         snapshots: Non-empty sequence of snapshots of the same box.
@@ -270,7 +290,7 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
     snaps = list(snapshots)
     if not snaps:
         raise ValueError("snapshots must be a non-empty sequence, got 0 snapshots")
-    e = _check_edges(edges)
+    e = _check_edges(edges, snaps[0].box)
     tot = None
     for s in snaps:
         part = _layer_sums(s, e, None if mean_velocity is None else mean_velocity(s), include_walls)
@@ -285,8 +305,10 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
             raise ValueError(f"{name} must be > 0, got {val!r}")
     area = len(snaps) * s0.box.lx * np.diff(e)
     y = 0.5 * (e[1:] + e[:-1])
+    if not np.any(tot["mass"] > 0):
+        raise ValueError(f"no grain lies in the layers between {float(e[0])!r} and {float(e[-1])!r} m")
     with np.errstate(invalid="ignore", divide="ignore"):
-        v_x = tot["momentum"][:, 0] / tot["mass"]
+        v_x = np.where(tot["mass"] > 0, _mean_flow(y, tot["mass"], tot["ymass"], tot["momentum"])[:, 0], np.nan)
         gdot = np.gradient(v_x, y) if len(y) > 1 else np.full(1, np.nan)
         sigma = (tot["contact"] + tot["kinetic"]) / area[:, None, None]
         p = sigma[:, 1, 1]
