@@ -136,12 +136,22 @@ def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
     path = _readable(path)
     if gdim not in (1, 2):
         raise ValueError(f"gdim must be 1 or 2, got {gdim!r}")
+    if path.suffix != ".geo":
+        # gmsh parses a file without this header as a .geo script, and a syntax error
+        # there corrupts its parser state for the next file read in the process
+        with open(path, "rb") as f:
+            if not f.read(64).lstrip().startswith(b"$MeshFormat"):
+                raise ValueError(f"could not read gmsh mesh {str(path)!r}: not a .msh file (no "
+                                 "$MeshFormat header); pass a .msh file or a .geo script")
     try:
         if path.suffix == ".geo":
             data = _mesh_geo(path, gdim, comm)
         else:
             data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
     except Exception as exc:  # gmsh raises bare Exceptions on unreadable files
+        import gmsh
+        if gmsh.isInitialized():  # a failed read leaves gmsh initialised
+            gmsh.finalize()
         raise ValueError(f"could not read gmsh mesh {str(path)!r}: {exc}") from exc
     tdim = data.mesh.topology.dim
     if data.facet_tags is None:

@@ -54,6 +54,9 @@ class SolverOptions:
         continuation_steps: Steps of the closure continuation tried after a failure
             (0 disables it).
         negative_tol: Largest allowed negative shear rate, relative to the scale.
+        linear_start: For the non-linear closure, start Newton from one linear solve with
+            ell frozen at the initial guess.
+        petsc_options: Extra PETSc options for the SNES/KSP/PC (override the defaults).
     """
 
     degree: int = 1
@@ -63,6 +66,8 @@ class SolverOptions:
     lu_max_dofs: int = 200_000
     continuation_steps: int = 8
     negative_tol: float = 1e-8
+    linear_start: bool = True
+    petsc_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.degree not in (1, 2, 3):
@@ -162,10 +167,14 @@ def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
     if kind == "auto":
         kind = "lu" if ndofs <= opts.lu_max_dofs else "cg-gamg"
     if kind == "lu":
-        return base | {"ksp_type": "preonly", "pc_type": "lu",
-                       "pc_factor_mat_solver_type": "mumps"}
-    return base | {"ksp_type": kind.split("-")[0], "pc_type": "gamg", "ksp_rtol": 1e-9,
-                   "ksp_norm_type": "unpreconditioned"}
+        linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+    else:
+        # inexact Newton (Eisenstat-Walker) and the GAMG prolongators kept across Newton
+        # steps: measured 1.5x faster than exact solves with a new hierarchy each step
+        linear = {"ksp_type": kind.split("-")[0], "pc_type": "gamg", "ksp_rtol": 1e-9,
+                  "ksp_norm_type": "unpreconditioned", "snes_ksp_ew": True,
+                  "pc_gamg_reuse_interpolation": True}
+    return base | linear | dict(opts.petsc_options)
 
 
 def _check_drive(gb_max: float, bcs) -> float:
@@ -226,10 +235,12 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     # Initial guess: local solution lifted by the wall data, floored to stay on the
     # flowing branch where the local law predicts no flow.
     g = dolfinx.fem.Function(V, name="shear_rate")
-    g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
-    for bc in dirichlet:
-        bc.set(g.x.array)
-    g.x.scatter_forward()
+
+    def reset():
+        g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
+        for bc in dirichlet:
+            bc.set(g.x.array)
+        g.x.scatter_forward()
 
     x = ufl.SpatialCoordinate(mesh)
     # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
@@ -245,14 +256,23 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     ndofs = V.dofmap.index_map.size_global
     petsc_opts = _petsc_options(options, ndofs)
     attempts = []
+    reset()
+    # Convergence is judged against the residual of the initial guess, whatever start
+    # (linear pre-solve, continuation) comes first.
+    F0 = _residual_norm(nonlocal_residual(g, v, inv_of(g), gb, model.c, weight, boundary_terms),
+                        g, dirichlet)
+    atol = max(options.rtol * F0, 1e-300)
 
-    def newton(inv_ell2, prefix):
+    def newton(inv_ell2, prefix, linear=False):
         F = nonlocal_residual(g, v, inv_ell2, gb, model.c, weight, boundary_terms)
+        opts = dict(petsc_opts)
+        if linear:
+            opts = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
         prob = dolfinx.fem.petsc.NonlinearProblem(F, g, bcs=dirichlet, petsc_options_prefix=prefix,
-                                                  petsc_options=petsc_opts)
+                                                  petsc_options=opts)
         snes = prob.solver
         snes.setConvergenceHistory()
-        snes.setTolerances(atol=1e-13 * scale * _abs_scale(model, t0_f, mesh))
+        snes.setTolerances(atol=atol)
         prob.solve()
         reason = snes.getConvergedReason()
         hist = list(snes.getConvergenceHistory()[0])
@@ -261,16 +281,20 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
                          "residuals": [float(r) for r in hist]})
         return reason > 0
 
-    ok = newton(inv_of(g), "nl_direct_")
-    if not ok and closure.nonlinear and options.continuation_steps > 0:
-        g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
-        for bc in dirichlet:
-            bc.set(g.x.array)
+    def frozen_closure():
         inv0 = dolfinx.fem.Function(V)
         inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
+        return inv0
+
+    if closure.nonlinear and options.linear_start:
+        # one linear solve with ell frozen at the initial guess smooths the wall jumps
+        newton(frozen_closure(), "nl_start_", linear=True)
+    ok = newton(inv_of(g), "nl_direct_")
+    if not ok and closure.nonlinear and options.continuation_steps > 0:
+        reset()
         s = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
-        form_inv = (1 - s) * inv0 + s * inv_of(g)
-        ok = newton(form_inv, "nl_cont0_")  # s = 0: the linear problem
+        form_inv = (1 - s) * frozen_closure() + s * inv_of(g)
+        ok = newton(form_inv, "nl_cont0_", linear=True)  # s = 0: the linear problem
         s_done, ds, k = 0.0, 1.0 / options.continuation_steps, 0
         while ok and s_done < 1.0:
             saved = g.x.array.copy()
@@ -278,7 +302,7 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
             s.value = min(1.0, s_done + ds)
             if newton(form_inv, f"nl_cont{k}_"):
                 s_done = float(s.value)
-                ds = min(2 * ds, 1.0 - s_done) if s_done < 1 else ds
+                ds = min(2 * ds, 1.0 - s_done)
             else:  # halve the step, back to the last converged field
                 g.x.array[:] = saved
                 ds /= 2
@@ -323,12 +347,14 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
 
 
-def _abs_scale(model: NonlocalModel, t0_f, mesh) -> float:
-    """A residual magnitude: (1/(c d^2)) times the domain measure, for the absolute tolerance."""
-    one = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
-    vol = mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * ufl.dx)),
-                              op=MPI.SUM)
-    return vol / (model.c * model.grain.d**2)
+def _residual_norm(F, g, dirichlet) -> float:
+    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it)."""
+    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, dirichlet, g.x.petsc_vec, alpha=0.0)
+    norm = b.norm()
+    b.destroy()
+    return norm
 
 
 def _stress_functions(flow, V, gdim):

@@ -112,6 +112,6 @@ def test_continuation_rescues_a_hard_start():
     the closure (linear -> non-linear) converges to the same field as a plain solve."""
     ref = solve(Problem(interval(H, 200), CLUSTER, POIS, WALLS))
     sol = solve(Problem(interval(H, 200), CLUSTER, POIS, WALLS), SolverOptions(max_it=4))
-    kinds = [a["kind"] for a in sol.info["attempts"]]
-    assert kinds[0] == "nl_direct" and kinds[0:1] != kinds and sol.info["attempts"][0]["reason"] <= 0
+    by_kind = {a["kind"]: a for a in sol.info["attempts"]}
+    assert by_kind["nl_direct"]["reason"] <= 0 and "nl_cont1" in by_kind
     assert np.allclose(sol.gdot.x.array, ref.gdot.x.array, rtol=1e-7, atol=1e-9)
