@@ -26,7 +26,7 @@ jammed and edges touching one do not enter the mean.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -36,7 +36,7 @@ from scipy.spatial import Delaunay
 from dem_reference.measure import as_array
 from dem_reference.snapshot import FLOWING, Box, Snapshot
 
-__all__ = ["Clusters", "find_clusters", "snapshot_clusters", "ClusterStats", "cluster_stats",
+__all__ = ["Clusters", "find_clusters", "snapshot_clusters", "ClusterStats", "cluster_stats", "stack_stats",
            "ClusterProfile", "cluster_profile", "synthetic_shear"]
 
 
@@ -211,6 +211,8 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         ValueError: bad shapes, non-finite values, radii <= 0, fewer than 3 grains, a
             bad ``kind`` or ``layer_edges``.
     """
+    if not isinstance(box, Box):
+        raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
     pos = as_array("positions", positions, (None, 2))
     n = len(pos)
     if n < 3:
@@ -318,6 +320,22 @@ class ClusterStats:
     largest_extent: np.ndarray
     jammed_fraction: float
     d: float
+
+
+def stack_stats(stats) -> dict[str, np.ndarray]:
+    """Time series of :class:`ClusterStats` fields over snapshots, for averaging.
+
+    Args:
+        stats: Sequence of S :class:`ClusterStats` (one per snapshot).
+
+    Returns:
+        Dict field name -> (S,) array ((S, 2) for ``largest_extent``); feed a column to
+        :func:`dem_reference.measure.block_average` for the mean and its error bar.
+    """
+    stats = list(stats)
+    if not stats:
+        raise ValueError("stats must be a non-empty sequence of ClusterStats, got 0")
+    return {f.name: np.array([getattr(s, f.name) for s in stats]) for f in fields(ClusterStats)}
 
 
 def _span(x, length: float, periodic: bool) -> float:

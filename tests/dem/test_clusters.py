@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dem_reference.clusters import (cluster_profile, cluster_stats, find_clusters,
-                                    snapshot_clusters, synthetic_shear)
+                                    snapshot_clusters, stack_stats, synthetic_shear)
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 
@@ -281,3 +281,15 @@ def test_all_walls_and_bad_profile_edges_raise():
         cluster_profile(c, [0.0])
     with pytest.raises(ValueError, match="even ny"):
         synthetic_shear(4, 3)
+    with pytest.raises(TypeError, match="box must be a dem_reference.snapshot.Box, got tuple"):
+        find_clusters(p, v, r, (1.0, 1.0))
+    with pytest.raises(ValueError, match="non-empty sequence of ClusterStats, got 0"):
+        stack_stats([])
+
+
+def test_stack_stats_makes_time_series():
+    p, v, r, box = synthetic_shear(10, 10, d=1.0, seed=1)
+    st = [cluster_stats(find_clusters(p, v, r, box, shuffle_seed=k)) for k in range(3)]
+    ts = stack_stats(st)
+    assert ts["n_weighted"].shape == (3,) and ts["largest_extent"].shape == (3, 2)
+    assert ts["n_clusters"].tolist() == [s.n_clusters for s in st]
