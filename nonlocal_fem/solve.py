@@ -54,8 +54,6 @@ class SolverOptions:
         continuation_steps: Steps of the closure continuation tried after a failure
             (0 disables it).
         negative_tol: Largest allowed negative shear rate, relative to the scale.
-        linear_start: For the non-linear closure, start Newton from one linear solve with
-            ell frozen at the initial guess.
         petsc_options: Extra PETSc options for the SNES/KSP/PC (override the defaults).
     """
 
@@ -66,7 +64,6 @@ class SolverOptions:
     lu_max_dofs: int = 200_000
     continuation_steps: int = 8
     negative_tol: float = 1e-8
-    linear_start: bool = True
     petsc_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -257,8 +254,8 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     petsc_opts = _petsc_options(options, ndofs)
     attempts = []
     reset()
-    # Convergence is judged against the residual of the initial guess, whatever start
-    # (linear pre-solve, continuation) comes first.
+    # Convergence is judged against the residual of the initial guess, also in the
+    # continuation that may follow.
     F0 = _residual_norm(nonlocal_residual(g, v, inv_of(g), gb, model.c, weight, boundary_terms),
                         g, dirichlet)
     atol = max(options.rtol * F0, 1e-300)
@@ -286,9 +283,6 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
         return inv0
 
-    if closure.nonlinear and options.linear_start:
-        # one linear solve with ell frozen at the initial guess smooths the wall jumps
-        newton(frozen_closure(), "nl_start_", linear=True)
     ok = newton(inv_of(g), "nl_direct_")
     if not ok and closure.nonlinear and options.continuation_steps > 0:
         reset()
