@@ -14,8 +14,9 @@ Conventions fixed here once:
 * **Layers** are horizontal bands spanning the whole width. A grain is split between
   layers by the *area* of its disk in each layer; a contact is split by the fraction of
   its branch segment (from the centre of ``a`` to the centre of ``b``) in each layer; in
-  a y-periodic box both wrap around. Layers that tile a region therefore add up to the
-  region's stress exactly.
+  a y-periodic box both wrap around, the part of a grain beyond the seam entering as
+  its image (Lees-Edwards: moving ``shear_rate * ly`` faster along x for the image
+  above). Layers that tile a region therefore add up to the region's stress exactly.
 * **Mean flow** for the kinetic part: the mass-weighted mean velocity of each layer,
   placed at the layer's mass centroid and interpolated linearly (extrapolated at the
   ends) to each grain centre, so a linear shear profile is removed exactly and only
@@ -93,8 +94,9 @@ def layer_edges(y_min: float, y_max: float, width: float) -> np.ndarray:
     return np.linspace(y_min, y_max, max(1, round((y_max - y_min) / width)) + 1)
 
 
-def _shifts(snap: Snapshot) -> tuple[float, ...]:
-    return (-snap.box.ly, 0.0, snap.box.ly) if snap.box.periodic_y else (0.0,)
+def _images(snap: Snapshot) -> tuple[int, ...]:
+    """Periodic images k that can reach the cell: y + k ly, v_x + k shear_rate ly."""
+    return (-1, 0, 1) if snap.box.periodic_y else (0,)
 
 
 def _disk_fraction_below(t: np.ndarray) -> np.ndarray:
@@ -159,26 +161,38 @@ def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls:
     (L,) [m^2], ``contact`` (L, 2, 2) and ``kinetic`` (L, 2, 2) [N m].
     """
     _radii(snap)
-    shifts = _shifts(snap)
+    box, ks = snap.box, _images(snap)
     sel = np.ones(snap.n_grains, bool) if include_walls else np.asarray(snap.kind) == FLOWING
-    y, r, m = snap.positions[sel, 1], snap.radii[sel], snap.masses[sel]
-    v = np.asarray(snap.velocities, float)[sel]
-    ws = _grain_weights(y, r, edges, shifts)
+    y, r, m = snap.positions[sel, 1].astype(float), snap.radii[sel], snap.masses[sel]
+    v = np.array(snap.velocities, float)[sel]
+    u = None if mean_velocity is None else as_array("mean_velocity", mean_velocity, (snap.n_grains, 2))[sel]
+    if box.periodic_y:  # fold into the cell (Lees-Edwards: crossing the seam shifts v_x)
+        k0 = np.floor((y - box.y0) / box.ly)
+        y -= k0 * box.ly
+        v[:, 0] -= k0 * box.shear_rate * box.ly
+        if u is not None:
+            u[:, 0] -= k0 * box.shear_rate * box.ly
+    dvx = box.shear_rate * box.ly
+    ws = _grain_weights(y, r, edges, [k * box.ly for k in ks])
+    wm = [wi * m[:, None] for wi in ws]
+    mass = sum(wm).sum(0)
+    ymass = sum(wmi.T @ (y + k * box.ly) for wmi, k in zip(wm, ks))
+    momentum = sum(wmi.T @ (v + [k * dvx, 0.0]) for wmi, k in zip(wm, ks))
+    kinetic = np.zeros((len(edges) - 1, 2, 2))
+    for wmi, k in zip(wm, ks):
+        if not wmi.any():
+            continue
+        uk = (_mean_flow(y + k * box.ly, mass, ymass, momentum) if u is None else u + [k * dvx, 0.0])
+        dv = v + [k * dvx, 0.0] - uk
+        kinetic += np.einsum("il,ia,ib->lab", wmi, dv, dv)
     w = sum(ws)
-    wm = w * m[:, None]
-    mass = wm.sum(0)
-    momentum = wm.T @ v
-    ymass = sum(((wi * m[:, None]).T @ (y + s)) for wi, s in zip(ws, shifts))
-    if mean_velocity is None:
-        u = _mean_flow(y, mass, ymass, momentum) if np.any(mass > 0) else np.zeros_like(v)
-    else:
-        u = as_array("mean_velocity", mean_velocity, (snap.n_grains, 2))[sel]
-    dv = v - u
-    kinetic = np.einsum("il,i,ia,ib->lab", w, m, dv, dv)
     pairs = np.asarray(snap.contact_pairs, np.int64).reshape(-1, 2)
     f = np.asarray(snap.contact_forces, float).reshape(-1, 2)
     br = np.asarray(snap.contact_branches, float).reshape(-1, 2)
-    wc = _contact_weights(snap.positions[pairs[:, 0], 1], br[:, 1], edges, shifts)
+    ya = snap.positions[pairs[:, 0], 1]
+    if box.periodic_y:
+        ya = box.y0 + np.mod(ya - box.y0, box.ly)
+    wc = _contact_weights(ya, br[:, 1], edges, [k * box.ly for k in ks])
     contact = np.einsum("cl,ca,cb->lab", wc, f, br)
     return dict(mass=mass, ymass=ymass, momentum=momentum, grain_area=w.T @ (np.pi * r * r),
                 contact=contact, kinetic=kinetic)

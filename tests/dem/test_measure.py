@@ -9,7 +9,7 @@ from dem_reference.measure import (block_average, layer_edges, layer_profiles, l
 from dem_reference.snapshot import WALL, Box, Snapshot
 
 
-def lattice(nx=6, ny=8, a=2e-3, f_n=3.0, f_t=0.0, vel=None, periodic_y=True, rho=2.0):
+def lattice(nx=6, ny=8, a=2e-3, f_n=3.0, f_t=0.0, vel=None, periodic_y=True, rho=2.0, shear_rate=0.0):
     """Square lattice, spacing a [m], bi-periodic; contacts to the right and upper
     neighbour (through the seams) carrying the normal force f_n [N] and the tangential
     force f_t [N], so that sigma = [[f_n, f_t], [f_t, f_n]] / a exactly."""
@@ -23,7 +23,7 @@ def lattice(nx=6, ny=8, a=2e-3, f_n=3.0, f_t=0.0, vel=None, periodic_y=True, rho
     forces = np.concatenate([np.tile([f_n, f_t], (n, 1)), np.tile([f_t, f_n], (n, 1))])
     branches = np.concatenate([np.tile([a, 0.0], (n, 1)), np.tile([0.0, a], (n, 1))])
     r = np.full(n, 0.45 * a)
-    box = Box(lx=nx * a, ly=ny * a, periodic_y=periodic_y)
+    box = Box(lx=nx * a, ly=ny * a, periodic_y=periodic_y, shear_rate=shear_rate, x_offset=0.4 * a)
     vel = np.zeros((n, 2)) if vel is None else vel(pos)
     return Snapshot(0.0, pos, vel, np.zeros(n), r, rho * np.pi * r**2, np.zeros(n, int), box,
                     pairs, forces, branches)
@@ -105,6 +105,26 @@ def test_layer_profiles_of_a_linear_shear_flow():
     rho = 2.0
     np.testing.assert_allclose(prof.inertial_number, gdot * 0.9 * a * np.sqrt(rho / prof.pressure), rtol=0.05)
     assert prof.d == pytest.approx(0.9 * a) and prof.rho == pytest.approx(rho) and prof.n_snapshots == 20
+
+
+def test_lees_edwards_layers_use_the_image_velocity():
+    """Grains that straddle the y seam enter the top layer as their image above, moving
+    shear_rate * ly faster: the profile stays exactly linear and v' = 0."""
+    gdot, a = 30.0, 2e-3
+    s = lattice(f_n=1.0, shear_rate=gdot,
+                vel=lambda p: np.column_stack([gdot * (p[:, 1] - 8 * a / 2), np.zeros(len(p))]))
+    edges = 0.3 * a + a * np.arange(9)  # the top layer wraps around the seam
+    prof = layer_profiles([s], edges)
+    np.testing.assert_allclose(prof.v_x, gdot * (prof.y - 4 * a), atol=1e-12)
+    np.testing.assert_allclose(prof.shear_rate, gdot, rtol=1e-10)
+    np.testing.assert_allclose(prof.sigma, np.broadcast_to(np.eye(2) / a, (8, 2, 2)), rtol=1e-10, atol=1e-9)
+    # the same grains, one of them described one period down (folded by the code)
+    pos, vel = s.positions.copy(), s.velocities.copy()
+    pos[0, 1] += s.box.ly
+    vel[0, 0] += gdot * s.box.ly
+    moved = Snapshot(0.0, pos, vel, s.omega, s.radii, s.masses, s.kind, s.box,
+                     s.contact_pairs, s.contact_forces, s.contact_branches)
+    np.testing.assert_allclose(layer_stress(moved, edges), layer_stress(s, edges), rtol=1e-10, atol=1e-9)
 
 
 def test_wall_grains_left_out_of_grain_sums_by_default():
