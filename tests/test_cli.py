@@ -1,0 +1,61 @@
+"""The command line: `nonlocal-fem solve CASE --out DIR` and the main job."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nonlocal_fem.io import read_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "nonlocal_fem.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("case", EXAMPLES, ids=[c.stem for c in EXAMPLES])
+def test_every_example_case_solves(case, tmp_path):
+    res = cli("solve", case, "--out", tmp_path)
+    assert res.returncode == 0, res.stderr
+    prof = read_csv(tmp_path / "profile.csv")
+    assert {"y", "shear_rate", "velocity"} <= set(prof)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["converged"] and summary["newton_iterations"] >= 1
+    assert summary["parameters"]["model"]["grain"]["d"] == pytest.approx(1e-3)
+    assert "dolfinx-solver-real" in summary["versions"]
+    assert (tmp_path / "fields.bp").is_dir() and (tmp_path / "profile.png").stat().st_size > 1e4
+    # the written profile is the physical one: non-negative, and the velocity integrates
+    # sign * shear rate (checked at the far wall for the symmetric Poiseuille case)
+    assert prof["shear_rate"].min() >= 0
+    if case.stem == "poiseuille":
+        assert abs(prof["velocity"][-1]) < 1e-3 * prof["velocity"].max()
+    assert not list(tmp_path.glob(".*.tmp")), "temporary files left behind"
+
+
+def test_bad_case_gives_a_clear_error_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (ROOT / "examples" / "poiseuille.toml").read_text().replace("phi = 0.8", "phii = 0.8")
+    bad.write_text(text)
+    res = cli("solve", bad, "--out", tmp_path / "out")
+    assert res.returncode == 2
+    assert "[flow]: unknown key 'phii' = 0.8; allowed keys:" in res.stderr
+    assert not (tmp_path / "out").exists()
+    res = cli("solve", tmp_path / "missing.toml", "--out", tmp_path / "out")
+    assert res.returncode == 2 and "does not exist" in res.stderr
+
+
+def test_main_job_passes_its_checks(tmp_path):
+    from nonlocal_fem.demo import run_demo
+
+    assert run_demo(tmp_path, progress=lambda m: None)
+    val = json.loads((tmp_path / "validation.json").read_text())
+    assert val["passed"] and all(c["passed"] for c in val["checks"].values())
+    # the non-local model creeps on the centre line, where the local law predicts none
+    assert val["poiseuille"]["centre_shear_rate_eq4"] > 0.05
+    assert (tmp_path / "poiseuille_validation.png").stat().st_size > 2e4
