@@ -96,7 +96,8 @@ sol = solve(Problem(interval(H, 1200), model, flow, [ShearRate("bottom", 40.0), 
 p = sol.profile()
 from nonlocal_fem.post import velocity_profile  # noqa: E402
 
-v_local = velocity_profile(p["y"], p["local_shear_rate"], flow.shear_sign(np.vstack([p["y"], 0 * p["y"], 0 * p["y"]]), 1))
+sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # sign of dv/dy
+v_local = velocity_profile(p["y"], p["local_shear_rate"], sign)
 print(f"Newton iterations: {sol.info['newton_iterations']}, wall stress ratio {flow.mu_wall:.3f}")
 print(f"centre-line shear rate: non-local {np.interp(H / 2, p['y'], p['shear_rate']):.3g} 1/s, local 0")
 

@@ -45,7 +45,7 @@ def _poiseuille_check(out: Path) -> dict:
     cmp = compare_with_eq4(prob1d, grid)
     ref = cmp["eq4"].diagnostics["gdot_at"]
     err_bvp = float(np.abs(p["shear_rate"] - ref(p["y"])).max() / p["shear_rate"].max())
-    sign = flow.shear_sign(np.vstack([p["y"], 0 * p["y"], 0 * p["y"]]), 1)
+    sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # noqa: E731
     v_local = velocity_profile(p["y"], p["local_shear_rate"], sign)
     g3 = np.interp(p["y"], cmp["eq3"].y, cmp["eq3"].gdot)
     v3 = velocity_profile(p["y"], g3, sign)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from nonlocal_fem._dolfinx import dolfinx
+from nonlocal_fem.reference import velocity
 
 __all__ = ["gather_dofs", "velocity_profile", "sample"]
 
@@ -32,22 +33,22 @@ def gather_dofs(functions: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 def velocity_profile(y, gdot, sign, v0: float = 0.0, radial: bool = False) -> np.ndarray:
     """Velocity [m/s] from the shear rate by the trapezoid rule.
 
-    Planar: ``v(y) = v0 + Int_{y[0]}^{y} sign gdot dy'``. Radial (cylindrical Couette,
-    coordinate r, outer wall fixed): ``v_theta = r omega``, ``omega(r) = Int_r^{R} gdot/r'``.
+    Planar: ``v(y) = v0 + Int_{y[0]}^{y} sign gdot dy'``, with ``sign`` (of dv/dy) a
+    number, an (n-1,) array per element, or a callable of y evaluated at element
+    mid-points (see :func:`nonlocal_fem.reference.velocity`). Radial (cylindrical
+    Couette, coordinate r, outer wall fixed): ``v_theta = r omega``,
+    ``omega(r) = Int_r^{R} gdot/r' dr'``.
 
     Args:
         y: (n,) increasing coordinates [m].
         gdot: (n,) shear-rate magnitude [1/s].
-        sign: (n,) sign of dv/dy (of the shear stress).
         v0: velocity at y[0] [m/s] (planar only).
     """
-    y, gdot, sign = (np.asarray(a, dtype=float) for a in (y, gdot, sign))
-    if radial:
-        f = gdot / y
-        cum = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(y))])
-        return y * (cum[-1] - cum)
-    f = sign * gdot
-    return v0 + np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(y))])
+    if not radial:
+        return velocity(y, gdot, sign, v0)
+    y, gdot = np.asarray(y, dtype=float), np.asarray(gdot, dtype=float)
+    omega = velocity(y, gdot / y, -1.0)
+    return y * (omega - omega[-1])
 
 
 def sample(function, points: np.ndarray) -> np.ndarray:

@@ -149,9 +149,8 @@ class Solution:
             raise ValueError("profile() is for 1D domains; sample a 2D solution with post.sample")
         from nonlocal_fem.post import gather_dofs, velocity_profile
         y, vals = gather_dofs({k: f for k, f in self.fields().items()})
-        x = np.zeros((3, len(y)))
-        x[0] = y
-        sign = self.problem.flow.shear_sign(x, 1)
+        flow = self.problem.flow
+        sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # noqa: E731
         vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign, self.problem.wall_velocity,
                                             radial=getattr(self.problem.flow, "radial", False))
         return {"y": y, **vals}
