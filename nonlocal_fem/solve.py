@@ -20,6 +20,7 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.forms import Flux, Robin, ShearRate, nonlocal_residual
+from nonlocal_fem.flows import StressField
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
@@ -351,16 +352,20 @@ def _residual_norm(F, g, dirichlet) -> float:
 
 
 def _stress_functions(flow, V, gdim):
-    """mu and P as Functions on V: from the flow's NumPy stress, or from DOLFINx Functions."""
-    mu_f = dolfinx.fem.Function(V, name="stress_ratio")
-    P_f = dolfinx.fem.Function(V, name="pressure")
-    given = [getattr(flow, k, None) for k in ("mu", "P")]
-    if all(isinstance(f, dolfinx.fem.Function) for f in given):
-        mu_f.interpolate(given[0])
-        P_f.interpolate(given[1])
-        return mu_f, P_f
-    x = V.tabulate_dof_coordinates().T
-    mu, P = flow.stress(x, gdim)
-    mu_f.x.array[:] = mu
-    P_f.x.array[:] = P
-    return mu_f, P_f
+    """mu and P as Functions on V. Each comes from the flow's NumPy ``stress`` at the DOF
+    coordinates, except that a ``StressField`` may give either as a DOLFINx Function
+    (interpolated onto V, also from another space)."""
+    out = [dolfinx.fem.Function(V, name=n) for n in ("stress_ratio", "pressure")]
+    given = [getattr(flow, k, None) if isinstance(flow, StressField) else None for k in ("mu", "P")]
+    if not all(isinstance(f, dolfinx.fem.Function) for f in given):
+        x = V.tabulate_dof_coordinates().T
+        if isinstance(flow, StressField):  # evaluate only the non-Function entries
+            flow = StressField(*[1.0 if isinstance(f, dolfinx.fem.Function) else f for f in given])
+        for f, vals in zip(out, flow.stress(x, gdim)):
+            f.x.array[:] = vals
+    for f, g in zip(out, given):
+        if isinstance(g, dolfinx.fem.Function):
+            f.interpolate(g)
+    if np.any(out[0].x.array < 0):
+        raise ValueError(f"the stress ratio must be >= 0, got min {out[0].x.array.min():.4g}")
+    return out

@@ -115,3 +115,20 @@ def test_continuation_rescues_a_hard_start():
     by_kind = {a["kind"]: a for a in sol.info["attempts"]}
     assert by_kind["nl_direct"]["reason"] <= 0 and "nl_cont1" in by_kind
     assert np.allclose(sol.gdot.x.array, ref.gdot.x.array, rtol=1e-7, atol=1e-9)
+
+
+def test_stress_given_as_dolfinx_functions_and_callables():
+    """A 2D stress field given as a DOLFINx Function (here mu on another, P2, space) and a
+    callable pressure gives the same field as the flow's own NumPy stress."""
+    from nonlocal_fem._dolfinx import dolfinx
+    from nonlocal_fem.flows import StressField
+
+    dom = rectangle(10e-3, H, 4, 40, cell="quadrilateral")
+    ref = solve(Problem(dom, CLUSTER, POIS, WALLS))
+    W = dolfinx.fem.functionspace(dom.mesh, ("Lagrange", 2))
+    mu_f = dolfinx.fem.Function(W)
+    mu_f.interpolate(lambda x: POIS.stress(x, 2)[0])
+    for flow in (StressField(mu=mu_f, P=lambda x: np.full(x.shape[1], P)),
+                 StressField(mu=mu_f, P=P), StressField(mu=lambda x: POIS.stress(x, 2)[0], P=P)):
+        sol = solve(Problem(dom, CLUSTER, flow, WALLS))
+        assert np.allclose(sol.gdot.x.array, ref.gdot.x.array, rtol=1e-9, atol=1e-9)
