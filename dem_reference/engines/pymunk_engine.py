@@ -1,0 +1,786 @@
+"""pymunk (Chipmunk2D) adapter: the only module of the project that imports pymunk.
+
+Chipmunk has hard contacts (an iterative impulse solver) and no periodic
+boundaries. This adapter adds them:
+
+* **Periodic images (ghosts).** A grain near a seam gets a ghost body, a copy
+  shifted by one period, that collides only with real grains (shape filters:
+  real grains collide with real grains, ghosts and walls; ghosts and walls only
+  with real grains). Only "positive" shifts are used -- ``(+lx, 0)`` for grains near
+  the left seam and ``(x_offset + k lx, +ly)`` for grains near the bottom (Lees-Edwards)
+  -- so every pair of grains meets through exactly one pair of bodies. After each
+  step the ghost's change in velocity, spin and its position correction are folded
+  back into its grain, and the ghost is put back on its grain's image. Ghosts are
+  created and removed as grains enter and leave the seam bands (with hysteresis);
+  that is the only per-object Python work, a few bodies per step.
+* **Lees-Edwards.** The images above (``y + ly``) are shifted along x by the
+  accumulated offset and move ``gdot ly`` faster; a grain leaving through the top
+  re-enters at the bottom with ``x - offset`` and ``v_x - gdot ly``. A barostat scales
+  the box height and the grain heights so that ``sigma_yy`` (contact virial from the
+  bodies' momentum changes plus the kinetic part) relaxes to P.
+* **Rough walls.** A wall is one rigid body carrying its grains (three periodic
+  copies of the row, so the wall is periodic); the bottom wall is kinematic, the top
+  wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
+  kinematic driver, pushed with ``P lx`` and weakly damped.
+
+The step loop uses bulk ``pymunk.batch`` reads and writes and NumPy; the buffer
+layout is read from ``pymunk.batch.get_body_layout`` / ``get_arbiter_layout``.
+Pair friction and restitution are products of the two shapes' values, so each
+shape gets the square root of the target. ``collision_persistence = 1`` (separated
+contacts must not keep stale impulses). Inside, lengths are in d, times in t0 and
+masses in rho d^2 (so P = 1); the interface is SI.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time as _time
+
+import numpy as np
+import pymunk
+import pymunk.batch as pb
+from scipy.spatial import cKDTree
+
+from dem_reference.flows import System
+from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
+
+__all__ = ["PymunkEngine"]
+
+_GRAIN, _GHOST, _OTHER = 0, 1, 2
+_XCODE = 1 << 40            # ghost code of the x image (shift +lx)
+_KEY = 1 << 42
+_CAT_REAL, _CAT_GHOST, _CAT_WALL = 1, 2, 4
+_BF = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
+_VF = pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
+_MAX_MOVE = 0.2             # largest displacement [d] between two position syncs
+_MAX_INTERVAL = 20          # largest number of steps between two position syncs
+_BAND = 0.5                 # ghost band beyond contact range [d] (> 2 _MAX_MOVE)
+_HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
+# ghost table columns: predicted position (x, y), velocity and spin set (vx, vy, w),
+# velocity offset along x
+_HP, _HV, _HW, _HO, _HVW = slice(0, 2), slice(2, 4), 4, 5, slice(2, 5)
+_AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
+       | pb.ArbiterFields.NORMAL | pb.ArbiterFields.POINT_A_1 | pb.ArbiterFields.POINT_B_1)
+
+
+class _Wall:
+    """Internal state of one rough wall (internal units)."""
+
+    def __init__(self, spec, index: int, lx: float, L: float, M: float, T: float):
+        self.name = str(spec.name)
+        self.index = index
+        self.x = np.asarray(spec.x, float) / L
+        self.r = np.asarray(spec.radii, float) / L
+        self.K = len(self.r)
+        self.vx = float(spec.velocity_x) * T / L
+        self.pressed = bool(spec.pressed)
+        self.mass = float(spec.mass) / M
+        self.damping = float(spec.damping) * T / M
+        self.sign = -1.0 if self.name == "top" else 1.0
+        copies = np.array([-1.0, 0.0, 1.0])
+        self.copy_x = (self.x[None, :] + copies[:, None] * lx).ravel()
+        self.copy_r = np.tile(self.r, 3)
+        self.copy_primary = np.tile(np.arange(self.K), 3)
+        self.body = self.driver = self.joint = None
+        self.row = self.driver_row = -1
+
+
+class PymunkEngine:
+    """A :class:`~dem_reference.flows.System` simulated with pymunk.
+
+    Args:
+        system: The set-up (SI).
+        numerics: :class:`~dem_reference.params.Numerics` (time step comes from the system;
+            iterations, slop and overlap correction from here).
+    """
+
+    name = "pymunk"
+
+    def __init__(self, system: System, numerics, _dyn: dict | None = None):
+        self.system = system
+        self.numerics = numerics
+        L, rho, P = system.diameter, system.density, system.pressure
+        T = L * math.sqrt(rho / P)
+        M = rho * L * L
+        self._L, self._T, self._M = L, T, M
+        self._F = M * L / T**2                     # force unit = P d
+        self.lx = system.lx / L
+        self.ly = system.ly / L
+        self.periodic_y = bool(system.periodic_y)
+        self.gdot = system.shear_rate * T
+        self.dt = system.dt / T
+        self.g = np.asarray(system.body_force, float) * T * T / L
+        self.P = system.pressure * L / (M * L / T**2)   # = 1
+        self.tau_b = system.barostat_time / T if system.barostat_time else 0.0
+        self.r = np.asarray(system.radii, float) / L
+        self.m = np.asarray(system.masses, float) / M
+        self.moment = 0.5 * self.m * self.r**2
+        self.N = len(self.r)
+        rmax = float(self.r.max())
+        self.w_in = 2 * rmax + _BAND
+        self.w_out = self.w_in + _HYSTERESIS
+        if self.lx < 2 * (self.w_out + 2 * rmax) or (self.periodic_y and self.ly < 2 * (self.w_out + 2 * rmax)):
+            raise ValueError(f"box too small for periodic images: lx={system.lx!r} m, ly={system.ly!r} m; "
+                             f"need > {2 * (self.w_out + 2 * rmax) * L:.4g} m")
+        self._mu_shape = math.sqrt(system.friction)
+        self._e_shape = math.sqrt(system.restitution)
+        lay = pb.get_body_layout(_BF)
+        self._stride = lay.float_stride
+        self._cx = lay[pb.BodyFields.POSITION][0]
+        self._cvx = lay[pb.BodyFields.VELOCITY][0]
+        self._cw = lay[pb.BodyFields.ANGULAR_VELOCITY][0]
+        vlay = pb.get_body_layout(_VF)
+        self._vstride = vlay.float_stride
+        self._fv = vlay[pb.BodyFields.VELOCITY][0]
+        self._fw = vlay[pb.BodyFields.ANGULAR_VELOCITY][0]
+        if self._cw != self._cvx + 2 or self._fw != self._fv + 2:
+            raise RuntimeError("pymunk.batch layout changed: velocity and spin are not contiguous "
+                               f"({lay.fields}, {vlay.fields}); update the adapter")
+        alay = pb.get_arbiter_layout(_AF)
+        self._alay = alay
+        self._buf = pb.Buffer()
+        self._m_dt = self.m / self.dt
+        self._has_g = bool(np.any(self.g != 0))
+        if self.periodic_y and self._has_g:
+            raise ValueError("a body force is not supported in a Lees-Edwards box")
+        self._abuf = pb.Buffer()
+        self._idbuf = pb.Buffer()
+        self._t_space = 0.0
+        self._t_total = 0.0
+        self._steps_timed = 0
+        self._build(_dyn)
+
+    # ------------------------------------------------------------------ set-up
+    def _filters(self):
+        return (pymunk.ShapeFilter(categories=_CAT_REAL, mask=_CAT_REAL | _CAT_GHOST | _CAT_WALL),
+                pymunk.ShapeFilter(categories=_CAT_GHOST, mask=_CAT_REAL),
+                pymunk.ShapeFilter(categories=_CAT_WALL, mask=_CAT_REAL))
+
+    def _circle(self, body, radius, offset=(0.0, 0.0), filt=None):
+        c = pymunk.Circle(body, float(radius), offset)
+        c.friction = self._mu_shape
+        c.elasticity = self._e_shape
+        c.filter = filt
+        return c
+
+    def _build(self, dyn: dict | None) -> None:
+        s = self.system
+        sp = pymunk.Space()
+        sp.iterations = int(self.numerics.iterations)
+        sp.collision_persistence = 1
+        sp.collision_slop = float(self.numerics.slop_d)
+        sp.collision_bias = (1.0 - float(self.numerics.overlap_correction)) ** (1.0 / self.dt)
+        sp.solver_mode = pymunk.SolverMode.AUTO
+        sp.gravity = (float(self.g[0]), float(self.g[1]))
+        sp.damping = 1.0
+        self.space = sp
+        f_real, f_ghost, f_wall = self._filters()
+        self._f_ghost = f_ghost
+        self._rbody: list = []          # body of each native row (for the consistency check)
+        L = self._L
+        if dyn is None:
+            self.time = 0.0
+            self.steps = 0
+            self.off_w = (s.x_offset / L) % self.lx
+            self.n_wrap = 0
+            pos = np.asarray(s.positions, float) / L
+            vel = np.asarray(s.velocities, float) * self._T / L
+            om = np.asarray(s.omega, float) * self._T
+            wall_state = None
+            ghosts = None
+            self._acc = np.zeros(6)
+        else:
+            self.time = float(dyn["time"])
+            self.steps = int(dyn["steps"])
+            self.off_w = float(dyn["off_w"])
+            self.n_wrap = int(dyn["n_wrap"])
+            self.ly = float(dyn["ly"])
+            pos, vel, om = (np.array(dyn[k], float) for k in ("pos", "vel", "omega"))
+            wall_state = np.asarray(dyn["walls"], float)
+            ghosts = (np.asarray(dyn["g_grain"], np.int64), np.asarray(dyn["g_code"], np.int64))
+            self._acc = np.array(dyn["acc"], float)
+        # rows, in Chipmunk's native order: [walls (driver, body)...][grains][ghosts]
+        self.walls = [_Wall(w, k, self.lx, L, self._M, self._T) for k, w in enumerate(s.walls)]
+        for w in self.walls:
+            y0 = float(s.walls[w.index].y) / L
+            ws = wall_state[w.index] if wall_state is not None else (0.0, y0, w.vx, 0.0, 0.0)
+            joint = None
+            if w.pressed:
+                drv = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                drv.position = (float(ws[4]), y0)
+                drv.velocity = (w.vx, 0.0)
+                body = pymunk.Body(w.mass, float("inf"))
+                body.position = (float(ws[0]), float(ws[1]))
+                body.velocity = (w.vx, float(ws[3]))
+                big = 1e3 * (self.lx + self.ly + 10.0)
+                joint = pymunk.GrooveJoint(drv, body, (0.0, -big), (0.0, big), (0.0, 0.0))
+                sp.add(drv)
+                w.driver, w.driver_row = drv, len(self._rbody)
+                self._rbody.append(drv)
+            else:
+                body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                body.position = (float(ws[0]), float(ws[1]))
+                body.velocity = (w.vx, 0.0)
+            shapes = [self._circle(body, r, (x, 0.0), f_wall) for x, r in zip(w.copy_x, w.copy_r)]
+            sp.add(body, *shapes)
+            w.body, w.row = body, len(self._rbody)
+            self._rbody.append(body)
+            if joint is not None:
+                sp.add(joint)
+                w.joint = joint
+        self._pressed = [w for w in self.walls if w.pressed]
+        self._nw = len(self._rbody)
+        for i in range(self.N):
+            b = pymunk.Body(float(self.m[i]), float(self.moment[i]))
+            b.position = (float(pos[i, 0]), float(pos[i, 1]))
+            b.velocity = (float(vel[i, 0]), float(vel[i, 1]))
+            b.angular_velocity = float(om[i])
+            sp.add(b, self._circle(b, self.r[i], filt=f_real))
+            self._rbody.append(b)
+        self._vset = vel.copy()
+        # ghosts: table aligned with the ghost rows
+        self._g_grain = np.zeros(0, np.int64)
+        self._g_code = np.zeros(0, np.int64)
+        self._H = np.zeros((0, 6))
+        self._g_active = np.zeros(0, bool)
+        self._ai = np.zeros(0, np.int64)        # active ghost slots
+        self._ag = np.zeros(0, np.int64)        # their grains
+        self._g_obj: list = []
+        self._until_sync = 0
+        self._sig_dt = self.dt
+        self._hasx = np.zeros(self.N, bool)
+        self._hasy = np.zeros((self.N, 4), bool)    # y images kk = -2..1 (kk = code + n_wrap)
+        self._flags_wrap = self.n_wrap
+        if ghosts is None:
+            x, y = pos[:, 0], pos[:, 1]
+            gx = np.flatnonzero(x < self.w_in)
+            gg, gc = [gx], [np.full(len(gx), _XCODE, np.int64)]
+            if self.periodic_y:
+                yg, yk = self._y_candidates(x, y)
+                gg.append(yg)
+                gc.append(yk - self.n_wrap)
+            ghosts = (np.concatenate(gg), np.concatenate(gc))
+        full = np.zeros((self.N, self._stride))
+        full[:, self._cx:self._cx + 2] = pos
+        full[:, self._cvx:self._cvx + 2] = vel
+        full[:, self._cw] = om
+        self._add_ghosts(ghosts[0], ghosts[1], full)
+        self._apply_wall_forces(np.array([w.body.velocity.y for w in self.walls]))
+
+    # ------------------------------------------------------------------ ghosts
+    def _y_candidates(self, x, y):
+        """(grain, kk) of the y images needed by grains within w_in of the bottom."""
+        gy = np.flatnonzero(y < self.w_in)
+        if len(gy) == 0:
+            return gy, gy
+        kk = np.arange(-2, 2)
+        xi = x[gy, None] + self.off_w + kk[None, :] * self.lx
+        ok = (xi >= -self.w_in) & (xi < self.lx + self.w_in)
+        i, j = np.nonzero(ok)
+        return gy[i], kk[j]
+
+    def _shifts(self, codes: np.ndarray):
+        """Position shifts (G, 2) and x-velocity offsets (G,) of ghosts with these codes."""
+        isx = codes == _XCODE
+        sh = np.zeros((len(codes), 2))
+        sh[:, 0] = np.where(isx, self.lx, self.off_w + (codes + self.n_wrap) * self.lx)
+        if self.periodic_y:
+            sh[:, 1] = np.where(isx, 0.0, self.ly)
+            return sh, np.where(isx, 0.0, self.gdot * self.ly)
+        return sh, np.zeros(len(codes))
+
+    def _add_ghosts(self, gg, gc, grains_full) -> None:
+        """Append ghosts (grain gg, code gc); ``grains_full`` (N, stride) full grain records."""
+        if len(gg) == 0:
+            return
+        cx, cvx, cw = self._cx, self._cvx, self._cw
+        sh, vo = self._shifts(gc)
+        H = np.empty((len(gg), 6))
+        H[:, _HP] = grains_full[gg, cx:cx + 2] + sh
+        H[:, _HV] = grains_full[gg, cvx:cvx + 2]
+        H[:, 2] += vo
+        H[:, _HW] = grains_full[gg, cw]
+        H[:, _HO] = vo
+        ppos = H[:, _HP].copy()
+        for k in range(len(gg)):
+            i = int(gg[k])
+            b = pymunk.Body(float(self.m[i]), float(self.moment[i]))
+            b.position = (float(ppos[k, 0]), float(ppos[k, 1]))
+            b.velocity = (float(H[k, 2]), float(H[k, 3]))
+            b.angular_velocity = float(H[k, _HW])
+            c = self._circle(b, self.r[i], filt=self._f_ghost)
+            self.space.add(b, c)
+            self._rbody.append(b)
+            self._g_obj.append((b, c))
+            if gc[k] == _XCODE:
+                self._hasx[i] = True
+            else:
+                kk = int(gc[k]) + self.n_wrap
+                if -2 <= kk <= 1:
+                    self._hasy[i, kk + 2] = True
+        H[:, _HP] += H[:, _HV] * self.dt
+        self._g_grain = np.concatenate([self._g_grain, gg])
+        self._g_code = np.concatenate([self._g_code, gc])
+        self._H = np.concatenate([self._H, H])
+        self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
+        self._update_active()
+
+    def _update_active(self) -> None:
+        self._ai = np.flatnonzero(self._g_active)
+        self._ag = self._g_grain[self._ai]
+
+    def _set_flags(self, slots, value: bool) -> None:
+        for k in slots:
+            i, code = int(self._g_grain[k]), int(self._g_code[k])
+            if code == _XCODE:
+                self._hasx[i] = value
+            else:
+                kk = code + self.n_wrap
+                if -2 <= kk <= 1:
+                    self._hasy[i, kk + 2] = value
+
+    def _park(self, slots, Ah) -> None:
+        """Retire ghost slots: park their bodies far below the box, at rest, in the buffer."""
+        if len(slots) == 0:
+            return
+        self._set_flags(slots, False)
+        self._g_active[slots] = False
+        cx, cvx = self._cx, self._cvx
+        park = np.column_stack([3.0 * slots.astype(float), np.full(len(slots), -1e5 - 10 * self.ly)])
+        Ah[slots, cx:cx + 2] = park
+        Ah[slots, cvx:cvx + 3] = 0.0
+        self._H[slots, _HP] = park
+        self._H[slots, 2:6] = 0.0
+
+    def _reuse(self, new_g, new_c, Ag, Ah):
+        """Put new ghosts on parked slots (set in the buffer); return those left over."""
+        free = np.flatnonzero(~self._g_active)
+        n = min(len(free), len(new_g))
+        if n == 0:
+            return new_g, new_c
+        slots, gg, gc = free[:n], new_g[:n], new_c[:n]
+        for k, i in zip(slots, gg):
+            if self._g_grain[k] != i:
+                b, c = self._g_obj[k]
+                b.mass = float(self.m[i])
+                b.moment = float(self.moment[i])
+                c.unsafe_set_radius(float(self.r[i]))
+        self._g_grain[slots], self._g_code[slots] = gg, gc
+        self._g_active[slots] = True
+        self._set_flags(slots, True)
+        cx, cvx = self._cx, self._cvx
+        sh, vo = self._shifts(gc)
+        H = self._H
+        H[slots, _HO] = vo
+        H[slots, 2:5] = Ag[gg, cvx:cvx + 3]
+        H[slots, 2] += vo
+        Ah[slots, cx:cx + 2] = Ag[gg, cx:cx + 2] + sh
+        Ah[slots, cvx:cvx + 3] = H[slots, 2:5]
+        H[slots, _HP] = Ah[slots, cx:cx + 2] + H[slots, _HV] * self.dt
+        return new_g[n:], new_c[n:]
+
+    def _refresh_y_flags(self) -> None:
+        self._hasy[:] = False
+        isy = (self._g_code != _XCODE) & self._g_active
+        kk = self._g_code[isy] + self.n_wrap
+        ok = (kk >= -2) & (kk <= 1)
+        self._hasy[self._g_grain[isy][ok], kk[ok] + 2] = True
+        self._flags_wrap = self.n_wrap
+
+    def _apply_wall_forces(self, vy) -> None:
+        for w in self._pressed:
+            v = float(vy[w.index])
+            w.f_applied = w.sign * self.P * self.lx - w.damping * v
+            w.body.force = (0.0, w.f_applied)
+            w.vy_set = v
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` time steps."""
+        t = _time.perf_counter()
+        for _ in range(int(n)):
+            ta = _time.perf_counter()
+            self.space.step(self.dt)
+            self._t_space += _time.perf_counter() - ta
+            if self.periodic_y:
+                self.off_w += self.gdot * self.ly * self.dt
+                if not 0.0 <= self.off_w < self.lx:
+                    k = math.floor(self.off_w / self.lx)
+                    self.off_w -= k * self.lx
+                    self.n_wrap += k
+            if self._until_sync <= 1:
+                self._sync_step()
+            else:
+                self._fast_step()
+                self._until_sync -= 1
+            self.time += self.dt
+            self.steps += 1
+        self._t_total += _time.perf_counter() - t
+        self._steps_timed += int(n)
+
+    def _fold_velocities(self, Bg, Bh, cv: int) -> None:
+        """Fold the ghosts' change of velocity and spin into their grains, re-sync the ghosts.
+
+        ``Bg``, ``Bh``: grain and ghost records (views into the batch buffer); columns
+        ``cv, cv + 1, cv + 2`` hold (vx, vy, w). Parked ghosts are left alone.
+        """
+        H, ai, gg = self._H, self._ai, self._ag
+        blk = slice(cv, cv + 3)
+        d = Bh[ai, blk] - H[ai, _HVW]
+        if self._has_g:
+            d[:, :2] -= self.g * self.dt
+        if self.periodic_y:                     # a grain may have several images
+            for j in range(3):
+                np.add.at(Bg[:, cv + j], gg, d[:, j])
+        else:                                   # at most one image per grain
+            Bg[gg, blk] += d
+        hn = Bg[gg, blk]
+        if self.periodic_y:
+            hn[:, 0] += H[ai, _HO]
+        Bh[ai, blk] = hn
+        H[ai, _HVW] = hn
+        H[ai, _HP] += hn[:, :2] * self.dt       # where the ghost goes without corrections
+
+    def _wall_contact_force(self, B, cvy: int) -> None:
+        for w in self._pressed:
+            self._acc[0] += w.mass * (B[w.row, cvy] - w.vy_set) / self.dt - w.f_applied
+        self._acc[4] += 1
+
+    def _fast_step(self) -> None:
+        """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY)."""
+        buf = self._buf
+        buf.clear()
+        pb.get_space_bodies(self.space, _VF, buf)
+        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._vstride)
+        o = self._nw
+        self._wall_contact_force(B, self._fv + 1)
+        if len(self._ai):
+            self._fold_velocities(B[o:o + self.N], B[o + self.N:], self._fv)
+        if self._until_sync == 2 and self.periodic_y:
+            self._vset = B[o:o + self.N, self._fv:self._fv + 2].copy()
+        pb.set_space_bodies(self.space, _VF, buf)
+        for w in self._pressed:
+            v = B[w.row, self._fv + 1]
+            w.f_applied = w.sign * self.P * self.lx - w.damping * v
+            w.body.force = (0.0, w.f_applied)
+            w.vy_set = v
+
+    def _sync_step(self) -> None:
+        """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write)."""
+        sp, dt, lx = self.space, self.dt, self.lx
+        buf = self._buf
+        buf.clear()
+        pb.get_space_bodies(sp, _BF, buf)
+        A = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._stride)   # writable view
+        cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
+        P, V = slice(cx, cx + 2), slice(cvx, cvx + 2)
+        o = self._nw
+        Ag, Ah = A[o:o + self.N], A[o + self.N:]
+        ai, gg = self._ai, self._ag
+        G = len(ai)
+        self._wall_contact_force(A, cvx + 1)
+        if self.periodic_y:
+            # contact virial sum_k F_k (x) p_k from the bodies' momentum changes (before folding)
+            c = (0.5 * lx, 0.5 * self.ly)
+            wv = ((Ag[:, V] - self._vset) * self._m_dt[:, None]).T @ (Ag[:, P] - c)
+            if G:
+                wv += ((Ah[ai, V] - self._H[ai, _HV]) * self._m_dt[gg][:, None]).T @ (Ah[ai, P] - c)
+        if G:
+            # position corrections the ghosts received (beyond their set velocities)
+            dp = Ah[ai, P] - self._H[ai, _HP]
+            self._fold_velocities(Ag, Ah, cvx)
+            if self.periodic_y:
+                np.add.at(Ag[:, cx], gg, dp[:, 0])
+                np.add.at(Ag[:, cy], gg, dp[:, 1])
+            else:
+                Ag[gg, cx:cx + 2] += dp
+        if self.periodic_y:
+            vy = Ag[:, cvx + 1]
+            vfl = Ag[:, cvx] - self.gdot * (Ag[:, cy] - 0.5 * self.ly)
+            mvf = self.m * vfl
+            kxy = mvf @ vy
+            kin = np.array([[mvf @ vfl, kxy], [kxy, (self.m * vy) @ vy]])
+            sig = (wv + kin) / (lx * self.ly)         # sig[i, j] = sum F_i p_j / A
+            self._acc[1:4] += (sig[0, 0], sig[0, 1], sig[1, 1])
+            self._acc[5] += 1
+            if self.tau_b > 0:
+                # barostat on the box height, with the mean sigma_yy since the last sync
+                t_int = self._sig_dt
+                lam = math.exp(max(-0.01, min(0.01, t_int / self.tau_b * (sig[1, 1] / self.P - 1.0))))
+                Ag[:, cy] *= lam
+                self.ly *= lam
+            if self.n_wrap != self._flags_wrap:
+                self._refresh_y_flags()
+            y = Ag[:, cy]
+            out = (y >= self.ly) | (y < 0)
+            if out.any():
+                i = np.flatnonzero(out)
+                s = np.where(y[i] >= self.ly, 1.0, -1.0)
+                Ag[i, cy] -= s * self.ly
+                Ag[i, cx] -= s * self.off_w
+                Ag[i, cvx] -= s * (self.gdot * self.ly)
+        x = Ag[:, cx]
+        out = (x < 0) | (x >= lx)
+        if out.any():
+            i = np.flatnonzero(out)
+            xi = np.mod(x[i], lx)
+            xi[xi >= lx] -= lx
+            Ag[i, cx] = xi
+        for w in self.walls:
+            for row in (w.row, w.driver_row):
+                if row >= 0:
+                    if A[row, cx] >= 0.5 * lx:
+                        A[row, cx] -= lx
+                    elif A[row, cx] < -0.5 * lx:
+                        A[row, cx] += lx
+        # ghost membership (hysteresis: enter within w_in, leave beyond w_out)
+        x = Ag[:, cx]
+        drop = None
+        if G:
+            code = self._g_code[ai]
+            if self.periodic_y:
+                isx = code == _XCODE
+                xg = x[gg]
+                xi = xg + self.off_w + (code + self.n_wrap) * lx
+                ky = (Ag[gg, cy] < self.w_out) & (xi >= -self.w_out) & (xi < lx + self.w_out)
+                keep = np.where(isx, xg < self.w_out, ky)
+            else:
+                keep = x[gg] < self.w_out
+            if not keep.all():
+                drop = ai[~keep]
+                self._park(drop, Ah)
+                keep_ai = ai[keep]
+                ai, gg = keep_ai, self._g_grain[keep_ai]
+        cand = np.flatnonzero(x < self.w_in)
+        new_g = cand[~self._hasx[cand]]
+        new_c = np.full(len(new_g), _XCODE, np.int64)
+        if self.periodic_y:
+            yg, yk = self._y_candidates(x, Ag[:, cy])
+            if len(yg):
+                fresh = ~self._hasy[yg, yk + 2]
+                new_g = np.concatenate([new_g, yg[fresh]])
+                new_c = np.concatenate([new_c, yk[fresh] - self.n_wrap])
+        if len(ai):
+            sh, vo = self._shifts(self._g_code[ai])
+            H = self._H
+            H[ai, _HO] = vo
+            hv = Ag[gg, cvx:cvx + 3]
+            hv[:, 0] += vo
+            H[ai, _HVW] = hv
+            hp = Ag[gg, cx:cx + 2] + sh
+            Ah[ai, P] = hp
+            Ah[ai, cvx:cvx + 3] = hv
+            H[ai, _HP] = hp + hv[:, :2] * dt
+        if len(new_g):
+            new_g, new_c = self._reuse(new_g, new_c, Ag, Ah)
+        self._update_active()
+        # next sync: no grain (nor an image, relative to its partners) moves more than _MAX_MOVE
+        vmax = float(np.abs(Ag[:, V]).max()) + 1e-12
+        if self.periodic_y:      # images above move gdot ly faster than their grains
+            low = Ag[:, cy] < self.w_out
+            if low.any():
+                vmax = max(vmax, float(np.abs(Ag[low, cvx] + self.gdot * self.ly).max()))
+        self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
+        if self.periodic_y:
+            self._sig_dt = self._until_sync * dt
+            if self._until_sync == 1:
+                self._vset = Ag[:, V].copy()
+        wall_vy = A[[w.row for w in self.walls], cvx + 1] if self.walls else None
+        pb.set_space_bodies(sp, _BF, buf)
+        if len(new_g):
+            self._add_ghosts(new_g, new_c, Ag)
+        if self._pressed:
+            self._apply_wall_forces(wall_vy)
+
+    # ------------------------------------------------------------------ output
+    def _grain_state(self):
+        """Current (N, 2) positions, (N, 2) velocities, (N,) spins of the grains (internal)."""
+        buf = self._buf
+        buf.clear()
+        pb.get_space_bodies(self.space, _BF, buf)
+        A = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._stride).copy()
+        Ag = A[self._nw:self._nw + self.N]
+        c, v = self._cx, self._cvx
+        return Ag[:, c:c + 2].copy(), Ag[:, v:v + 2].copy(), Ag[:, self._cw].copy(), A
+
+    def _wall_kinematics(self, A):
+        out = []
+        for w in self.walls:
+            out.append((A[w.row, self._cx], A[w.row, self._cx + 1], A[w.row, self._cvx],
+                        A[w.row, self._cvx + 1]))
+        return out
+
+    def _arbiters(self):
+        """(ids_a, ids_b, impulse on a (M, 2), normal a->b (M, 2), point_a, point_b)."""
+        ab = self._abuf
+        ab.clear()
+        pb.get_space_arbiters(self.space, _AF, ab)
+        lay = self._alay
+        fi = np.frombuffer(ab.float_buf(), np.float64)
+        ii = np.frombuffer(ab.int_buf(), np.uintp)
+        AF = pb.ArbiterFields
+        ia = np.asarray(lay.component(ii, AF.BODY_A_ID, 0), np.uint64)
+        ib = np.asarray(lay.component(ii, AF.BODY_B_ID, 0), np.uint64)
+
+        def vec(f):
+            return np.column_stack([lay.component(fi, f, 0), lay.component(fi, f, 1)])
+        return ia, ib, vec(AF.TOTAL_IMPULSE), vec(AF.NORMAL), vec(AF.POINT_A_1), vec(AF.POINT_B_1)
+
+    def _row_ids(self) -> np.ndarray:
+        """Body ids in native order, checked against this adapter's row bookkeeping."""
+        b = self._idbuf
+        b.clear()
+        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, b)
+        ids = np.frombuffer(b.int_buf(), np.uintp).astype(np.uint64)
+        expect = np.array([body.id for body in self._rbody], dtype=np.uint64)
+        if len(ids) != len(expect) or not np.array_equal(ids, expect):
+            raise RuntimeError(f"body bookkeeping out of sync with pymunk's body order "
+                               f"({len(ids)} bodies, {len(expect)} rows)")
+        return ids
+
+    def sample(self) -> dict[str, float]:
+        """Time-series sample (SI): see :class:`~dem_reference.engines.Engine`."""
+        L, T, F = self._L, self._T, self._F
+        pos, vel, om, A = self._grain_state()
+        out = {"time": self.time * T, "steps": float(self.steps),
+               "vx_mean": float(vel[:, 0].mean()) * L / T,
+               "kinetic_energy": float(0.5 * np.sum(self.m * (vel**2).sum(1))) * F * L,
+               "n_ghosts": float(len(self._ai))}
+        nacc = max(self._acc[4], 1.0)
+        if self.periodic_y:
+            out["ly"] = self.ly * L
+            out["gap"] = self.ly * L
+            out["x_offset"] = self.off_w * L
+            s = F / L / max(self._acc[5], 1.0)
+            out["sigma_xx"] = self._acc[1] * s
+            out["sigma_xy"] = self._acc[2] * s
+            out["sigma_yy"] = self._acc[3] * s
+            out["solid_fraction"] = float(np.pi * np.sum(self.r**2) / (self.lx * self.ly))
+        else:
+            wk = self._wall_kinematics(A)
+            gap = wk[1][1] - wk[0][1]
+            out["gap"] = gap * L
+            out["top_vy"] = wk[1][3] * L / T
+            out["top_fy_mean"] = self._acc[0] / nacc * F
+            ia, ib, J, _, _, _ = self._arbiters()
+            for w in self.walls:
+                wid = np.uint64(w.body.id)
+                # force the grains exert on the wall: J is the impulse on body A
+                fx = (J[ia == wid].sum(0) - J[ib == wid].sum(0)) / self.dt * F
+                out[f"{w.name}_fx"] = float(fx[0])
+                out[f"{w.name}_fy"] = float(fx[1])
+            out["solid_fraction"] = float(np.pi * np.sum(self.r**2) / (self.lx * max(gap, 1e-12)))
+        self._acc[:] = 0.0
+        return out
+
+    def snapshot(self) -> Snapshot:
+        """Current state with the contacts of the last step (SI)."""
+        L, T, F, M = self._L, self._T, self._F, self._M
+        pos, vel, om, A = self._grain_state()
+        ids = self._row_ids()
+        N = self.N
+        radii, masses = self.r.copy(), self.m.copy()
+        kind = np.full(N, FLOWING, np.int64)
+        P, V, W = [pos], [vel], [om]
+        Rr, Mm, Kk = [radii], [masses], [kind]
+        wall_base = []
+        nb = N
+        for w, (bx, by, bvx, bvy) in zip(self.walls, self._wall_kinematics(A)):
+            wall_base.append(nb)
+            P.append(np.column_stack([np.mod(bx + w.x, self.lx), np.full(w.K, by)]))
+            V.append(np.tile([bvx, bvy], (w.K, 1)))
+            W.append(np.zeros(w.K))
+            Rr.append(w.r)
+            Mm.append(np.pi * w.r**2)
+            Kk.append(np.full(w.K, WALL, np.int64))
+            nb += w.K
+        # contacts
+        ia, ib, J, nrm, pa, pbp = self._arbiters()
+        order = np.argsort(ids)
+        sid = ids[order]
+
+        def rows_of(q):
+            k = np.searchsorted(sid, q)
+            if np.any(k >= len(sid)) or np.any(sid[np.minimum(k, len(sid) - 1)] != q):
+                raise RuntimeError("an arbiter refers to a body that is not in the space")
+            return order[k]
+        ra, rb = rows_of(ia), rows_of(ib)
+        o, N = self._nw, self.N
+
+        def resolve(rows, point, sgn):
+            """Grain index and centre (at the solve) of each contact side.
+
+            Circle contacts: point_a = c_a + r_a n, point_b = c_b - r_b n (n from a to b).
+            """
+            idx = np.full(len(rows), -1, np.int64)
+            rad = np.zeros(len(rows))
+            g = (rows >= o) & (rows < o + N)
+            idx[g] = rows[g] - o
+            h = rows >= o + N
+            idx[h] = self._g_grain[rows[h] - o - N]
+            rad[g | h] = self.r[idx[g | h]]
+            for w in self.walls:
+                sel = rows == w.row
+                if not sel.any():
+                    continue
+                bx, by = A[w.row, self._cx], A[w.row, self._cx + 1]
+                cc = np.column_stack([bx + w.copy_x, np.full(len(w.copy_x), by)])
+                guess = point[sel] + sgn * w.r.mean() * nrm[sel]
+                _, j = cKDTree(cc).query(guess)
+                idx[sel] = wall_base[w.index] + w.copy_primary[j]
+                rad[sel] = w.copy_r[j]
+            if np.any(idx < 0):
+                raise RuntimeError("a contact involves a body that is neither a grain, a ghost nor a wall")
+            return idx, point + sgn * rad[:, None] * nrm
+        a_idx, ca = resolve(ra, pa, -1.0)
+        b_idx, cb = resolve(rb, pbp, +1.0)
+        branch = (cb - ca) * L
+        force = -J / self.dt * F
+        if self.periodic_y:
+            box = Box(lx=self.lx * L, ly=self.ly * L, periodic_x=True, periodic_y=True,
+                      x_offset=self.off_w * L, shear_rate=self.gdot / T, y0=0.0)
+        else:
+            wk = self._wall_kinematics(A)
+            box = Box(lx=self.lx * L, ly=(wk[1][1] - wk[0][1]) * L, periodic_x=True,
+                      periodic_y=False, y0=wk[0][1] * L)
+        return Snapshot(time=self.time * T, positions=np.concatenate(P) * L,
+                        velocities=np.concatenate(V) * L / T, omega=np.concatenate(W) / T,
+                        radii=np.concatenate(Rr) * L, masses=np.concatenate(Mm) * M,
+                        kind=np.concatenate(Kk), box=box,
+                        contact_pairs=np.column_stack([a_idx, b_idx]).astype(np.int64),
+                        contact_forces=force, contact_branches=branch)
+
+    def state(self) -> dict:
+        """Everything needed to rebuild this engine (``restore``)."""
+        pos, vel, om, A = self._grain_state()
+        walls = np.zeros((len(self.walls), 5))
+        for k, w in enumerate(self.walls):
+            walls[k, :4] = (A[w.row, self._cx], A[w.row, self._cx + 1], A[w.row, self._cvx],
+                            A[w.row, self._cvx + 1])
+            if w.driver_row >= 0:
+                walls[k, 4] = A[w.driver_row, self._cx]
+        dyn = {"time": np.asarray(self.time), "steps": np.asarray(self.steps),
+               "off_w": np.asarray(self.off_w), "n_wrap": np.asarray(self.n_wrap),
+               "ly": np.asarray(self.ly), "pos": pos, "vel": vel, "omega": om, "walls": walls,
+               "g_grain": self._g_grain[self._ai].copy(), "g_code": self._g_code[self._ai].copy(),
+               "acc": self._acc.copy()}
+        out = {"sys_" + k: v for k, v in self.system.to_arrays().items()}
+        out.update({"dyn_" + k: v for k, v in dyn.items()})
+        return out
+
+    @classmethod
+    def restore(cls, state: dict, numerics) -> "PymunkEngine":
+        """Rebuild an engine from :meth:`state` output (or its ``np.load``)."""
+        sys_ = System.from_arrays({k[4:]: state[k] for k in state if k.startswith("sys_")})
+        dyn = {k[4:]: state[k] for k in state if k.startswith("dyn_")}
+        return cls(sys_, numerics, _dyn=dyn)
+
+    def timing(self) -> dict[str, float]:
+        """Seconds inside ``pymunk.Space.step`` and in total, and the step count timed."""
+        return {"space_step": self._t_space, "total": self._t_total, "steps": self._steps_timed}
+
+    def versions(self) -> dict[str, str]:
+        return {"engine": "pymunk", "pymunk": pymunk.version,
+                "chipmunk": getattr(pymunk, "chipmunk_version", "?"), "numpy": np.__version__,
+                "python": platform.python_version()}
