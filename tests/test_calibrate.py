@@ -1,0 +1,93 @@
+"""Calibration recovers known parameters from synthetic data made by the model itself
+(with noise), within the reported uncertainty."""
+
+import numpy as np
+import pytest
+
+from nonlocal_fem.calibrate import (VelocityProfile, fit_closure, fit_jop_law, fit_linear_law,
+                                    fit_power_law, predict_velocity)
+from nonlocal_fem.flows import Poiseuille
+from nonlocal_fem.rheology import ClusterLength, ConstantLength, Grain, JopLaw, LinearLaw, \
+    NonlocalModel, ProfileLength
+
+RNG = np.random.default_rng(20261213)
+
+
+def within(fit, name, true, k=3.0):
+    """|fitted - true| <= k sigma (k = 3: fails by chance with probability 0.3 %)."""
+    return abs(fit.params[name] - true) <= k * fit.errors[name]
+
+
+def test_linear_law_recovered_with_errors():
+    I = np.geomspace(0.002, 0.3, 9)
+    err = np.full_like(I, 0.004)
+    mu = 0.266 + 1.54 * I + RNG.normal(0, 0.004, I.size)
+    fit = fit_linear_law(I, mu, err)
+    assert within(fit, "mu0", 0.266) and within(fit, "b", 1.54)
+    assert 0.02 > fit.errors["mu0"] > 5e-4  # an honest, non-vacuous error bar
+    assert fit.chi2_red < 4
+
+
+def test_jop_law_recovered():
+    law = JopLaw(0.26, 0.65, 0.28)
+    I = np.geomspace(0.002, 1.0, 14)
+    mu = law.mu(I) + RNG.normal(0, 0.002, I.size)
+    fit = fit_jop_law(I, mu, np.full_like(I, 0.002))
+    for k, v in (("mu_s", 0.26), ("mu_2", 0.65), ("I0", 0.28)):
+        assert within(fit, k, v), (k, fit.params, fit.errors)
+
+
+def test_power_law_recovered_in_range():
+    I = np.geomspace(1e-3, 0.3, 12)
+    ell = 1.3 * I**-0.5 * np.exp(RNG.normal(0, 0.03, I.size))
+    ell[I > 0.1] = 2.7  # a floor outside the fitted range must not matter
+    fit = fit_power_law(I, ell, 0.03 * ell, I_range=(1e-3, 0.08))
+    assert within(fit, "alpha", 0.5) and within(fit, "c", 1.3)
+    assert fit.info["I_range"][1] <= 0.08
+
+
+def test_bad_fit_input():
+    with pytest.raises(ValueError, match="at least 3 points"):
+        fit_linear_law([0.1, 0.2], [0.3, 0.4])
+    with pytest.raises(ValueError, match="mu must have the shape"):
+        fit_linear_law([0.1, 0.2, 0.3], [0.3, 0.4])
+    with pytest.raises(ValueError, match="non-finite"):
+        fit_linear_law([0.1, 0.2, np.nan], [0.3, 0.4, 0.5])
+    with pytest.raises(ValueError, match="at least 3 points in I_range"):
+        fit_power_law(np.geomspace(1e-3, 1, 6), np.ones(6), I_range=(0.5, 1.0))
+
+
+GRAIN = Grain(1e-3, 2500.0)
+
+
+def synthetic_profiles(model, noise=2e-3):
+    out = []
+    for H, g in ((30e-3, 14.0), (45e-3, 10.0), (60e-3, 8.0)):
+        flow = Poiseuille(H=H, P=1000.0, g=g, rho=2500.0, phi=0.8)
+        y = np.linspace(0.5e-3, H - 0.5e-3, 40)
+        base = VelocityProfile(y, np.zeros_like(y), flow, (30.0, 30.0), label=f"H={H}")
+        v = predict_velocity(base, model) + RNG.normal(0, noise, y.size)
+        out.append(VelocityProfile(y, v, flow, (30.0, 30.0), np.full_like(y, noise), label=f"H={H}"))
+    return out
+
+
+def test_fit_A_of_the_cluster_closure():
+    true = NonlocalModel(GRAIN, LinearLaw(), ClusterLength(0.55))
+    profiles = synthetic_profiles(true)
+    fit = fit_closure(profiles, true, lambda A, p: ClusterLength(A), x0=1.0)
+    assert within(fit, "A", 0.55), (fit.params, fit.errors)
+    assert fit.errors["A"] < 0.05 and 0.3 < fit.chi2_red < 3
+    assert set(fit.info["rms_by_profile"]) == {"H=0.03", "H=0.045", "H=0.06"}
+
+
+def test_fit_constant_ell_and_profile_closure():
+    true = NonlocalModel(GRAIN, LinearLaw(), ConstantLength(4e-3))
+    profiles = synthetic_profiles(true)
+    fit = fit_closure(profiles, true, lambda ell, p: ConstantLength(ell), x0=1e-3, name="ell",
+                      bounds=(1e-5, 1e-1))
+    assert within(fit, "ell", 4e-3)
+    # the paper's closure: ell = A ell_m(y) with a measured profile; here ell_m = 8 mm flat
+    with_m = [VelocityProfile(p.y, p.v, p.flow, p.wall_rates, p.v_err, ell_m=np.full_like(p.y, 8e-3),
+                              label=p.label) for p in profiles]
+    fitA = fit_closure(with_m, true, lambda A, p: ProfileLength(p.y, A * p.ell_m), x0=1.0)
+    assert within(fitA, "A", 0.5)
