@@ -14,8 +14,9 @@ Flows (see :mod:`dem_reference.params`):
   is a loose contact-free packing with the linear velocity profile, which the top
   wall compacts (weakly damped) while the shear starts;
 * homogeneous bi-periodic Lees-Edwards shear at ``gdot = I / t0``, a barostat on the
-  box height holding ``sigma_yy = P``, starting from a loose packing with the
-  linear profile;
+  box height holding ``sigma_yy = P`` (for hard contacts a virtual wall of the same
+  mass and damping as the walled set-up's top wall; for soft ones a proportional law),
+  starting from a loose packing with the linear profile;
 * Poiseuille: grains driven by a body force between walls of grains of diameter
   ``2 d``, both walls fixed along x, the top one pressed with ``P lx``.
 """
@@ -80,8 +81,14 @@ class System:
         diameter: Mean grain diameter d [m] (unit of length inside an engine).
         density: Areal density rho [kg/m^2].
         dt: Time step [s].
-        barostat_time: Barostat relaxation time [s] (Lees-Edwards), or 0.
+        barostat_time: Relaxation time [s] of a proportional barostat,
+            ``d ln ly / dt = (sigma_yy / P - 1) / barostat_time`` (Lees-Edwards; for
+            soft-contact engines), or 0.
         x_offset: Initial Lees-Edwards offset [m].
+        barostat_mass: Mass [kg] of the virtual wall of an inertial barostat (Lees-Edwards;
+            the pymunk adapter's: the images above move with the box-height rate ``hdot``,
+            ``M dhdot/dt = F_seam - P lx - c hdot``), or 0.
+        barostat_damping: Its damping coefficient c [kg/s].
     """
 
     lx: float
@@ -103,6 +110,8 @@ class System:
     dt: float = 0.01
     barostat_time: float = 0.0
     x_offset: float = 0.0
+    barostat_mass: float = 0.0
+    barostat_damping: float = 0.0
 
     def __post_init__(self) -> None:
         n = len(self.radii)
@@ -125,7 +134,8 @@ class System:
         out = {k: np.asarray(getattr(self, k)) for k in (
             "lx", "ly", "periodic_y", "shear_rate", "positions", "velocities", "omega",
             "radii", "masses", "body_force", "friction", "restitution", "pressure",
-            "diameter", "density", "dt", "barostat_time", "x_offset")}
+            "diameter", "density", "dt", "barostat_time", "x_offset", "barostat_mass",
+            "barostat_damping")}
         out["n_walls"] = np.asarray(len(self.walls))
         for k, w in enumerate(self.walls):
             for f in ("name", "x", "radii", "y", "velocity_x", "pressed", "mass", "damping"):
@@ -141,8 +151,10 @@ class System:
                       for k in range(int(a["n_walls"])))
         kw = {}
         for k in ("lx", "ly", "periodic_y", "shear_rate", "friction", "restitution", "pressure",
-                  "diameter", "density", "dt", "barostat_time", "x_offset"):
-            kw[k] = a[k].item()
+                  "diameter", "density", "dt", "barostat_time", "x_offset", "barostat_mass",
+                  "barostat_damping"):
+            if k in a:
+                kw[k] = a[k].item()
         for k in ("positions", "velocities", "omega", "radii", "masses"):
             kw[k] = np.asarray(a[k])
         return cls(walls=walls, body_force=tuple(float(v) for v in a["body_force"]), **kw)
@@ -200,11 +212,13 @@ def _lees_edwards(spec: RunSpec, rng) -> System:
     pos = loose_packing(radii, lx, 0.0, ly, rng, periodic_y=True)
     gdot = flow.shear_rate
     vel = np.column_stack([gdot * (pos[:, 1] - ly / 2), np.zeros(len(radii))])
+    m_b = num.wall_mass_ratio * g.density * lx * g.diameter     # a layer of grains, one d thick
     return System(lx=lx, ly=float(ly), periodic_y=True, shear_rate=gdot, positions=pos,
                   velocities=vel, omega=np.zeros(len(radii)), radii=radii, masses=masses,
                   friction=g.friction, restitution=g.restitution, pressure=flow.pressure,
                   diameter=g.diameter, density=g.density, dt=num.dt_t0 * flow.t0,
-                  barostat_time=num.barostat_strain / gdot)
+                  barostat_time=num.barostat_strain / gdot,
+                  barostat_mass=float(m_b), barostat_damping=float(m_b / (num.wall_damping_t0 * flow.t0)))
 
 
 def build_system(spec: RunSpec) -> System:

@@ -256,10 +256,13 @@ class Numerics:
         sample_steps: Steps between two time-series samples [-].
         snapshot_strain: Strain between two snapshots [-].
         checkpoint_strain: Strain between two checkpoints [-].
-        barostat_strain: Lees-Edwards barostat relaxation time in units of 1/gdot [-]:
+        barostat_strain: Relaxation time, in units of 1/gdot, of the proportional
+            Lees-Edwards barostat of soft-contact engines [-]:
             ``d ln ly / dt = (sigma_yy / P - 1) gdot / barostat_strain``.
-        wall_mass_ratio: Mass of the pressed wall over the mass of its grains [-].
-        wall_damping_t0: Relaxation time of the pressed wall's weak damping, in t0 [-].
+        wall_mass_ratio: Mass of the pressed wall over the mass of its grains [-]; the
+            Lees-Edwards virtual wall (hard contacts) has this times ``rho lx d``.
+        wall_damping_t0: Relaxation time of the pressed (or virtual) wall's weak
+            damping, in t0 [-].
     """
 
     dt_t0: float = 0.01

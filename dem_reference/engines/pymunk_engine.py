@@ -58,10 +58,12 @@ _MAX_INTERVAL = 20          # largest number of steps between two position syncs
 _BAND = 0.5                 # ghost band beyond contact range [d] (> 2 _MAX_MOVE)
 _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # ghost table columns: predicted position (x, y), velocity and spin set (vx, vy, w),
-# velocity offset along x
-_HP, _HV, _HW, _HO, _HVW = slice(0, 2), slice(2, 4), 4, 5, slice(2, 5)
+# velocity offsets along x and y (Lees-Edwards images above)
+_HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
+_NH = 7
 _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
-       | pb.ArbiterFields.NORMAL | pb.ArbiterFields.POINT_A_1 | pb.ArbiterFields.POINT_B_1)
+       | pb.ArbiterFields.NORMAL | pb.ArbiterFields.POINT_A_1 | pb.ArbiterFields.POINT_B_1
+       | pb.ArbiterFields.DISTANCE_1)
 
 
 class _Wall:
@@ -112,7 +114,11 @@ class PymunkEngine:
         self.dt = system.dt / T
         self.g = np.asarray(system.body_force, float) * T * T / L
         self.P = system.pressure * L / (M * L / T**2)   # = 1
-        self.tau_b = system.barostat_time / T if system.barostat_time else 0.0
+        self.Mb = system.barostat_mass / M
+        self.cb = system.barostat_damping * T / M
+        if self.periodic_y and not self.Mb > 0:
+            raise ValueError(f"a Lees-Edwards System needs barostat_mass > 0 [kg] for pymunk, got {system.barostat_mass!r}")
+        self._kin_yy = 0.0
         self.r = np.asarray(system.radii, float) / L
         self.m = np.asarray(system.masses, float) / M
         self.moment = 0.5 * self.m * self.r**2
@@ -141,6 +147,7 @@ class PymunkEngine:
         self._alay = alay
         self._buf = pb.Buffer()
         self._m_dt = self.m / self.dt
+        self._msum = float(self.m.sum())
         self._has_g = bool(np.any(self.g != 0))
         if self.periodic_y and self._has_g:
             raise ValueError("a body force is not supported in a Lees-Edwards box")
@@ -190,6 +197,7 @@ class PymunkEngine:
             wall_state = None
             ghosts = None
             self._acc = np.zeros(6)
+            self.hdot = 0.0
         else:
             self.time = float(dyn["time"])
             self.steps = int(dyn["steps"])
@@ -200,6 +208,8 @@ class PymunkEngine:
             wall_state = np.asarray(dyn["walls"], float)
             ghosts = (np.asarray(dyn["g_grain"], np.int64), np.asarray(dyn["g_code"], np.int64))
             self._acc = np.array(dyn["acc"], float)
+            self.hdot = float(dyn["hdot"])
+            self._kin_yy = float(dyn["kin_yy"])
         # rows, in Chipmunk's native order: [walls (driver, body)...][grains][ghosts]
         self.walls = [_Wall(w, k, self.lx, L, self._M, self._T) for k, w in enumerate(s.walls)]
         for w in self.walls:
@@ -242,13 +252,15 @@ class PymunkEngine:
         # ghosts: table aligned with the ghost rows
         self._g_grain = np.zeros(0, np.int64)
         self._g_code = np.zeros(0, np.int64)
-        self._H = np.zeros((0, 6))
+        self._H = np.zeros((0, _NH))
         self._g_active = np.zeros(0, bool)
         self._ai = np.zeros(0, np.int64)        # active ghost slots
         self._ag = np.zeros(0, np.int64)        # their grains
         self._g_obj: list = []
         self._until_sync = 0
         self._sig_dt = self.dt
+        self._last_sync = False
+        self._g_grain_solve = np.zeros(0, np.int64)
         self._hasx = np.zeros(self.N, bool)
         self._hasy = np.zeros((self.N, 4), bool)    # y images kk = -2..1 (kk = code + n_wrap)
         self._flags_wrap = self.n_wrap
@@ -281,14 +293,16 @@ class PymunkEngine:
         return gy[i], kk[j]
 
     def _shifts(self, codes: np.ndarray):
-        """Position shifts (G, 2) and x-velocity offsets (G,) of ghosts with these codes."""
+        """Position shifts (G, 2) and velocity offsets (G, 2) of ghosts with these codes."""
         isx = codes == _XCODE
         sh = np.zeros((len(codes), 2))
+        vo = np.zeros((len(codes), 2))
         sh[:, 0] = np.where(isx, self.lx, self.off_w + (codes + self.n_wrap) * self.lx)
         if self.periodic_y:
             sh[:, 1] = np.where(isx, 0.0, self.ly)
-            return sh, np.where(isx, 0.0, self.gdot * self.ly)
-        return sh, np.zeros(len(codes))
+            vo[:, 0] = np.where(isx, 0.0, self.gdot * self.ly)
+            vo[:, 1] = np.where(isx, 0.0, self.hdot)
+        return sh, vo
 
     def _add_ghosts(self, gg, gc, grains_full) -> None:
         """Append ghosts (grain gg, code gc); ``grains_full`` (N, stride) full grain records."""
@@ -296,12 +310,12 @@ class PymunkEngine:
             return
         cx, cvx, cw = self._cx, self._cvx, self._cw
         sh, vo = self._shifts(gc)
-        H = np.empty((len(gg), 6))
+        H = np.empty((len(gg), _NH))
         H[:, _HP] = grains_full[gg, cx:cx + 2] + sh
-        H[:, _HV] = grains_full[gg, cvx:cvx + 2]
-        H[:, 2] += vo
+        H[:, _HV] = grains_full[gg, cvx:cvx + 2] + vo
         H[:, _HW] = grains_full[gg, cw]
-        H[:, _HO] = vo
+        H[:, _HO] = vo[:, 0]
+        H[:, _HOY] = vo[:, 1]
         ppos = H[:, _HP].copy()
         for k in range(len(gg)):
             i = int(gg[k])
@@ -329,6 +343,8 @@ class PymunkEngine:
     def _update_active(self) -> None:
         self._ai = np.flatnonzero(self._g_active)
         self._ag = self._g_grain[self._ai]
+        self._a_isy = self._g_code[self._ai] != _XCODE
+        self._a_my = self.m[self._ag] * self._a_isy
 
     def _set_flags(self, slots, value: bool) -> None:
         for k in slots:
@@ -351,7 +367,7 @@ class PymunkEngine:
         Ah[slots, cx:cx + 2] = park
         Ah[slots, cvx:cvx + 3] = 0.0
         self._H[slots, _HP] = park
-        self._H[slots, 2:6] = 0.0
+        self._H[slots, 2:] = 0.0
 
     def _reuse(self, new_g, new_c, Ag, Ah):
         """Put new ghosts on parked slots (set in the buffer); return those left over."""
@@ -372,9 +388,10 @@ class PymunkEngine:
         cx, cvx = self._cx, self._cvx
         sh, vo = self._shifts(gc)
         H = self._H
-        H[slots, _HO] = vo
+        H[slots, _HO] = vo[:, 0]
+        H[slots, _HOY] = vo[:, 1]
         H[slots, 2:5] = Ag[gg, cvx:cvx + 3]
-        H[slots, 2] += vo
+        H[slots, 2:4] += vo
         Ah[slots, cx:cx + 2] = Ag[gg, cx:cx + 2] + sh
         Ah[slots, cvx:cvx + 3] = H[slots, 2:5]
         H[slots, _HP] = Ah[slots, cx:cx + 2] + H[slots, _HV] * self.dt
@@ -405,11 +422,13 @@ class PymunkEngine:
             self._t_space += _time.perf_counter() - ta
             if self.periodic_y:
                 self.off_w += self.gdot * self.ly * self.dt
+                self.ly += self.hdot * self.dt
                 if not 0.0 <= self.off_w < self.lx:
                     k = math.floor(self.off_w / self.lx)
                     self.off_w -= k * self.lx
                     self.n_wrap += k
-            if self._until_sync <= 1:
+            self._last_sync = self._until_sync <= 1
+            if self._last_sync:
                 self._sync_step()
             else:
                 self._fast_step()
@@ -437,7 +456,12 @@ class PymunkEngine:
             Bg[gg, blk] += d
         hn = Bg[gg, blk]
         if self.periodic_y:
+            # inertial barostat: the images above are a virtual wall pushed by the seam contacts
+            f_seam = float(self._a_my @ d[:, 1]) / self.dt
+            self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
+            H[ai, _HOY] = self._a_isy * self.hdot
             hn[:, 0] += H[ai, _HO]
+            hn[:, 1] += H[ai, _HOY]
         Bh[ai, blk] = hn
         H[ai, _HVW] = hn
         H[ai, _HP] += hn[:, :2] * self.dt       # where the ghost goes without corrections
@@ -469,10 +493,12 @@ class PymunkEngine:
     def _sync_step(self) -> None:
         """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write)."""
         sp, dt, lx = self.space, self.dt, self.lx
+        self._g_grain_solve = self._g_grain.copy()
         buf = self._buf
         buf.clear()
         pb.get_space_bodies(sp, _BF, buf)
         A = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._stride)   # writable view
+        self._p_solve = A[:, self._cx:self._cx + 2].copy()
         cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
         P, V = slice(cx, cx + 2), slice(cvx, cvx + 2)
         o = self._nw
@@ -496,20 +522,16 @@ class PymunkEngine:
             else:
                 Ag[gg, cx:cx + 2] += dp
         if self.periodic_y:
-            vy = Ag[:, cvx + 1]
-            vfl = Ag[:, cvx] - self.gdot * (Ag[:, cy] - 0.5 * self.ly)
+            yr = Ag[:, cy] / self.ly - 0.5
+            vy = Ag[:, cvx + 1] - self.hdot * yr
+            vfl = Ag[:, cvx] - self.gdot * self.ly * yr
             mvf = self.m * vfl
             kxy = mvf @ vy
             kin = np.array([[mvf @ vfl, kxy], [kxy, (self.m * vy) @ vy]])
+            self._kin_yy = kin[1, 1] / (lx * self.ly)
             sig = (wv + kin) / (lx * self.ly)         # sig[i, j] = sum F_i p_j / A
             self._acc[1:4] += (sig[0, 0], sig[0, 1], sig[1, 1])
             self._acc[5] += 1
-            if self.tau_b > 0:
-                # barostat on the box height, with the mean sigma_yy since the last sync
-                t_int = self._sig_dt
-                lam = math.exp(max(-0.01, min(0.01, t_int / self.tau_b * (sig[1, 1] / self.P - 1.0))))
-                Ag[:, cy] *= lam
-                self.ly *= lam
             if self.n_wrap != self._flags_wrap:
                 self._refresh_y_flags()
             y = Ag[:, cy]
@@ -520,6 +542,13 @@ class PymunkEngine:
                 Ag[i, cy] -= s * self.ly
                 Ag[i, cx] -= s * self.off_w
                 Ag[i, cvx] -= s * (self.gdot * self.ly)
+                Ag[i, cvx + 1] -= s * self.hdot
+            # Re-labelling a grain that leaves the deforming cell changes the cell's momentum
+            # by one image velocity offset (m gdot ly, m hdot); keep the mean peculiar velocity
+            # at zero with a uniform (Galilean) shift, which changes no relative velocity.
+            yr = Ag[:, cy] / self.ly - 0.5
+            Ag[:, cvx] -= (self.m @ (Ag[:, cvx] - self.gdot * self.ly * yr)) / self._msum
+            Ag[:, cvx + 1] -= (self.m @ (Ag[:, cvx + 1] - self.hdot * yr)) / self._msum
         x = Ag[:, cx]
         out = (x < 0) | (x >= lx)
         if out.any():
@@ -564,9 +593,10 @@ class PymunkEngine:
         if len(ai):
             sh, vo = self._shifts(self._g_code[ai])
             H = self._H
-            H[ai, _HO] = vo
+            H[ai, _HO] = vo[:, 0]
+            H[ai, _HOY] = vo[:, 1]
             hv = Ag[gg, cvx:cvx + 3]
-            hv[:, 0] += vo
+            hv[:, :2] += vo
             H[ai, _HVW] = hv
             hp = Ag[gg, cx:cx + 2] + sh
             Ah[ai, P] = hp
@@ -580,7 +610,8 @@ class PymunkEngine:
         if self.periodic_y:      # images above move gdot ly faster than their grains
             low = Ag[:, cy] < self.w_out
             if low.any():
-                vmax = max(vmax, float(np.abs(Ag[low, cvx] + self.gdot * self.ly).max()))
+                vmax = max(vmax, float(np.abs(Ag[low, cvx] + self.gdot * self.ly).max()),
+                           float(np.abs(Ag[low, cvx + 1] + self.hdot).max()))
         self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
         if self.periodic_y:
             self._sig_dt = self._until_sync * dt
@@ -612,7 +643,11 @@ class PymunkEngine:
         return out
 
     def _arbiters(self):
-        """(ids_a, ids_b, impulse on a (M, 2), normal a->b (M, 2), point_a, point_b)."""
+        """(ids_a, ids_b, impulse on a (M, 2), normal a->b (M, 2), point_a, point_b, distance).
+
+        The contact points are computed by Chipmunk from the bodies' *current* positions
+        (centre + stored offset), the normal and the distance are those of the solve.
+        """
         ab = self._abuf
         ab.clear()
         pb.get_space_arbiters(self.space, _AF, ab)
@@ -625,7 +660,8 @@ class PymunkEngine:
 
         def vec(f):
             return np.column_stack([lay.component(fi, f, 0), lay.component(fi, f, 1)])
-        return ia, ib, vec(AF.TOTAL_IMPULSE), vec(AF.NORMAL), vec(AF.POINT_A_1), vec(AF.POINT_B_1)
+        return (ia, ib, vec(AF.TOTAL_IMPULSE), vec(AF.NORMAL), vec(AF.POINT_A_1), vec(AF.POINT_B_1),
+                np.asarray(lay.component(fi, AF.DISTANCE_1, 0)))
 
     def _row_ids(self) -> np.ndarray:
         """Body ids in native order, checked against this adapter's row bookkeeping."""
@@ -663,7 +699,7 @@ class PymunkEngine:
             out["gap"] = gap * L
             out["top_vy"] = wk[1][3] * L / T
             out["top_fy_mean"] = self._acc[0] / nacc * F
-            ia, ib, J, _, _, _ = self._arbiters()
+            ia, ib, J = self._arbiters()[:3]
             for w in self.walls:
                 wid = np.uint64(w.body.id)
                 # force the grains exert on the wall: J is the impulse on body A
@@ -696,7 +732,7 @@ class PymunkEngine:
             Kk.append(np.full(w.K, WALL, np.int64))
             nb += w.K
         # contacts
-        ia, ib, J, nrm, pa, pbp = self._arbiters()
+        ia, ib, J, nrm, pa, pbp, dist = self._arbiters()
         order = np.argsort(ids)
         sid = ids[order]
 
@@ -708,31 +744,35 @@ class PymunkEngine:
         ra, rb = rows_of(ia), rows_of(ib)
         o, N = self._nw, self.N
 
-        def resolve(rows, point, sgn):
-            """Grain index and centre (at the solve) of each contact side.
+        # positions at the solve: the last step changed some (wraps, ghosts) after it
+        if self._last_sync:
+            g_solve, p_solve = self._g_grain_solve, self._p_solve
+        else:
+            g_solve, p_solve = self._g_grain, A[:, self._cx:self._cx + 2]
 
-            Circle contacts: point_a = c_a + r_a n, point_b = c_b - r_b n (n from a to b).
-            """
+        def resolve(rows, point, sgn):
+            """Grain index and centre at the solve of each contact side."""
             idx = np.full(len(rows), -1, np.int64)
-            rad = np.zeros(len(rows))
+            cen = p_solve[rows].copy()
             g = (rows >= o) & (rows < o + N)
             idx[g] = rows[g] - o
             h = rows >= o + N
-            idx[h] = self._g_grain[rows[h] - o - N]
-            rad[g | h] = self.r[idx[g | h]]
+            idx[h] = g_solve[rows[h] - o - N]
             for w in self.walls:
                 sel = rows == w.row
                 if not sel.any():
                     continue
-                bx, by = A[w.row, self._cx], A[w.row, self._cx + 1]
-                cc = np.column_stack([bx + w.copy_x, np.full(len(w.copy_x), by)])
+                # the wall's contact point (from its current position) is on one of its
+                # grains' surface: find that grain, then shift back to the solve position
+                now = A[w.row, self._cx:self._cx + 2]
+                cc = np.column_stack([now[0] + w.copy_x, np.full(len(w.copy_x), now[1])])
                 guess = point[sel] + sgn * w.r.mean() * nrm[sel]
                 _, j = cKDTree(cc).query(guess)
                 idx[sel] = wall_base[w.index] + w.copy_primary[j]
-                rad[sel] = w.copy_r[j]
+                cen[sel] = cc[j] - now + p_solve[w.row]
             if np.any(idx < 0):
                 raise RuntimeError("a contact involves a body that is neither a grain, a ghost nor a wall")
-            return idx, point + sgn * rad[:, None] * nrm
+            return idx, cen
         a_idx, ca = resolve(ra, pa, -1.0)
         b_idx, cb = resolve(rb, pbp, +1.0)
         branch = (cb - ca) * L
@@ -764,7 +804,8 @@ class PymunkEngine:
                "off_w": np.asarray(self.off_w), "n_wrap": np.asarray(self.n_wrap),
                "ly": np.asarray(self.ly), "pos": pos, "vel": vel, "omega": om, "walls": walls,
                "g_grain": self._g_grain[self._ai].copy(), "g_code": self._g_code[self._ai].copy(),
-               "acc": self._acc.copy()}
+               "acc": self._acc.copy(), "hdot": np.asarray(self.hdot),
+               "kin_yy": np.asarray(self._kin_yy)}
         out = {"sys_" + k: v for k, v in self.system.to_arrays().items()}
         out.update({"dyn_" + k: v for k, v in dyn.items()})
         return out
