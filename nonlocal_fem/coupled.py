@@ -1,0 +1,731 @@
+"""Anti-plane flows where the stress is not known: momentum balance coupled to eq. 4.
+
+The velocity w(x, y) [m/s] points out of the plane of a 2D cross-section (a duct or a
+chute of any section), driven by a body force f [N/m^3] along z and/or by walls moving
+along z. The stress is statically indeterminate, so the momentum balance is solved
+together with the non-local relation; the residuals and the regularisation are in
+:mod:`nonlocal_fem.coupled_forms`.
+
+:func:`solve` returns an :class:`AntiPlaneSolution` or raises
+:class:`~nonlocal_fem.solve.ConvergenceError` with the residual history. Strategy:
+
+1. a Newtonian flow with the static stress it implies (a linear solve);
+2. the local mu(I) (viscoplastic) problem from there, by Newton, with continuation in
+   the regularisation ``I_reg`` when Newton fails;
+3. the non-local problem from the local solution (the "local-rheology start"), by
+   Newton, with continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s, i.e.
+   the cluster size by sqrt(s)) when Newton fails.
+
+Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
+is stress free (a free surface, or a symmetry line of the section). The shear rate takes
+the solver core's conditions (:mod:`nonlocal_fem.forms`); untouched boundaries have zero
+flux. A free surface may not carry a Dirichlet shear rate.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.coupled_forms import anti_plane_residual, gradient_floor, \
+    regularised_inertial_number
+from nonlocal_fem.forms import Flux, Robin, ShearRate
+from nonlocal_fem.mesh import Domain
+from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
+    ProfileLength
+from nonlocal_fem.solve import ConvergenceError
+
+__all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
+           "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "run_case"]
+
+
+# --- problem description -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A wall: the velocity along z is imposed there.
+
+    Attributes:
+        where: Boundary name or tag.
+        velocity: Wall velocity [m/s] along z: a number (0: no slip) or a callable
+            ``v(x) -> (n,)`` of points x (3, n) [m].
+    """
+
+    where: str | int
+    velocity: float | Callable = 0.0
+
+    def __post_init__(self) -> None:
+        if not callable(self.velocity) and not (
+                isinstance(self.velocity, (int, float)) and np.isfinite(self.velocity)):
+            raise ValueError(f"wall velocity on {self.where!r} must be a finite number (m/s) or a "
+                             f"callable of x, got {self.velocity!r}")
+
+
+@dataclass(frozen=True)
+class UniformPressure:
+    """A uniform pressure ``P`` [Pa], > 0."""
+
+    P: float
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.P, (int, float)) and np.isfinite(self.P) and self.P > 0):
+            raise ValueError(f"UniformPressure.P must be a finite number > 0, got {self.P!r} Pa")
+
+
+@dataclass(frozen=True)
+class HydrostaticPressure:
+    """Pressure growing with depth below a horizontal free surface:
+    ``P = weight (level - x[axis]) + surface_pressure``.
+
+    Attributes:
+        weight: rho phi g cos(theta) [Pa/m], > 0 (the bulk weight normal to the bed).
+        surface_pressure: Pressure on the free surface [Pa], > 0 (t0 diverges at P = 0).
+        level: Height of the free surface [m]; None: the highest point of the
+            problem's free surfaces.
+        axis: The vertical coordinate (1: y).
+    """
+
+    weight: float
+    surface_pressure: float = 1.0
+    level: float | None = None
+    axis: int = 1
+
+    def __post_init__(self) -> None:
+        for k in ("weight", "surface_pressure"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"HydrostaticPressure.{k} must be a finite number > 0, got {v!r}")
+        if self.axis not in (0, 1):
+            raise ValueError(f"HydrostaticPressure.axis must be 0 or 1, got {self.axis!r}")
+
+
+@dataclass(frozen=True)
+class PressureField:
+    """A given pressure field [Pa]: a callable ``P(x) -> (n,)`` of points (3, n) or a
+    DOLFINx Function (interpolated onto the velocity space)."""
+
+    P: Callable | object
+
+
+@dataclass(frozen=True)
+class AntiPlaneProblem:
+    """A coupled anti-plane flow.
+
+    Attributes:
+        domain: 2D cross-section with named boundaries.
+        model: Grain, local law, closure, window factor.
+        body_force: f [N/m^3] along z: a number, a callable of x (3, n) or a Function.
+        pressure: UniformPressure, HydrostaticPressure, PressureField, or a number [Pa].
+        walls: Wall conditions (Dirichlet velocity); at least one is needed to hold a
+            body force.
+        free_surfaces: Names of stress-free surfaces (used for the hydrostatic level and
+            checked against shear-rate Dirichlet data). Boundaries that are neither walls
+            nor free surfaces are stress free too (symmetry lines).
+        bcs: Shear-rate conditions (ShearRate, Flux, Robin); untouched: zero flux.
+        local: Solve the local mu(I) problem (no eq. 4; ``bcs`` unused).
+    """
+
+    domain: Domain
+    model: NonlocalModel
+    body_force: float | Callable | object = 0.0
+    pressure: object = 1000.0
+    walls: tuple = ()
+    free_surfaces: tuple = ()
+    bcs: tuple = ()
+    local: bool = False
+
+    def __post_init__(self) -> None:
+        for k in ("walls", "free_surfaces", "bcs"):
+            object.__setattr__(self, k, tuple(getattr(self, k)))
+        if self.domain.gdim != 2 or self.domain.tdim != 2:
+            raise ValueError(f"an anti-plane flow needs a 2D cross-section, got a mesh of "
+                             f"dimension {self.domain.tdim} in {self.domain.gdim}D")
+        if isinstance(self.pressure, (int, float)):
+            object.__setattr__(self, "pressure", UniformPressure(float(self.pressure)))
+        if not isinstance(self.pressure, (UniformPressure, HydrostaticPressure, PressureField)):
+            raise TypeError(f"pressure must be a number, UniformPressure, HydrostaticPressure or "
+                            f"PressureField, got {type(self.pressure).__name__}")
+        f = self.body_force
+        if isinstance(f, (int, float)) and not np.isfinite(f):
+            raise ValueError(f"body_force must be finite, got {f!r} N/m^3")
+        walls = {}
+        for wall in self.walls:
+            if not isinstance(wall, Wall):
+                raise TypeError(f"walls must be Wall objects, got {type(wall).__name__}")
+            tag = self.domain.tag(wall.where)  # raises on an unknown boundary
+            if tag in walls:
+                raise ValueError(f"boundary {wall.where!r} is given twice as a wall")
+            walls[tag] = wall
+        free = {}
+        for name in self.free_surfaces:
+            tag = self.domain.tag(name)
+            if tag in walls:
+                raise ValueError(f"boundary {name!r} cannot be both a wall and a free surface")
+            free[tag] = name
+        seen = {}
+        for bc in self.bcs:
+            if not isinstance(bc, (ShearRate, Flux, Robin)):
+                raise TypeError(f"shear-rate conditions must be ShearRate, Flux or Robin, got "
+                                f"{type(bc).__name__}")
+            tag = self.domain.tag(bc.where)
+            if tag in seen:
+                raise ValueError(f"boundary {bc.where!r} has two shear-rate conditions "
+                                 f"({type(seen[tag]).__name__} and {type(bc).__name__})")
+            if isinstance(bc, ShearRate) and tag in free:
+                raise ValueError(
+                    f"a free surface ({bc.where!r}) cannot carry a Dirichlet shear rate: its "
+                    "shear stress is zero, so the shear rate there follows from the flow. Use a "
+                    "Flux (zero by default) or Robin condition")
+            seen[tag] = bc
+        if isinstance(self.pressure, HydrostaticPressure) and self.pressure.level is None \
+                and not self.free_surfaces:
+            raise ValueError("HydrostaticPressure without a level needs a free surface to measure "
+                             "depth from: name it in free_surfaces or give level")
+        driven_walls = any(callable(w.velocity) or w.velocity != 0.0 for w in self.walls)
+        nonzero_force = not (isinstance(f, (int, float)) and f == 0.0)
+        if not self.walls:
+            raise ValueError(
+                "no wall holds the material: with every boundary stress free, a body force "
+                "cannot be balanced (no steady flow exists) and without one nothing drives flow. "
+                "Name at least one boundary in walls (Wall(name, velocity))")
+        if not (driven_walls or nonzero_force):
+            raise ValueError("nothing drives flow: the body force is zero and every wall is at "
+                             "rest, so the only solution is the jammed one (w = 0)")
+
+
+@dataclass(frozen=True)
+class CoupledOptions:
+    """Numerical options of the coupled solve (one source of defaults for API and cases).
+
+    Attributes:
+        degree: Lagrange degree of the three fields (1 or 2).
+        I_reg: Regularisation [-], an inertial number (``coupled_forms``): the local law
+            predicts I_reg at yield, and |grad w| is floored smoothly at I_reg/t0.
+        rtol: Newton tolerance on the residual norm, relative to the first iterate's.
+        max_it: Newton iterations per attempt.
+        continuation_steps: Initial number of steps of each continuation (0 disables it).
+        linear_solver: "lu" (MUMPS) or "gmres-fieldsplit" (iterative, for large meshes).
+        negative_tol: Largest allowed negative shear rate, relative to the scale.
+        petsc_options: Extra PETSc options (override the defaults).
+    """
+
+    degree: int = 1
+    I_reg: float = 1e-4
+    rtol: float = 1e-9
+    max_it: int = 40
+    continuation_steps: int = 4
+    linear_solver: str = "lu"
+    negative_tol: float = 1e-6
+    petsc_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.degree not in (1, 2):
+            raise ValueError(f"degree must be 1 or 2, got {self.degree!r}")
+        if not (isinstance(self.I_reg, (int, float)) and 0 < self.I_reg < 1):
+            raise ValueError(f"I_reg must lie in (0, 1), got {self.I_reg!r}")
+        if not (0 < self.rtol < 1):
+            raise ValueError(f"rtol must lie in (0, 1), got {self.rtol!r}")
+        if not (isinstance(self.max_it, int) and self.max_it >= 1):
+            raise ValueError(f"max_it must be an integer >= 1, got {self.max_it!r}")
+        if not (isinstance(self.continuation_steps, int) and self.continuation_steps >= 0):
+            raise ValueError(f"continuation_steps must be an integer >= 0, got "
+                             f"{self.continuation_steps!r}")
+        if self.linear_solver not in ("lu", "gmres-fieldsplit"):
+            raise ValueError(f"linear_solver must be 'lu' or 'gmres-fieldsplit', got "
+                             f"{self.linear_solver!r}")
+
+
+# --- solution ------------------------------------------------------------------------
+
+
+@dataclass
+class AntiPlaneSolution:
+    """Fields of a converged coupled solve (DOLFINx Functions on one Lagrange space).
+
+    Attributes:
+        velocity: w [m/s] along z.
+        shear_rate: gdot [1/s].
+        stress_ratio: mu = |tau|/P [-].
+        local_shear_rate: gdot_b = I_e(mu)/t0 [1/s] (regularised local law).
+        inertial_number: I = gdot t0 [-].
+        cluster_size: ell [m] (capped at 1e30 where infinite).
+        pressure: P [Pa].
+        info: Newton attempts (residual histories), timings, DOFs.
+    """
+
+    problem: AntiPlaneProblem
+    velocity: object
+    shear_rate: object
+    stress_ratio: object
+    local_shear_rate: object
+    inertial_number: object
+    cluster_size: object
+    pressure: object
+    info: dict = field(default_factory=dict)
+    _mixed: object = None
+
+    def fields(self) -> dict:
+        return {"velocity": self.velocity, "shear_rate": self.shear_rate,
+                "stress_ratio": self.stress_ratio, "local_shear_rate": self.local_shear_rate,
+                "inertial_number": self.inertial_number, "cluster_size": self.cluster_size,
+                "pressure": self.pressure}
+
+    def flow_rate(self) -> float:
+        """Volume flow rate ``Q = Int w dA`` [m^3/s] through the section."""
+        return _integral(self.velocity * ufl.dx, self.velocity)
+
+    def area(self) -> float:
+        return _integral(1.0 * ufl.dx(domain=self.velocity.function_space.mesh), self.velocity)
+
+    def wall_forces(self) -> dict[str, dict[str, float]]:
+        """Per wall: the force per unit length along z that the flow exerts on it [N/m]
+        and the mean wall shear stress [Pa] (force over wall length).
+
+        Computed as the reaction of the discrete momentum balance (test function 1 on
+        the wall's velocity DOFs, shared DOFs split between walls), so the forces on all
+        walls add up to ``Int f dA`` to round-off.
+        """
+        return self.info["wall_forces"]
+
+    def cut(self, p0, p1, n: int = 200) -> dict[str, np.ndarray]:
+        """Fields sampled on the segment p0 -> p1 (points [m]); ``s`` is the distance."""
+        from nonlocal_fem.post import sample
+        p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+        t = np.linspace(0.0, 1.0, n)
+        pts = np.zeros((n, 3))
+        pts[:, :2] = p0[None, :2] + t[:, None] * (p1 - p0)[None, :2]
+        out = {"s": t * np.linalg.norm(p1 - p0), "x": pts[:, 0], "y": pts[:, 1]}
+        for k, f in self.fields().items():
+            out[k] = sample(f, pts)
+        return out
+
+
+def _collapse(sub):
+    """(collapsed space, dof map into the mixed space as one int array)."""
+    V, dofs = sub.collapse()
+    if isinstance(dofs, (list, tuple)):  # DOLFINx 0.11 returns one array per block
+        dofs = dofs[0] if len(dofs) == 1 else np.concatenate(dofs)
+    return V, np.asarray(dofs, dtype=np.int32)
+
+
+def _integral(form, like) -> float:
+    comm = like.function_space.mesh.comm
+    return comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(form)), op=MPI.SUM)
+
+
+# --- solver --------------------------------------------------------------------------
+
+
+def _function_of(value, V, name):
+    """A number, callable of x or Function as a Function on V."""
+    f = dolfinx.fem.Function(V, name=name)
+    if isinstance(value, dolfinx.fem.Function):
+        f.interpolate(value)
+    elif callable(value):
+        f.interpolate(lambda x: np.broadcast_to(np.asarray(value(x), float), (x.shape[1],)))
+    else:
+        f.x.array[:] = float(value)
+    return f
+
+
+def _body_force(problem, mesh, V):
+    """A Constant, the given Function itself, or a callable interpolated onto V."""
+    f = problem.body_force
+    if isinstance(f, (int, float)):
+        return dolfinx.fem.Constant(mesh, PETSc.ScalarType(f))
+    if isinstance(f, dolfinx.fem.Function):
+        return f
+    return _function_of(f, V, "body_force")
+
+
+def _pressure(problem, mesh, V):
+    """Pressure as a UFL expression (exact for uniform and hydrostatic fields)."""
+    p = problem.pressure
+    if isinstance(p, UniformPressure):
+        return dolfinx.fem.Constant(mesh, PETSc.ScalarType(p.P))
+    if isinstance(p, HydrostaticPressure):
+        level = p.level
+        if level is None:
+            dom = problem.domain
+            top = -np.inf
+            for name in problem.free_surfaces:
+                facets = dom.facets(name)
+                if len(facets):
+                    ents = dolfinx.mesh.entities_to_geometry(mesh, dom.tdim - 1, facets)
+                    top = max(top, float(mesh.geometry.x[ents.ravel(), p.axis].max()))
+            level = mesh.comm.allreduce(top, op=MPI.MAX)
+        x = ufl.SpatialCoordinate(mesh)
+        return p.weight * ufl.max_value(level - x[p.axis], 0.0) + p.surface_pressure
+    return _function_of(p.P, V, "pressure")
+
+
+def _petsc_options(opts: CoupledOptions) -> dict:
+    base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": opts.rtol,
+            "snes_max_it": opts.max_it, "snes_stol": 0.0, "snes_divergence_tolerance": -1}
+    if opts.linear_solver == "lu":
+        # the saddle-point Jacobian defeats MUMPS's workspace estimate: allow 4x more
+        linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                  "mat_mumps_icntl_14": 300}
+    else:
+        linear = {"ksp_type": "gmres", "ksp_rtol": 1e-8, "ksp_gmres_restart": 200,
+                  "ksp_max_it": 2000, "snes_ksp_ew": True}
+    return base | linear | dict(opts.petsc_options)
+
+
+class _Newton:
+    """Runs NonlinearProblems on the mixed unknown and keeps every attempt's history."""
+
+    def __init__(self, u, bcs, petsc_opts, atol_of):
+        self.u, self.bcs, self.opts, self.atol_of = u, bcs, petsc_opts, atol_of
+        self.attempts = []
+        self._count = 0
+
+    def __call__(self, F, kind: str, bcs=None) -> bool:
+        self._count += 1
+        bcs = self.bcs if bcs is None else bcs
+        prob = dolfinx.fem.petsc.NonlinearProblem(
+            F, self.u, bcs=bcs, petsc_options_prefix=f"ap{self._count}_{kind}_",
+            petsc_options=self.opts)
+        snes = prob.solver
+        snes.setConvergenceHistory()
+        atol = self.atol_of(F, bcs)
+        snes.setTolerances(atol=atol)
+        t = time.perf_counter()
+        prob.solve()
+        reason = int(snes.getConvergedReason())
+        hist = [float(r) for r in snes.getConvergenceHistory()[0]]
+        finite = bool(np.all(np.isfinite(self.u.x.array)))
+        self.attempts.append({"kind": kind, "reason": reason, "iterations": int(snes.getIterationNumber()),
+                              "residuals": hist, "seconds": time.perf_counter() - t})
+        return reason > 0 and finite
+
+    def fail(self, what: str):
+        last = self.attempts[-1]
+        raise ConvergenceError(
+            f"{what}: Newton did not converge (SNES reason {last['reason']} after "
+            f"{last['iterations']} iterations; attempts: {[a['kind'] for a in self.attempts]}); "
+            f"residual history of the last attempt: "
+            f"{np.array2string(np.array(last['residuals']), precision=3)}",
+            last["residuals"], last["reason"])
+
+
+def _residual_norm(F, u, bcs) -> float:
+    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, bcs, u.x.petsc_vec, alpha=0.0)
+    n = b.norm()
+    b.destroy()
+    return n
+
+
+def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
+          initial: AntiPlaneSolution | None = None) -> AntiPlaneSolution:
+    """Solve a coupled anti-plane flow.
+
+    Args:
+        problem: The flow.
+        options: Numerical options.
+        initial: A solution (same mesh and degree) to start Newton from, skipping the
+            Newtonian and local stages (sweeps in a parameter).
+
+    Raises:
+        ValueError: bad data (before any solve).
+        ConvergenceError: Newton and the continuations failed, or the field is unphysical.
+    """
+    t_start = time.perf_counter()
+    dom, model = problem.domain, problem.model
+    mesh, comm = dom.mesh, dom.mesh.comm
+    k = options.degree
+    cell = mesh.basix_cell()
+    import basix.ufl
+    el_w = basix.ufl.element("Lagrange", cell, k + 1)
+    el = basix.ufl.element("Lagrange", cell, k)
+    W = dolfinx.fem.functionspace(mesh, basix.ufl.mixed_element([el_w, el, el]))
+    V = dolfinx.fem.functionspace(mesh, ("Lagrange", k))
+    subs = [_collapse(W.sub(i)) for i in range(3)]
+    fdim = dom.tdim - 1
+    mesh.topology.create_connectivity(fdim, dom.tdim)
+
+    P = _pressure(problem, mesh, V)
+    P_f = dolfinx.fem.Function(V, name="pressure")
+    P_f.interpolate(dolfinx.fem.Expression(P, V.element.interpolation_points))
+    pmin = comm.allreduce(float(np.min(P_f.x.array, initial=np.inf)), op=MPI.MIN)
+    if not pmin > 0:
+        raise ValueError(f"pressure must be > 0 on the whole section, got min {pmin:.4g} Pa")
+    t0 = model.grain.inertial_time(P)
+    f = _body_force(problem, mesh, subs[0][0])
+
+    # Dirichlet data: the wall velocities on W.sub(0), shear rates on W.sub(1).
+    w_bcs, g_bcs, w_bcs_collapsed = [], [], []
+    for wall in problem.walls:
+        Vw, _ = subs[0]
+        wf = _function_of(wall.velocity, Vw, "wall_velocity")
+        dofs = dolfinx.fem.locate_dofs_topological((W.sub(0), Vw), fdim, dom.facets(wall.where))
+        w_bcs.append(dolfinx.fem.dirichletbc(wf, dofs, W.sub(0)))
+        w_bcs_collapsed.append(dolfinx.fem.dirichletbc(wf, dofs[1]))
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=dom.facet_tags)
+    boundary_terms = []
+    for bc in problem.bcs:
+        if isinstance(bc, ShearRate):
+            Vg, _ = subs[1]
+            gf = _function_of(bc.value, Vg, "wall_shear_rate")
+            dofs = dolfinx.fem.locate_dofs_topological((W.sub(1), Vg), fdim, dom.facets(bc.where))
+            g_bcs.append(dolfinx.fem.dirichletbc(gf, dofs, W.sub(1)))
+        else:
+            boundary_terms.append((ds(dom.tag(bc.where)), bc))
+
+    closure = model.closure
+    if isinstance(closure, ProfileLength):
+        inv_fixed = _function_of(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx), V, "inv_ell2")
+        inv_of = lambda gg: inv_fixed  # noqa: E731
+    else:
+        inv_of = lambda gg: closure.inv_ell2(gg, t0, model.grain)  # noqa: E731
+
+    # Scales: stress from the body force (or the yield stress at moving walls), rates from
+    # the local law at twice the yield stress ratio.
+    h_section = np.sqrt(_integral(1.0 * ufl.dx(domain=mesh), P_f))
+    f_abs = _integral(abs(f) * ufl.dx(domain=mesh), P_f) / h_section**2
+    P_ref = _integral(P * ufl.dx(domain=mesh), P_f) / h_section**2
+    t0_ref = model.grain.inertial_time(P_ref)
+    g_ref = max(float(regularised_inertial_number(model.law, 2 * model.law.yield_ratio, 0.0,
+                                                  mod=np)) / t0_ref, 1e-300)
+    f_ref = f_abs if f_abs > 0 else P_ref * model.law.yield_ratio / h_section
+
+    u = dolfinx.fem.Function(W, name="coupled")
+    w, g, m = ufl.split(u)
+    v, s, q = ufl.TestFunctions(W)
+    dx = ufl.dx(metadata={"quadrature_degree": 2 * k + 3})
+    I_reg_c = dolfinx.fem.Constant(mesh, PETSc.ScalarType(options.I_reg))
+    s_c = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))  # continuation in the non-local term
+    scales = (1.0 / f_ref, 1.0 / g_ref, 1.0 / g_ref)
+
+    def residual(local: bool, I_reg=I_reg_c, with_s: bool = False):
+        inv = (lambda gg: inv_of(gg) / s_c) if with_s else inv_of  # noqa: E731
+        return anti_plane_residual((w, g, m), (v, s, q), law=model.law, closure_inv_ell2=inv,
+                                   c=model.c, P=P, t0=t0, f=f, I_reg=I_reg,
+                                   boundary_terms=boundary_terms, local=local,
+                                   scales=scales, dx=dx)
+
+    petsc_opts = _petsc_options(options)
+    F0 = {}
+
+    def atol_of(F, bcs):
+        # relative to the residual of the first iterate of each stage
+        key = id(F)
+        if key not in F0:
+            F0[key] = _residual_norm(F, u, bcs)
+        return max(options.rtol * F0[key], 1e-300)
+
+    newton = _Newton(u, w_bcs + g_bcs, petsc_opts, atol_of)
+
+    def set_bcs(bcs):
+        for bc in bcs:
+            bc.set(u.x.array)
+        u.x.scatter_forward()
+
+    if initial is not None:
+        u.x.array[:] = initial._mixed.x.array
+        set_bcs(w_bcs + g_bcs)
+    else:
+        # 1-2. Newtonian + Picard start, then the local problem by Newton at I_reg = 1e-2
+        # (or the target, if larger), continued down to the target for a local solve
+        I_start = max(options.I_reg, START_REG)
+        _newtonian_start(u, subs, w_bcs_collapsed, P, t0, f, model, g_ref, dx, I_start)
+        I_reg_c.value = I_start
+        F_loc = residual(True)
+        ok = newton(F_loc, "local", bcs=w_bcs)
+        if ok and problem.local and options.I_reg < I_start:
+            ok = _continuation(newton, F_loc, I_reg_c, I_start, options.I_reg, "local_reg",
+                               options.continuation_steps, bcs=w_bcs)
+        if not ok:
+            newton.fail("local mu(I) problem")
+        I_reg_c.value = options.I_reg
+        if not problem.local:
+            set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
+
+    if not problem.local:
+        saved = u.x.array.copy()
+        F_nl = residual(False, with_s=True)
+        ok = newton(F_nl, "nonlocal")
+        if not ok and options.continuation_steps > 0:
+            # from the start again, at the start's regularisation: directly, else by
+            # continuation in s (the non-local term x s, cluster size x sqrt(s)); then
+            # continuation down in I_reg to the target
+            u.x.array[:] = saved
+            I_now = I_reg_c.value = max(options.I_reg, START_REG)
+            ok = newton(F_nl, "nonlocal_reg_start")
+            if not ok:
+                u.x.array[:] = saved
+                s_c.value = S_START
+                ok = newton(F_nl, "nonlocal_s_start") and _continuation(
+                    newton, F_nl, s_c, S_START, 1.0, "nonlocal_s", options.continuation_steps)
+            if ok and options.I_reg < I_now:
+                ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg, "nonlocal_reg",
+                                   options.continuation_steps)
+        if not ok:
+            newton.fail("non-local problem")
+
+    return _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
+                   newton, g_ref, dx, t_start)
+
+
+START_REG = 1e-2  # I_reg of the local start
+S_START = 1.0 / 64.0  # first value of the continuation in the non-local term
+
+
+def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, bcs=None) -> bool:
+    """Move the Constant ``const`` from a (solved) to b geometrically, ``steps`` steps at
+    first; a step doubles after a success and halves (from the last converged field)
+    after a failure, down to 1/32 of the first step."""
+    if steps <= 0:
+        return False
+    u = newton.u
+    x, x_end = np.log(a), np.log(b)
+    step0 = (x_end - x) / steps
+    step, k = step0, 0
+    while abs(x_end - x) > 1e-12:
+        saved = u.x.array.copy()
+        k += 1
+        trial = x_end if abs(x_end - x) <= abs(step) else x + step
+        const.value = np.exp(trial)
+        if newton(F, f"{kind}{k}", bcs=bcs):
+            x, step = trial, 2 * step
+        else:
+            u.x.array[:] = saved
+            step /= 2
+            if abs(step) < abs(step0) / 32:
+                const.value = np.exp(x)
+                return False
+    const.value = b
+    return True
+
+
+def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations=8):
+    """Stages 1-2 start: a Newtonian flow with viscosity ``P b_y t0`` (the law's slope at
+    yield), then Picard (Kacanov) iterations of the local law with the secant viscosity
+    ``P mu(I)/gdot``, ``mu(I) = mu_y I/sqrt(I^2 + I_reg^2) + (mu(I) - mu_y)`` (a positive,
+    monotone regularised law, used for the start only). Sets (w, |grad w|, mu)."""
+    from nonlocal_fem.coupled_forms import _yield_slope
+    Vw, map_w = subs[0]
+    law = model.law
+    wt, vt = ufl.TrialFunction(Vw), ufl.TestFunction(Vw)
+    wk = dolfinx.fem.Function(Vw)
+    d = gradient_floor(law, I_reg) / t0
+
+    def mu_of(I):
+        viscous = law.b * I if hasattr(law, "b") else (law.mu_2 - law.mu_s) * I / (I + law.I0)
+        return law.yield_ratio * I / ufl.sqrt(I * I + I_reg**2) + viscous
+
+    eta = P * t0 * _yield_slope(law)
+    opts = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+    a_form = None
+    for it in range(iterations + 1):
+        if it > 0:
+            I = ufl.sqrt(ufl.inner(ufl.grad(wk), ufl.grad(wk)) + d * d) * t0
+            eta = P * mu_of(I) * t0 / I
+        a_form = eta * ufl.inner(ufl.grad(wt), ufl.grad(vt)) * dx
+        lp = dolfinx.fem.petsc.LinearProblem(a_form, f * vt * dx, bcs=bcs, u=wk,
+                                             petsc_options_prefix=f"ap_start{it}_",
+                                             petsc_options=opts)
+        lp.solve()
+    grad_norm = ufl.sqrt(ufl.inner(ufl.grad(wk), ufl.grad(wk)) + d * d)
+    Vg, map_g = subs[1]
+    Vm, map_m = subs[2]
+    gn = dolfinx.fem.Function(Vg)
+    gn.interpolate(dolfinx.fem.Expression(grad_norm, Vg.element.interpolation_points))
+    mn = dolfinx.fem.Function(Vm)
+    mn.interpolate(dolfinx.fem.Expression(eta * grad_norm / P, Vm.element.interpolation_points))
+    u.x.array[map_w] = wk.x.array
+    u.x.array[map_g] = np.maximum(gn.x.array, 1e-3 * g_ref)
+    u.x.array[map_m] = mn.x.array
+    u.x.scatter_forward()
+
+
+def _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs, newton,
+            g_ref, dx, t_start):
+    mesh, comm = V.mesh, V.mesh.comm
+    wh, gh, mh = (u.sub(i).collapse() for i in range(3))
+    wh.name, gh.name, mh.name = "velocity", "shear_rate", "stress_ratio"
+    gmin = comm.allreduce(float(np.min(gh.x.array, initial=np.inf)), op=MPI.MIN)
+    gmax = comm.allreduce(float(np.max(gh.x.array, initial=-np.inf)), op=MPI.MAX)
+    mmin = comm.allreduce(float(np.min(mh.x.array, initial=np.inf)), op=MPI.MIN)
+    mmax = comm.allreduce(float(np.max(mh.x.array, initial=-np.inf)), op=MPI.MAX)
+    last = newton.attempts[-1] if newton.attempts else {"residuals": [], "reason": 0}
+    if gmin < -options.negative_tol * g_ref:
+        raise ConvergenceError(
+            f"Newton converged to a field with negative shear rate (min {gmin:.3e} 1/s, scale "
+            f"{g_ref:.3e} 1/s): an unphysical root. Refine the mesh.", last["residuals"],
+            last["reason"])
+    if gmax < 1e-6 * g_ref:
+        raise ConvergenceError(f"Newton converged to the jammed root (max shear rate {gmax:.3e} "
+                               "1/s)", last["residuals"], last["reason"])
+    if isinstance(model.law, JopLaw) and mmax >= model.law.mu_2:
+        raise ConvergenceError(f"the stress ratio reaches {mmax:.4g} >= mu_2 = {model.law.mu_2}: "
+                               "no steady flow with the Jop law", last["residuals"], last["reason"])
+
+    def derived(expr, name):
+        fn = dolfinx.fem.Function(V, name=name)
+        fn.interpolate(dolfinx.fem.Expression(expr, V.element.interpolation_points))
+        return fn
+
+    gb = derived(regularised_inertial_number(model.law, mh, options.I_reg) / t0, "local_shear_rate")
+    I_f = derived(gh * t0, "inertial_number")
+    ell = dolfinx.fem.Function(V, name="cluster_size")
+    if problem.local:
+        ell.x.array[:] = 0.0
+    else:
+        inv = derived(inv_of(gh), "inv_ell2").x.array
+        with np.errstate(divide="ignore"):
+            ell.x.array[:] = np.minimum(1.0 / np.sqrt(np.maximum(inv, 0.0)), 1e30)
+
+    # wall reactions: Int f v_i - tau . grad v_i, v_i = 1 on the wall's velocity dofs
+    # (dofs shared by n walls count 1/n to each)
+    Vw = wh.function_space
+    dom = problem.domain
+    fdim = dom.tdim - 1
+    wall_dofs = [dolfinx.fem.locate_dofs_topological(Vw, fdim, dom.facets(wl.where))
+                 for wl in problem.walls]
+    indicators = []
+    for dd in wall_dofs:  # 1 on the wall's dofs, made consistent across ranks
+        ind = dolfinx.fem.Function(Vw)
+        ind.x.array[dd] = 1.0
+        ind.x.petsc_vec.ghostUpdate(addv=PETSc.InsertMode.MAX_VALUES, mode=PETSc.ScatterMode.REVERSE)
+        ind.x.scatter_forward()
+        indicators.append(ind.x.array.copy())
+    count = np.maximum(np.sum(indicators, axis=0), 1.0)
+    vi = dolfinx.fem.Function(Vw)
+    tau = P * mh * ufl.grad(wh) / ufl.sqrt(gh * gh + (gradient_floor(model.law, options.I_reg) / t0) ** 2)
+    forms_ = {}
+    forces = {}
+    for wl, ind in zip(problem.walls, indicators):
+        vi.x.array[:] = ind / count
+        form = forms_.setdefault("r", dolfinx.fem.form(
+            (f * vi - ufl.inner(tau, ufl.grad(vi))) * dx))
+        force = comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM)
+        length = _integral(1.0 * ufl.ds(domain=mesh, subdomain_data=dom.facet_tags,
+                                        subdomain_id=dom.tag(wl.where)), wh)
+        forces[str(wl.where)] = {"force_per_length": float(force), "length": float(length),
+                                 "mean_shear_stress": float(force / length)}
+
+    ndofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
+    info = {"converged": True,
+            "newton_iterations": sum(a["iterations"] for a in newton.attempts),
+            "attempts": newton.attempts, "ndofs": int(ndofs), "ranks": comm.size,
+            "linear_solver": options.linear_solver, "I_reg": options.I_reg,
+            "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": g_ref,
+            "shear_rate_min": gmin, "shear_rate_max": gmax,
+            "stress_ratio_min": mmin, "stress_ratio_max": mmax, "wall_forces": forces}
+    sol = AntiPlaneSolution(problem, wh, gh, mh, gb, I_f, ell, P_f, info, _mixed=u)
+    info["flow_rate"] = sol.flow_rate()
+    info["area"] = sol.area()
+    return sol
+
+
+def run_case(case, out: Path, progress=print) -> dict:
+    raise NotImplementedError

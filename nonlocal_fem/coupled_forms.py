@@ -1,0 +1,152 @@
+"""UFL residuals of the coupled anti-plane problem, as pure functions.
+
+Out-of-plane velocity w(x, y) on a 2D cross-section, driven by a body force f [N/m^3]
+along z and/or by walls moving along z. The strong form (``docs/physics.md``):
+
+    div(tau) + f = 0,   tau = P mu grad(w)/|grad(w)|,   |grad(w)| = gdot,
+    gdot - c ell^2 Laplacian(gdot) = gdot_b(mu) = I_b(mu)/t0.
+
+Unknowns (one mixed space ``P_{k+1} x P_k x P_k``, Lagrange): the velocity ``w`` [m/s],
+the shear rate ``g`` [1/s] and the stress ratio ``m`` [-] (the magnitude of the shear
+stress over P). Equal order for (w, m) is unstable (a checkerboard mode in m, seen in a
+channel); the richer velocity space, as in Taylor-Hood, removes it. Below yield the local law gives ``gdot_b = 0`` for every
+``mu < mu0``, so ``mu`` drops out of eq. 4 there and becomes the Lagrange multiplier of
+the kinematic constraint ``|grad w| = gdot``; this is why ``mu`` is an unknown field
+and not an expression of the kinematics. Three residuals, tested with (v, s, q):
+
+    momentum   (M)  Int P m grad(w).grad(v)/g_d dx - Int f v dx                  = 0
+    kinematics (K)  Int (g - |grad w|_d) q dx                                    = 0
+    non-local  (N)  Int grad(g).grad(s) + (1/(c ell^2)) (g - I_e(m)/t0) s dx
+                    - Int_{flux, Robin} q_n s ds                                 = 0
+
+(N) is eq. 4 divided by ``c ell^2`` as in :mod:`nonlocal_fem.forms` (regular where
+ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
+``Int (g - I_e(m)/t0) s dx = 0``.
+
+Regularisation (one parameter ``I_reg`` [-], an inertial number):
+
+- the local law's inverse: ``I_e(mu) = I_b(mu_y + max_e(mu - mu_y))`` with the
+  smooth maximum ``max_e(x) = (x + sqrt(x^2 + e^2))/2`` and ``e = 2 b_y I_reg``
+  (``b_y`` the slope dmu/dI of the law at yield, b for the linear law). It predicts
+  ``I_reg`` at the yield point (instead of 0) and ``~ b_y I_reg^2/(mu_y - mu)`` below
+  it; it tends to the exact inverse as ``I_reg -> 0``, at first order near the yield
+  surface and second order away from it.
+- the gradient norm: ``|grad w|_d = sqrt(|grad w|^2 + d^2)`` and ``g_d = sqrt(g^2 +
+  d^2)`` with ``d t0 = b_y I_reg^2/(10 mu_y)`` (:func:`gradient_floor`): smooth where
+  grad w = 0 (a Newton start, a ridge of the velocity). The regularised law never
+  predicts less than ``I_e(0) ~ b_y I_reg^2/mu_y``, so ``d`` stays a tenth of the
+  slowest creep and its effect is O(d^2/g^2) < 1 %.
+"""
+
+from __future__ import annotations
+
+from nonlocal_fem._dolfinx import ufl
+from nonlocal_fem.forms import Flux, Robin
+from nonlocal_fem.rheology import JopLaw, LinearLaw
+
+__all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
+           "gradient_floor", "momentum_residual", "kinematic_residual", "nonlocal_rate_residual",
+           "anti_plane_residual"]
+
+
+def smooth_max(x, eps, mod=ufl):
+    """``(x + sqrt(x^2 + eps^2))/2``: max(x, 0) with a corner of width eps (UFL or NumPy
+    with ``mod=np``)."""
+    return 0.5 * (x + mod.sqrt(x * x + eps * eps))
+
+
+def _yield_slope(law) -> float:
+    if isinstance(law, LinearLaw):
+        return law.b
+    if isinstance(law, JopLaw):
+        return (law.mu_2 - law.mu_s) / law.I0
+    raise TypeError(f"law must be LinearLaw or JopLaw, got {type(law).__name__}")
+
+
+def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
+    """The regularised inverse local law ``I_e(mu)`` [-] (see the module docstring).
+
+    Args:
+        law: LinearLaw or JopLaw.
+        mu: Stress ratio (UFL expression, or NumPy array with ``mod=np``).
+        I_reg: Regularisation [-], >= 0 (0: the exact inverse, non-smooth at yield).
+    """
+    eps = 2.0 * _yield_slope(law) * I_reg
+    mu_y = law.yield_ratio
+    excess = smooth_max(mu - mu_y, eps, mod)
+    if isinstance(law, LinearLaw):
+        return excess / law.b
+    # Jop: I0 m/(mu_2 - mu_s - m), the denominator kept away from zero (no flow at mu_2)
+    gap = law.mu_2 - mu_y - excess
+    floor = 1e-9 * (law.mu_2 - mu_y)
+    gap = ufl.max_value(gap, floor) if mod is ufl else mod.maximum(gap, floor)
+    return law.I0 * excess / gap
+
+
+def regularised_stress_ratio(law, I, I_reg: float, mod=ufl):
+    """Exact inverse of :func:`regularised_inertial_number` for the linear law:
+    ``mu = mu0 + b (I - I_reg^2/I)`` (I > 0). Used by manufactured solutions."""
+    if not isinstance(law, LinearLaw):
+        raise TypeError("regularised_stress_ratio has a closed form for LinearLaw only")
+    return law.mu0 + law.b * (I - I_reg**2 / I)
+
+
+def gradient_floor(law, I_reg: float) -> float:
+    """``d t0`` [-]: a tenth of the inertial number the regularised law predicts at zero
+    stress (``~ b_y I_reg^2/mu_y``), so the smoothing of |grad w| never sets the creep of
+    a plug."""
+    return 0.1 * _yield_slope(law) * I_reg**2 / law.yield_ratio
+
+
+def _norm_d(vec, d):
+    return ufl.sqrt(ufl.inner(vec, vec) + d * d)
+
+
+def momentum_residual(w, g, m, v, P, f, d, dx=ufl.dx):
+    """(M): ``Int P m grad(w).grad(v)/sqrt(g^2 + d^2) - f v dx`` (zero stress on every
+    boundary without a Dirichlet velocity: free surfaces and symmetry lines)."""
+    return (P * m / ufl.sqrt(g * g + d * d)) * ufl.inner(ufl.grad(w), ufl.grad(v)) * dx \
+        - f * v * dx
+
+
+def kinematic_residual(w, g, q, d, dx=ufl.dx):
+    """(K): ``Int (g - sqrt(|grad w|^2 + d^2)) q dx``."""
+    return (g - _norm_d(ufl.grad(w), d)) * q * dx
+
+
+def nonlocal_rate_residual(g, gdot_b, s, inv_ell2, c, boundary_terms=(), dx=ufl.dx):
+    """(N): eq. 4 divided by ``c ell^2``, with Flux/Robin terms ``(ds, bc)``."""
+    F = (ufl.inner(ufl.grad(g), ufl.grad(s)) + (inv_ell2 / c) * (g - gdot_b) * s) * dx
+    for ds, bc in boundary_terms:
+        qn = bc.value if isinstance(bc, Flux) else bc.alpha * (bc.value - g)
+        F = F - qn * s * ds
+    return F
+
+
+def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg,
+                        boundary_terms=(), local=False, scales=(1.0, 1.0, 1.0), dx=ufl.dx):
+    """The full residual (M) + (K) + (N) of the coupled anti-plane problem.
+
+    Args:
+        u: (w, g, m) UFL split of the mixed unknown.
+        tests: (v, s, q) test functions.
+        law: Local law (LinearLaw or JopLaw).
+        closure_inv_ell2: Callable ``g -> 1/ell^2`` [1/m^2] (UFL), the closure.
+        c: Window factor (1/24 square window, 1/32 disc).
+        P: Pressure [Pa] (UFL). t0: inertial time [s] (UFL). f: body force [N/m^3].
+        I_reg: Regularisation [-] (module docstring).
+        boundary_terms: (ds, Flux | Robin) pairs for the shear rate.
+        local: The local mu(I) problem instead of eq. 4.
+        scales: Factors multiplying (M), (K), (N) (conditioning of the residual norm).
+    """
+    w, g, m = u
+    v, s, q = tests
+    d = gradient_floor(law, I_reg) / t0
+    gdot_b = regularised_inertial_number(law, m, I_reg) / t0
+    FM = momentum_residual(w, g, m, v, P, f, d, dx)
+    FK = kinematic_residual(w, g, q, d, dx)
+    if local:
+        FN = (g - gdot_b) * s * dx
+    else:
+        FN = nonlocal_rate_residual(g, gdot_b, s, closure_inv_ell2(g), c, boundary_terms, dx)
+    return scales[0] * FM + scales[1] * FK + scales[2] * FN
