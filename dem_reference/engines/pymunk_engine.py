@@ -116,8 +116,9 @@ class PymunkEngine:
         self.P = system.pressure * L / (M * L / T**2)   # = 1
         self.Mb = system.barostat_mass / M
         self.cb = system.barostat_damping * T / M
-        if self.periodic_y and not self.Mb > 0:
-            raise ValueError(f"a Lees-Edwards System needs barostat_mass > 0 [kg] for pymunk, got {system.barostat_mass!r}")
+        if self.Mb < 0 or self.cb < 0:
+            raise ValueError(f"barostat_mass and barostat_damping must be >= 0, got {system.barostat_mass!r}, "
+                             f"{system.barostat_damping!r}")
         self._kin_yy = 0.0
         self.r = np.asarray(system.radii, float) / L
         self.m = np.asarray(system.masses, float) / M
@@ -416,7 +417,10 @@ class PymunkEngine:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps."""
         t = _time.perf_counter()
-        for _ in range(int(n)):
+        n = int(n)
+        for k in range(n):
+            if k == n - 1:           # every call ends on a full (sync) step
+                self._until_sync = 1
             ta = _time.perf_counter()
             self.space.step(self.dt)
             self._t_space += _time.perf_counter() - ta
@@ -424,15 +428,17 @@ class PymunkEngine:
                 self.off_w += self.gdot * self.ly * self.dt
                 self.ly += self.hdot * self.dt
                 if not 0.0 <= self.off_w < self.lx:
-                    k = math.floor(self.off_w / self.lx)
-                    self.off_w -= k * self.lx
-                    self.n_wrap += k
+                    nw = math.floor(self.off_w / self.lx)
+                    self.off_w -= nw * self.lx
+                    self.n_wrap += nw
             self._last_sync = self._until_sync <= 1
             if self._last_sync:
                 self._sync_step()
             else:
-                self._fast_step()
                 self._until_sync -= 1
+                if k == n - 2:
+                    self._until_sync = 1
+                self._fast_step(capture=self._until_sync == 1)
             self.time += self.dt
             self.steps += 1
         self._t_total += _time.perf_counter() - t
@@ -457,8 +463,10 @@ class PymunkEngine:
         hn = Bg[gg, blk]
         if self.periodic_y:
             # inertial barostat: the images above are a virtual wall pushed by the seam contacts
-            f_seam = float(self._a_my @ d[:, 1]) / self.dt
-            self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
+            if self.Mb > 0:             # barostat_mass = 0: fixed box height
+                f_seam = float(self._a_my @ d[:, 1]) / self.dt
+                self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx
+                                        - self.cb * self.hdot) / self.Mb
             H[ai, _HOY] = self._a_isy * self.hdot
             hn[:, 0] += H[ai, _HO]
             hn[:, 1] += H[ai, _HOY]
@@ -471,7 +479,7 @@ class PymunkEngine:
             self._acc[0] += w.mass * (B[w.row, cvy] - w.vy_set) / self.dt - w.f_applied
         self._acc[4] += 1
 
-    def _fast_step(self) -> None:
+    def _fast_step(self, capture: bool) -> None:
         """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY)."""
         buf = self._buf
         buf.clear()
@@ -481,7 +489,7 @@ class PymunkEngine:
         self._wall_contact_force(B, self._fv + 1)
         if len(self._ai):
             self._fold_velocities(B[o:o + self.N], B[o + self.N:], self._fv)
-        if self._until_sync == 2 and self.periodic_y:
+        if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
             self._vset = B[o:o + self.N, self._fv:self._fv + 2].copy()
         pb.set_space_bodies(self.space, _VF, buf)
         for w in self._pressed:
@@ -546,9 +554,10 @@ class PymunkEngine:
             # Re-labelling a grain that leaves the deforming cell changes the cell's momentum
             # by one image velocity offset (m gdot ly, m hdot); keep the mean peculiar velocity
             # at zero with a uniform (Galilean) shift, which changes no relative velocity.
-            yr = Ag[:, cy] / self.ly - 0.5
-            Ag[:, cvx] -= (self.m @ (Ag[:, cvx] - self.gdot * self.ly * yr)) / self._msum
-            Ag[:, cvx + 1] -= (self.m @ (Ag[:, cvx + 1] - self.hdot * yr)) / self._msum
+            if self.gdot != 0 or self.Mb > 0:
+                yr = Ag[:, cy] / self.ly - 0.5
+                Ag[:, cvx] -= (self.m @ (Ag[:, cvx] - self.gdot * self.ly * yr)) / self._msum
+                Ag[:, cvx + 1] -= (self.m @ (Ag[:, cvx + 1] - self.hdot * yr)) / self._msum
         x = Ag[:, cx]
         out = (x < 0) | (x >= lx)
         if out.any():
@@ -703,7 +712,8 @@ class PymunkEngine:
             for w in self.walls:
                 wid = np.uint64(w.body.id)
                 # force the grains exert on the wall: J is the impulse on body A
-                fx = (J[ia == wid].sum(0) - J[ib == wid].sum(0)) / self.dt * F
+                jw = np.concatenate([J[ia == wid], -J[ib == wid]])
+                fx = np.array([math.fsum(jw[:, 0]), math.fsum(jw[:, 1])]) / self.dt * F   # order-free sum
                 out[f"{w.name}_fx"] = float(fx[0])
                 out[f"{w.name}_fy"] = float(fx[1])
             out["solid_fraction"] = float(np.pi * np.sum(self.r**2) / (self.lx * max(gap, 1e-12)))
@@ -777,6 +787,13 @@ class PymunkEngine:
         b_idx, cb = resolve(rb, pbp, +1.0)
         branch = (cb - ca) * L
         force = -J / self.dt * F
+        # canonical order (the arbiter set is iterated in pointer-hash order): a < b, sorted
+        flip = a_idx > b_idx
+        a_idx, b_idx = np.where(flip, b_idx, a_idx), np.where(flip, a_idx, b_idx)
+        sgn = np.where(flip, -1.0, 1.0)[:, None]
+        branch, force = branch * sgn, force * sgn
+        order = np.lexsort((b_idx, a_idx))
+        a_idx, b_idx, branch, force = a_idx[order], b_idx[order], branch[order], force[order]
         if self.periodic_y:
             box = Box(lx=self.lx * L, ly=self.ly * L, periodic_x=True, periodic_y=True,
                       x_offset=self.off_w * L, shear_rate=self.gdot / T, y0=0.0)
