@@ -22,6 +22,16 @@ Layout (see ``examples/*.toml``; all values SI)::
                 "flux" (value) | "robin" (alpha, value)
     [solver]    SolverOptions fields
     [output]    vtx (bool), figure (bool)
+
+Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled`) on a 2D mesh::
+
+    [flow]      kind = "anti-plane"; body_force [N/m^3]; walls = [names] (no slip);
+                wall_velocity = {name = m/s, ...} (moving walls, added to walls);
+                free_surfaces = [names]; local (bool: the local mu(I) problem);
+                pressure = number [Pa] or a table
+    [flow.pressure]  kind = "uniform" (P) | "hydrostatic" (weight, surface_pressure,
+                level, axis)
+    [solver]    CoupledOptions fields (degree, I_reg, rtol, ...)
 """
 
 from __future__ import annotations
@@ -37,7 +47,7 @@ import numpy as np
 
 from nonlocal_fem import flows, forms, rheology
 
-__all__ = ["CaseError", "Case", "load_case", "parse_case"]
+__all__ = ["CaseError", "Case", "CoupledCase", "load_case", "parse_case"]
 
 
 class CaseError(ValueError):
@@ -204,6 +214,8 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
                   {"grain": grain, "law": law, "closure": closure, "c": float(c)})
 
     fl = dict(data["flow"])
+    if fl.get("kind") == "anti-plane":
+        return _parse_anti_plane(data, fl, kind, mesh_args, model)
     wall_velocity = fl.pop("wall_velocity", 0.0)
     if not isinstance(wall_velocity, (int, float)) or isinstance(wall_velocity, bool):
         raise CaseError(f"[flow]: wall_velocity = {wall_velocity!r} must be a number (m/s)")
@@ -234,6 +246,106 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
             raise CaseError(f"[output]: {k} = {v!r}; allowed: vtx, figure (true/false)")
         out[k] = v
     return Case(kind, mesh_args, model, flow, tuple(bcs), options, float(wall_velocity), out)
+
+
+@dataclass(frozen=True)
+class CoupledCase:
+    """A parsed anti-plane case (``[flow] kind = "anti-plane"``): everything but the mesh."""
+
+    mesh_kind: str
+    mesh_args: dict
+    model: rheology.NonlocalModel
+    flow: dict
+    bcs: tuple
+    options: object
+    output: dict = field(default_factory=lambda: dict(OUTPUT_KEYS))
+    source: str = ""
+    kind: str = "anti-plane"
+
+    def domain(self):
+        return _mesh_builders()[self.mesh_kind](**self.mesh_args)
+
+    def problem(self, domain=None):
+        from nonlocal_fem.coupled import AntiPlaneProblem
+        try:
+            return AntiPlaneProblem(domain or self.domain(), self.model, bcs=self.bcs, **self.flow)
+        except (ValueError, TypeError) as exc:
+            raise CaseError(f"[flow] anti-plane: {exc}") from exc
+
+    def parameters(self) -> dict:
+        return {"mesh": {"kind": self.mesh_kind, **self.mesh_args}, "model": self.model,
+                "flow": {"kind": "anti-plane", **self.flow}, "bcs": list(self.bcs),
+                "solver": self.options}
+
+
+def _names(table: str, key: str, value) -> tuple:
+    if not (isinstance(value, list) and all(isinstance(v, (str, int)) for v in value)):
+        raise CaseError(f"[{table}]: {key} = {value!r} must be a list of boundary names")
+    return tuple(value)
+
+
+def _number(table: str, key: str, value) -> float:
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise CaseError(f"[{table}]: {key} = {value!r} must be a number")
+    return float(value)
+
+
+def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
+    from nonlocal_fem import coupled
+
+    allowed = {"kind", "body_force", "walls", "wall_velocity", "free_surfaces", "pressure",
+               "local"}
+    for key in fl:
+        if key not in allowed:
+            raise CaseError(f"[flow]: unknown key {key!r} for kind = 'anti-plane'; allowed keys: "
+                            f"{', '.join(sorted(allowed - {'kind'}))}")
+    if mesh_kind in ("interval",):
+        raise CaseError("[flow] kind = 'anti-plane' needs a 2D cross-section: [mesh] kind = "
+                        "'rectangle', 'gmsh' or 'xdmf'")
+    walls = {w: 0.0 for w in _names("flow", "walls", fl.get("walls", []))}
+    moving = fl.get("wall_velocity", {})
+    if not isinstance(moving, dict):
+        raise CaseError(f"[flow]: wall_velocity = {moving!r} must be a table {{name = m/s}}")
+    for name, value in moving.items():
+        walls[name] = _number("flow", f"wall_velocity.{name}", value)
+    p = fl.get("pressure", 1000.0)
+    try:
+        if isinstance(p, dict):
+            p = dict(p)
+            pkind = _kind("flow.pressure", p, ("uniform", "hydrostatic"))
+            pcls = coupled.UniformPressure if pkind == "uniform" else coupled.HydrostaticPressure
+            pressure = pcls(**_check("flow.pressure", p, pcls))
+        else:
+            pressure = coupled.UniformPressure(_number("flow", "pressure", p))
+        flow = {"body_force": _number("flow", "body_force", fl.get("body_force", 0.0)),
+                "pressure": pressure,
+                "walls": tuple(coupled.Wall(n, v) for n, v in walls.items()),
+                "free_surfaces": _names("flow", "free_surfaces", fl.get("free_surfaces", [])),
+                "local": fl.get("local", False)}
+    except (ValueError, TypeError) as exc:
+        raise CaseError(f"[flow]: {exc}") from exc
+    if not isinstance(flow["local"], bool):
+        raise CaseError(f"[flow]: local = {flow['local']!r} must be true or false")
+    bcs = []
+    bc_list = data.get("bc", [])
+    if not isinstance(bc_list, list):
+        raise CaseError("[[bc]] must be an array of tables ([[bc]] blocks)")
+    for i, b in enumerate(bc_list):
+        b = dict(b)
+        btype = b.pop("type", None)
+        if btype not in BCS:
+            raise CaseError(f"[[bc]] #{i + 1}: type = {btype!r}; allowed: {', '.join(BCS)}")
+        bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
+    options = _make("solver", coupled.CoupledOptions,
+                    _check("solver", data.get("solver", {}), coupled.CoupledOptions))
+    out = dict(OUTPUT_KEYS)
+    for k, v in data.get("output", {}).items():
+        if k not in OUTPUT_KEYS or not isinstance(v, bool):
+            raise CaseError(f"[output]: {k} = {v!r}; allowed: vtx, figure (true/false)")
+        out[k] = v
+    # the walls, free surfaces and bcs name boundaries: checked against the mesh when the
+    # problem is built (CoupledCase.problem), before any solve
+    return CoupledCase(mesh_kind, mesh_args, model, flow, tuple(bcs), options, out)
 
 
 def load_case(path) -> Case:

@@ -14,6 +14,9 @@ __all__ = ["main", "run_case"]
 
 def run_case(case, out: Path, progress=print) -> dict:
     """Solve a parsed case and write its results into ``out``; returns the summary."""
+    if getattr(case, "kind", None) == "anti-plane":  # coupled flows: nonlocal_fem.coupled
+        from nonlocal_fem.coupled import run_case as run_coupled
+        return run_coupled(case, out, progress)
     from nonlocal_fem.io import SCHEMA_VERSION, versions, write_csv, write_json, write_vtx
     from nonlocal_fem.plot import map_figure, profile_figure
     from nonlocal_fem.solve import solve

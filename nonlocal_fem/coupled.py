@@ -10,11 +10,15 @@ together with the non-local relation; the residuals and the regularisation are i
 :class:`~nonlocal_fem.solve.ConvergenceError` with the residual history. Strategy:
 
 1. a Newtonian flow with the static stress it implies (a linear solve);
-2. the local mu(I) (viscoplastic) problem from there, by Newton, with continuation in
-   the regularisation ``I_reg`` when Newton fails;
-3. the non-local problem from the local solution (the "local-rheology start"), by
-   Newton, with continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s, i.e.
-   the cluster size by sqrt(s)) when Newton fails.
+2. the local mu(I) (viscoplastic) problem from there, by Newton, with the soft
+   regularisation ``I_reg = 0.1`` (or the target, if larger), continued down to the
+   target ``I_reg`` for a local solve;
+3. the non-local problem from that local solution (the "local-rheology start"), by
+   Newton at the target ``I_reg``; when that fails within 15 iterations, from the local
+   start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
+   i.e. the cluster size by sqrt(s)) from s = 1/64 at ``I_reg = 0.1``, then by
+   continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
+   step doubles on success, halves on failure).
 
 Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
 is stress free (a free surface, or a symmetry line of the section). The shear rate takes
@@ -386,7 +390,7 @@ class _Newton:
         self.attempts = []
         self._count = 0
 
-    def __call__(self, F, kind: str, bcs=None) -> bool:
+    def __call__(self, F, kind: str, bcs=None, max_it: int | None = None) -> bool:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         prob = dolfinx.fem.petsc.NonlinearProblem(
@@ -396,6 +400,8 @@ class _Newton:
         snes.setConvergenceHistory()
         atol = self.atol_of(F, bcs)
         snes.setTolerances(atol=atol)
+        if max_it is not None:
+            snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
         t = time.perf_counter()
         prob.solve()
         reason = int(snes.getConvergedReason())
@@ -552,19 +558,17 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     if not problem.local:
         saved = u.x.array.copy()
         F_nl = residual(False, with_s=True)
-        ok = newton(F_nl, "nonlocal")
+        ok = newton(F_nl, "nonlocal", max_it=DIRECT_MAX_IT)
         if not ok and options.continuation_steps > 0:
-            # from the start again, at the start's regularisation: directly, else by
-            # continuation in s (the non-local term x s, cluster size x sqrt(s)); then
-            # continuation down in I_reg to the target
+            # from the start again, at the start's regularisation, by continuation in s
+            # (the non-local term x s, cluster size x sqrt(s)); then continuation down in
+            # I_reg to the target
             u.x.array[:] = saved
-            I_now = I_reg_c.value = max(options.I_reg, START_REG)
-            ok = newton(F_nl, "nonlocal_reg_start")
-            if not ok:
-                u.x.array[:] = saved
-                s_c.value = S_START
-                ok = newton(F_nl, "nonlocal_s_start") and _continuation(
-                    newton, F_nl, s_c, S_START, 1.0, "nonlocal_s", options.continuation_steps)
+            I_now = I_reg_c.value = max(options.I_reg, START_REG) if initial is None \
+                else options.I_reg
+            s_c.value = S_START
+            ok = newton(F_nl, "nonlocal_s_start") and _continuation(
+                newton, F_nl, s_c, S_START, 1.0, "nonlocal_s", options.continuation_steps)
             if ok and options.I_reg < I_now:
                 ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg, "nonlocal_reg",
                                    options.continuation_steps)
@@ -575,7 +579,8 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
                    newton, g_ref, dx, t_start)
 
 
-START_REG = 1e-2  # I_reg of the local start
+START_REG = 1e-1  # I_reg of the local start (a soft law: Newton converges in a few steps)
+DIRECT_MAX_IT = 15  # Newton iterations of a direct attempt before a continuation
 S_START = 1.0 / 64.0  # first value of the continuation in the non-local term
 
 
@@ -727,5 +732,105 @@ def _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_
     return sol
 
 
+def write_vtx(solution: AntiPlaneSolution, path) -> Path:
+    """All fields, interpolated onto the velocity space, in one VTX folder (ParaView)."""
+    from nonlocal_fem.io import write_vtx as _write
+    Vw = solution.velocity.function_space
+    out = []
+    for name, fn in solution.fields().items():
+        g = dolfinx.fem.Function(Vw, name=name)
+        g.interpolate(fn)
+        out.append(g)
+    return _write(path, out)
+
+
+def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarray]:
+    """A vertical cut through the middle of the section's bounding box (y from bottom to
+    top at the mid x), the cut a 1D profile would be compared with."""
+    x = solution.velocity.function_space.mesh.geometry.x
+    comm = solution.velocity.function_space.mesh.comm
+    lo = comm.allreduce(x[:, :2].min(axis=0) if len(x) else np.full(2, np.inf), op=MPI.MIN)
+    hi = comm.allreduce(x[:, :2].max(axis=0) if len(x) else np.full(2, -np.inf), op=MPI.MAX)
+    xm = 0.5 * (lo[0] + hi[0])
+    eps = 1e-9 * (hi[1] - lo[1])
+    c = solution.cut((xm, lo[1] + eps), (xm, hi[1] - eps), n)
+    keep = np.isfinite(c["velocity"]) & (c["velocity"] > -np.inf)
+    return {k: v[keep] for k, v in c.items()}
+
+
+def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Path:
+    """Velocity, shear rate (with the local law's) and stress ratio along cuts
+    {label: cut}; coordinates in grain diameters when d is given."""
+    from nonlocal_fem.plot import _plt
+    plt = _plt()
+    scale, unit = (d, "d") if d else (1.0, "m")
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
+    for i, (label, c) in enumerate(cuts.items()):
+        y = c["y"] / scale
+        ax[0].plot(c["velocity"], y, f"C{i}", lw=2, label=label)
+        ax[1].semilogx(np.maximum(c["shear_rate"], 1e-12), y, f"C{i}", lw=2)
+        ax[1].semilogx(np.maximum(c["local_shear_rate"], 1e-12), y, f"C{i}:", lw=1)
+        ax[2].plot(c["stress_ratio"], y, f"C{i}", lw=2)
+    ax[0].set(xlabel="velocity w [m/s]", ylabel=f"y [{unit}]")
+    ax[0].legend(fontsize=8)
+    ax[1].set(xlabel="shear rate [1/s] (dotted: local law)")
+    ax[2].set(xlabel="stress ratio mu")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def run_case(case, out: Path, progress=print) -> dict:
-    raise NotImplementedError
+    """Solve a parsed anti-plane case (``case.CoupledCase``) and write into ``out``:
+    summary.json, fields.bp (VTX), velocity.png and shear_rate.png (maps), profile.csv
+    and profile.png (the vertical cut through the middle of the section)."""
+    from nonlocal_fem.io import SCHEMA_VERSION, versions, write_csv, write_json
+    from nonlocal_fem.plot import map_figure
+
+    out = Path(out)
+    progress(f"building the mesh ({case.mesh_kind})")
+    problem = case.problem()
+    progress("solving the coupled anti-plane flow (momentum + "
+             f"{'local law' if problem.local else 'eq. 4'})")
+    sol = solve(problem, case.options)
+    info = sol.info
+    progress(f"converged in {info['newton_iterations']} Newton iterations, {info['ndofs']} DOFs, "
+             f"{info['solve_seconds']:.3f} s; flow rate {info['flow_rate']:.4g} m^3/s")
+    rank0 = problem.domain.mesh.comm.rank == 0
+    stem = Path(case.source).stem if case.source else "anti-plane"
+    files = []
+    cut = section_cut(sol)
+    if rank0:
+        write_csv(out / "profile.csv", {k: cut[k] for k in
+                                        ("y", "x", "velocity", "shear_rate", "local_shear_rate",
+                                         "stress_ratio", "inertial_number", "cluster_size")},
+                  {"case": case.source, "schema": SCHEMA_VERSION, "cut": "x = mid-section"})
+    files.append("profile.csv")
+    if case.output["figure"]:
+        map_figure(sol.velocity, out / "velocity.png", f"{stem}: velocity", "velocity w [m/s]")
+        map_figure(sol.shear_rate, out / "shear_rate.png", f"{stem}: shear rate")
+        if rank0:
+            cut_figure({stem: cut}, out / "profile.png", f"{stem}: cut at mid-section",
+                       d=case.model.grain.d)
+        files += ["velocity.png", "shear_rate.png", "profile.png"]
+    if case.output["vtx"]:
+        write_vtx(sol, out / "fields.bp")
+        files.append("fields.bp")
+    diag = {k: v for k, v in info.items() if k != "attempts"}
+    diag["attempts"] = [{k: v for k, v in a.items()} for a in info["attempts"]]
+    summary = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
+               "kind": "anti-plane", "newton_iterations": info["newton_iterations"],
+               "flow_rate": info["flow_rate"], "wall_forces": info["wall_forces"], "info": diag,
+               "units": {"lengths": "m", "velocity": "m/s", "flow_rate": "m^3/s",
+                         "shear_rate": "1/s", "pressure": "Pa", "body_force": "N/m^3",
+                         "force_per_length": "N/m", "mean_shear_stress": "Pa"},
+               "parameters": case.parameters(), "versions": versions(), "files": files}
+    if rank0:
+        write_json(out / "summary.json", summary)
+    return summary
