@@ -1,0 +1,216 @@
+"""Analysis of a run directory: steady state, mu, I, P, cluster sizes, profiles, figures.
+
+Engine-free: reads the run's snapshots and calls :mod:`dem_reference.measure` (stress,
+profiles, steady state, block averages) and :mod:`dem_reference.clusters`.
+
+Definitions used in the summary:
+
+* the **band**: the central half of the gap between the walls (plane shear with walls,
+  Poiseuille) or the whole cell (Lees-Edwards);
+* ``mu = |sigma_xy| / sigma_yy`` and ``P = sigma_yy`` of the band (Love-Weber with the
+  kinetic part, :func:`~dem_reference.measure.love_weber_stress`), per snapshot;
+* the shear rate: the mass-weighted least-squares slope of ``v_x(y)`` of the band's
+  flowing grains, per snapshot; ``I = gdot d sqrt(rho / P)`` (measured, since the first
+  layer slips on the walls);
+* clusters: :func:`~dem_reference.clusters.snapshot_clusters` (system-wide jammed
+  criterion; per-layer for Poiseuille), number mean and grain-weighted mean
+  ``sum n^2 / sum n`` of the cluster size n [grains], and ``ell = sqrt(n) d``;
+* the steady state starts where MSER-5 (:func:`~dem_reference.measure.steady_state_start`)
+  cuts the per-snapshot mu series; means and standard errors are block averages over
+  the snapshots after it (:func:`~dem_reference.measure.block_average`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from dem_reference.clusters import cluster_profile, cluster_stats, snapshot_clusters
+from dem_reference.measure import (block_average, layer_edges, layer_profiles, love_weber_stress,
+                                   steady_state_start)
+from dem_reference.params import PlaneShear, Poiseuille
+from dem_reference.runs import (atomic_write_json, load_metadata, load_snapshot, load_spec,
+                                load_timeseries, snapshot_paths, RunError)
+from dem_reference.snapshot import FLOWING
+
+__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of"]
+
+
+def band_of(snap, lees_edwards: bool) -> tuple[float, float]:
+    """(y_min, y_max) [m] of the measurement band of a snapshot."""
+    b = snap.box
+    if lees_edwards:
+        return b.y0, b.y0 + b.ly
+    return b.y0 + 0.25 * b.ly, b.y0 + 0.75 * b.ly
+
+
+def shear_rate_of(snap, band) -> float:
+    """Mass-weighted least-squares slope dv_x/dy [1/s] of the flowing grains in ``band``."""
+    fl = (snap.kind == FLOWING) & (snap.positions[:, 1] >= band[0]) & (snap.positions[:, 1] < band[1])
+    y, v, m = snap.positions[fl, 1], snap.velocities[fl, 0], snap.masses[fl]
+    if len(y) < 3:
+        return float("nan")
+    yb, vb = np.average(y, weights=m), np.average(v, weights=m)
+    return float(np.sum(m * (y - yb) * (v - vb)) / np.sum(m * (y - yb) ** 2))
+
+
+def _stat(x) -> dict:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return {"mean": float("nan"), "stderr": float("nan"), "n": 0}
+    if len(x) < 4:
+        return {"mean": float(x.mean()), "stderr": float("nan"), "n": int(len(x))}
+    b = block_average(x)
+    return {"mean": b.mean, "stderr": b.stderr, "n": int(len(x))}
+
+
+def analyze(run_dir, *, plots: bool = True) -> dict:
+    """Summarise a run directory and (optionally) write its figures.
+
+    Writes ``summary.json`` and, with ``plots``, ``profiles.png`` and ``snapshot.png`` into
+    the run directory.
+
+    Args:
+        run_dir: The run directory.
+        plots: Write the figures.
+
+    Returns:
+        The summary (JSON-able dict; SI units, listed under ``units``).
+    """
+    run_dir = Path(run_dir)
+    spec = load_spec(run_dir)
+    meta = load_metadata(run_dir)
+    paths = snapshot_paths(run_dir)
+    if len(paths) < 2:
+        raise RunError(f"{run_dir!s} has {len(paths)} snapshot(s); the analysis needs at least 2")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _analyze(run_dir, spec, meta, paths, plots)
+
+
+def _analyze(run_dir, spec, meta, paths, plots) -> dict:
+    flow = spec.flow
+    le = isinstance(flow, PlaneShear) and flow.lees_edwards
+    poiseuille = isinstance(flow, Poiseuille)
+    d, rho = flow.grain.diameter, flow.grain.density
+    snaps, strains, mu, P, gdot, stats, clus = [], [], [], [], [], [], []
+    for p in paths:
+        snap, strain = load_snapshot(p)
+        band = band_of(snap, le)
+        sig = love_weber_stress(snap, band, bin_width=d)
+        gd = shear_rate_of(snap, band)
+        edges = layer_edges(snap.box.y0, snap.box.y0 + snap.box.ly, 2 * d) if poiseuille else None
+        c = snapshot_clusters(snap, layer_edges=edges)
+        snaps.append(snap)
+        strains.append(strain)
+        mu.append(abs(sig[0, 1]) / sig[1, 1])
+        P.append(sig[1, 1])
+        gdot.append(gd)
+        stats.append(cluster_stats(c))
+        clus.append(c)
+    mu, P, gdot, strains = map(np.asarray, (mu, P, gdot, strains))
+    try:
+        ss = steady_state_start(mu)
+        start, detected = ss.start, bool(ss.reached)
+    except ValueError:
+        start, detected = len(mu) // 2, False
+    start = min(start, len(mu) - 2)
+    sel = slice(start, None)
+    inertial = np.abs(gdot) * d * np.sqrt(rho / P)
+    n_num = np.array([s.n_mean for s in stats])
+    n_w = np.array([s.n_weighted for s in stats])
+    ell_w = np.array([s.ell_weighted for s in stats]) / d
+    summary = {
+        "run": str(run_dir), "flow": flow.kind, "lees_edwards": bool(le), "n_grains": flow.n_grains,
+        "seed": spec.seed, "status": meta.get("status"),
+        "n_snapshots": len(paths), "n_snapshots_used": len(mu) - start,
+        "steady_state": {"start_strain": float(strains[start]), "detected": detected},
+        "band": "whole cell" if le else "central half of the gap",
+        "mu": _stat(mu[sel]), "inertial_number": _stat(inertial[sel]), "pressure": _stat(P[sel]),
+        "shear_rate": _stat(np.abs(gdot[sel])),
+        "cluster_n_number_mean": _stat(n_num[sel]),
+        "cluster_n_weighted_mean": _stat(n_w[sel]),
+        "cluster_ell_weighted_over_d": _stat(ell_w[sel]),
+        "largest_cluster_n": _stat([s.largest_n for s in stats[start:]]),
+        "jammed_fraction": _stat([s.jammed_fraction for s in stats[start:]]),
+        "units": {"pressure": "N/m", "shear_rate": "1/s", "mu": "-", "inertial_number": "-",
+                  "cluster_n_number_mean": "grains", "cluster_n_weighted_mean": "grains",
+                  "cluster_ell_weighted_over_d": "d", "largest_cluster_n": "grains"},
+    }
+    if isinstance(flow, PlaneShear) and not le:
+        summary["imposed_inertial_number"] = flow.inertial_number
+    try:
+        ts = load_timeseries(run_dir)
+        keep = ts["strain"] >= strains[start]
+        if "top_fy" in ts and keep.sum() >= 4:
+            summary["wall_mu"] = _stat(np.abs(ts["top_fx"][keep]) / ts["top_fy"][keep])
+            summary["top_wall_force_over_P_lx"] = _stat(ts["top_fy_mean"][keep] / (flow.pressure * meta["derived"]["lx"]))
+    except RunError:
+        pass
+    steady = snaps[start:]
+    y0 = float(np.mean([s.box.y0 for s in steady]))
+    y1 = float(np.mean([s.box.y0 + s.box.ly for s in steady]))
+    edges = layer_edges(y0, y1, d)
+    prof = layer_profiles(steady, edges, d=d, rho=rho)
+    ell = []
+    for c in clus[start:]:
+        ell.append(cluster_profile(c, edges).ell_m)
+    ell_m = np.nanmean(np.array(ell), axis=0) if ell else None
+    summary["profiles"] = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
+                           "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
+                           "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),
+                           "ell_m": None if ell_m is None else ell_m.tolist()}
+    if plots:
+        from dem_reference.plot import plot_profiles, plot_snapshot
+        label = (f"{flow.kind}{' (Lees-Edwards)' if le else ''}, N = {flow.n_grains}, "
+                 + (f"I = {summary['inertial_number']['mean']:.3g}, mu = {summary['mu']['mean']:.3g}"
+                    if not poiseuille else f"g = {flow.body_force} m/s^2"))
+        band = None if le else band_of(steady[-1], le)
+        plot_profiles(prof, ell_m, run_dir / "profiles.png", title=label, d=d, band=band)
+        plot_snapshot(snaps[-1], clus[-1], run_dir / "snapshot.png", title=label)
+        summary["figures"] = ["profiles.png", "snapshot.png"]
+    atomic_write_json(run_dir / "summary.json", _clean(summary))
+    return _clean(summary)
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        return None if not math.isfinite(float(o)) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable summary (the CLI's default output)."""
+    def pm(key, fmt="{:.4g}"):
+        v = s.get(key)
+        if not v or v.get("mean") is None:
+            return "n/a"
+        err = v.get("stderr")
+        return fmt.format(v["mean"]) + ("" if err is None else " +- " + fmt.format(err))
+    lines = [f"run            {s['run']}  ({s['flow']}{', Lees-Edwards' if s['lees_edwards'] else ''}, "
+             f"{s['n_grains']} grains, seed {s['seed']}, {s['status']})",
+             f"steady state   from strain {s['steady_state']['start_strain']:.3g}"
+             f" ({'detected' if s['steady_state']['detected'] else 'NOT detected: second half used'}),"
+             f" {s['n_snapshots_used']} of {s['n_snapshots']} snapshots",
+             f"band           {s['band']}",
+             f"mu             {pm('mu')}",
+             f"I              {pm('inertial_number')}"
+             + (f"   (imposed {s['imposed_inertial_number']})" if "imposed_inertial_number" in s else ""),
+             f"P              {pm('pressure')} N/m",
+             f"shear rate     {pm('shear_rate')} 1/s",
+             f"clusters       n (number mean) {pm('cluster_n_number_mean')}, "
+             f"n (grain-weighted) {pm('cluster_n_weighted_mean')} grains, "
+             f"ell_w/d {pm('cluster_ell_weighted_over_d')}, largest {pm('largest_cluster_n', '{:.0f}')}"]
+    if "wall_mu" in s:
+        lines.append(f"walls          mu_wall {pm('wall_mu')}, F_top/(P lx) {pm('top_wall_force_over_P_lx')}")
+    if s.get("figures"):
+        lines.append("figures        " + ", ".join(s["figures"]))
+    return "\n".join(lines)
