@@ -151,7 +151,8 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
         pass
     steady = snaps[start:]
     y0 = float(np.mean([s.box.y0 for s in steady]))
-    y1 = float(np.mean([s.box.y0 + s.box.ly for s in steady]))
+    # y-periodic: the layers may span at most the smallest period of the snapshots
+    y1 = float((np.min if le else np.mean)([s.box.y0 + s.box.ly for s in steady]))
     edges = layer_edges(y0, y1, d)
     prof = layer_profiles(steady, edges, d=d, rho=rho)
     ell = []

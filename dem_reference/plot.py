@@ -33,12 +33,10 @@ def plot_snapshot(snap, c, path, *, title: str = "", min_cluster: int = 3) -> No
     Args:
         snap: :class:`~dem_reference.snapshot.Snapshot`.
         c: Its :class:`~dem_reference.clusters.Clusters`.
-        path: Output image file.
+        path: Output image file, or None to return the figure.
         title: Figure title.
         min_cluster: Smallest cluster drawn [grains].
     """
-    import matplotlib
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
     from matplotlib.collections import EllipseCollection, PolyCollection
 
@@ -77,6 +75,8 @@ def plot_snapshot(snap, c, path, *, title: str = "", min_cluster: int = 3) -> No
                           f"({len(big)} clusters, largest {int(c.sizes[0]) if len(c.sizes) else 0} grains)"),
                  fontsize=9)
     fig.tight_layout()
+    if path is None:
+        return fig
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
@@ -87,13 +87,11 @@ def plot_profiles(prof, ell, path, *, title: str = "", d: float, band=None) -> N
     Args:
         prof: :class:`~dem_reference.measure.LayerProfiles`.
         ell: (L,) grain-weighted cluster size per layer [m] (or None).
-        path: Output image file.
+        path: Output image file, or None to return the figure.
         title: Figure title.
         d: Grain diameter [m] (unit of the axes).
         band: Optional (y_min, y_max) [m] of the central band used for the summary.
     """
-    import matplotlib
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     y = prof.y / d
@@ -119,5 +117,7 @@ def plot_profiles(prof, ell, path, *, title: str = "", d: float, band=None) -> N
             a.axhspan(band[0] / d, band[1] / d, color="0.9", zorder=-1)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    if path is None:
+        return fig
     fig.savefig(path, dpi=120)
     plt.close(fig)
