@@ -48,8 +48,8 @@ def speed(args):
     w = time.perf_counter()
     eng.step(steps)
     wall = time.perf_counter() - w
+    s = eng.sample()                                                # collective
     if eng.rank == 0:
-        s = eng.sample()
         print(f"lammps ranks={eng.size} grains={args.grains} kappa={args.kappa} dt={eng.dt / t0:.3g} t0 "
               f"phi={s['solid_fraction']:.3f} P/P0={s['sigma_yy'] / flow.pressure:.3f} "
               f"(start-up {args.compact} strain: {wc:.1f} s)")
