@@ -256,6 +256,7 @@ class PymunkEngine:
         self._H = np.zeros((0, _NH))
         self._g_active = np.zeros(0, bool)
         self._ai = np.zeros(0, np.int64)        # active ghost slots
+        self._groups = None
         self._ag = np.zeros(0, np.int64)        # their grains
         self._g_obj: list = []
         self._until_sync = 0
@@ -346,6 +347,14 @@ class PymunkEngine:
         self._ag = self._g_grain[self._ai]
         self._a_isy = self._g_code[self._ai] != _XCODE
         self._a_my = self.m[self._ag] * self._a_isy
+        # split the active ghosts into groups whose grains are distinct (a grain in a corner
+        # of a Lees-Edwards cell has several images), so each group folds with a plain +=
+        groups, rest = [], np.arange(len(self._ag))
+        while len(rest):
+            _, first = np.unique(self._ag[rest], return_index=True)
+            groups.append(rest[np.sort(first)])
+            rest = np.delete(rest, first)
+        self._groups = [(k, self._ag[k]) for k in groups] if len(groups) > 1 else None
 
     def _set_flags(self, slots, value: bool) -> None:
         for k in slots:
@@ -455,11 +464,11 @@ class PymunkEngine:
         d = Bh[ai, blk] - H[ai, _HVW]
         if self._has_g:
             d[:, :2] -= self.g * self.dt
-        if self.periodic_y:                     # a grain may have several images
-            for j in range(3):
-                np.add.at(Bg[:, cv + j], gg, d[:, j])
-        else:                                   # at most one image per grain
+        if self._groups is None:                # at most one image per grain
             Bg[gg, blk] += d
+        else:                                   # some grains have several images
+            for k, g in self._groups:
+                Bg[g, blk] += d[k]
         hn = Bg[gg, blk]
         if self.periodic_y:
             # inertial barostat: the images above are a virtual wall pushed by the seam contacts
@@ -524,11 +533,11 @@ class PymunkEngine:
             # position corrections the ghosts received (beyond their set velocities)
             dp = Ah[ai, P] - self._H[ai, _HP]
             self._fold_velocities(Ag, Ah, cvx)
-            if self.periodic_y:
-                np.add.at(Ag[:, cx], gg, dp[:, 0])
-                np.add.at(Ag[:, cy], gg, dp[:, 1])
-            else:
+            if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
+            else:
+                for k, g in self._groups:
+                    Ag[g, cx:cx + 2] += dp[k]
         if self.periodic_y:
             yr = Ag[:, cy] / self.ly - 0.5
             vy = Ag[:, cvx + 1] - self.hdot * yr
