@@ -25,17 +25,18 @@ ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
 
 Regularisation (one parameter ``I_reg`` [-], an inertial number):
 
-- the local law's inverse: ``I_e(mu) = I_b(mu_y + max_e(mu - mu_y))`` with the
-  smooth maximum ``max_e(x) = (x + sqrt(x^2 + e^2))/2`` and ``e = 2 b_y I_reg``
-  (``b_y`` the slope dmu/dI of the law at yield, b for the linear law). It predicts
-  ``I_reg`` at the yield point (instead of 0) and ``~ b_y I_reg^2/(mu_y - mu)`` below
-  it; it tends to the exact inverse as ``I_reg -> 0``, at first order near the yield
-  surface and second order away from it.
+- the local law's inverse: ``I_e(mu) = I_b(mu_y + max_e(mu - mu_y)) - (same at 0)``
+  with the smooth maximum ``max_e(x) = (x + sqrt(x^2 + e^2))/2`` and ``e = 2 b_y
+  I_reg`` (``b_y`` the slope dmu/dI of the law at yield, b for the linear law). It
+  predicts ``I_reg`` at the yield point (instead of 0), a viscous creep
+  ``~ b_y I_reg^2 mu/(mu_y (mu_y - mu))`` below it and ``I_e(0) = 0`` (so a vanishing
+  rate means a vanishing stress, never a negative one); it tends to the exact inverse
+  as ``I_reg -> 0``, at first order near the yield surface, second order elsewhere.
 - the gradient norm: ``|grad w|_d = sqrt(|grad w|^2 + d^2)`` and ``g_d = sqrt(g^2 +
-  d^2)`` with ``d t0 = b_y I_reg^2/(10 mu_y)`` (:func:`gradient_floor`): smooth where
-  grad w = 0 (a Newton start, a ridge of the velocity). The regularised law never
-  predicts less than ``I_e(0) ~ b_y I_reg^2/mu_y``, so ``d`` stays a tenth of the
-  slowest creep and its effect is O(d^2/g^2) < 1 %.
+  d^2)`` with ``d t0 = 0.01 b_y I_reg^2/mu_y`` (:func:`gradient_floor`), the rate at
+  which the regularised law gives ``mu ~ mu_y/100``: smooth where grad w = 0 (a Newton
+  start, a ridge of the velocity), with an O(d^2/g^2) effect wherever the material
+  creeps faster than that.
 """
 
 from __future__ import annotations
@@ -63,15 +64,7 @@ def _yield_slope(law) -> float:
     raise TypeError(f"law must be LinearLaw or JopLaw, got {type(law).__name__}")
 
 
-def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
-    """The regularised inverse local law ``I_e(mu)`` [-] (see the module docstring).
-
-    Args:
-        law: LinearLaw or JopLaw.
-        mu: Stress ratio (UFL expression, or NumPy array with ``mod=np``).
-        I_reg: Regularisation [-], >= 0 (0: the exact inverse, non-smooth at yield).
-    """
-    eps = 2.0 * _yield_slope(law) * I_reg
+def _hyperbolic(law, mu, eps, mod):
     mu_y = law.yield_ratio
     excess = smooth_max(mu - mu_y, eps, mod)
     if isinstance(law, LinearLaw):
@@ -83,19 +76,36 @@ def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
     return law.I0 * excess / gap
 
 
+def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
+    """The regularised inverse local law ``I_e(mu)`` [-] (see the module docstring):
+    ``I_b(mu_y + max_e(mu - mu_y)) - (the same at mu = 0)``, so that I_e(0) = 0.
+
+    Args:
+        law: LinearLaw or JopLaw.
+        mu: Stress ratio (UFL expression, or NumPy array with ``mod=np``).
+        I_reg: Regularisation [-], >= 0 (0: the exact inverse, non-smooth at yield).
+    """
+    eps = 2.0 * _yield_slope(law) * I_reg
+    return _hyperbolic(law, mu, eps, mod) - _hyperbolic(law, 0.0 * mu, eps, mod)
+
+
 def regularised_stress_ratio(law, I, I_reg: float, mod=ufl):
-    """Exact inverse of :func:`regularised_inertial_number` for the linear law:
-    ``mu = mu0 + b (I - I_reg^2/I)`` (I > 0). Used by manufactured solutions."""
+    """Exact inverse of :func:`regularised_inertial_number` for the linear law (I > 0),
+    used by manufactured solutions: with ``J = I + I_e0`` (``I_e0`` the shifted value at
+    mu = 0), ``mu = mu0 + b (J - I_reg^2/J)``."""
     if not isinstance(law, LinearLaw):
         raise TypeError("regularised_stress_ratio has a closed form for LinearLaw only")
-    return law.mu0 + law.b * (I - I_reg**2 / I)
+    eps = 2.0 * law.b * I_reg
+    I0 = (-law.mu0 + (law.mu0**2 + eps**2) ** 0.5) / (2 * law.b)
+    J = I + I0
+    return law.mu0 + law.b * (J - I_reg**2 / J)
 
 
 def gradient_floor(law, I_reg: float) -> float:
-    """``d t0`` [-]: a tenth of the inertial number the regularised law predicts at zero
-    stress (``~ b_y I_reg^2/mu_y``), so the smoothing of |grad w| never sets the creep of
-    a plug."""
-    return 0.1 * _yield_slope(law) * I_reg**2 / law.yield_ratio
+    """``d t0`` [-]: the inertial number at which the regularised law gives a stress ratio
+    of about mu_y/100 (``0.01 b_y I_reg^2/mu_y``): the smallest creep the smoothing of
+    |grad w| allows, so it shows only where the stress nearly vanishes."""
+    return 0.01 * _yield_slope(law) * I_reg**2 / law.yield_ratio
 
 
 def _norm_d(vec, d):

@@ -1,0 +1,371 @@
+"""The coupled anti-plane solver (momentum balance + eq. 4, ``nonlocal_fem.coupled``):
+the 1D Poiseuille limit, manufactured solutions, symmetry, the vanishing regularisation,
+the local limit A -> 0, and bad input rejected before any solve.
+
+Tolerances are set from measured values (quoted in each test) with a margin; each check
+fails if the formulation loses its order, picks another root or breaks a symmetry.
+"""
+
+import numpy as np
+import pytest
+
+from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
+from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
+    solve
+from nonlocal_fem.coupled_forms import gradient_floor, regularised_inertial_number, \
+    regularised_stress_ratio
+from nonlocal_fem.flows import Poiseuille
+from nonlocal_fem.forms import Flux, ShearRate
+from nonlocal_fem.mesh import Domain, _tag_sides, interval, rectangle
+from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+from nonlocal_fem.solve import ConvergenceError, Problem
+from nonlocal_fem.solve import solve as solve_decoupled
+
+GRAIN = Grain(d=1e-3, rho=2500.0)
+P = 1000.0
+T0 = GRAIN.inertial_time(P)
+LAW = LinearLaw()
+CLUSTER = NonlocalModel(GRAIN, LAW, ClusterLength(A=0.55))
+H = 40e-3
+RHO_PHI_G = 2500.0 * 0.8 * 7.0  # body force [N/m^3]: mu_wall = 0.28, a plug of 95 % of H
+POIS = Poiseuille(H=H, P=P, g=7.0, rho=2500.0, phi=0.8)
+
+
+def _norm(expr, mesh, degree=8):
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": degree})
+    return np.sqrt(mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(expr * dx)),
+                                       op=MPI.SUM))
+
+
+def channel(ny):
+    """A channel H high, one quadrilateral column wide: no variation along x."""
+    return rectangle(2 * H / ny, H, 1, ny, cell="quadrilateral")
+
+
+@pytest.fixture(scope="module")
+def poiseuille_1d():
+    """The solver core's decoupled Poiseuille (stress known) on a fine interval, with the
+    velocity integrated from the no-slip bottom wall."""
+    walls = (ShearRate("bottom", 30.0), ShearRate("top", 30.0))
+    return solve_decoupled(Problem(interval(H, 4000), CLUSTER, POIS, walls)).profile()
+
+
+def test_wide_duct_reproduces_the_1d_poiseuille_solution(poiseuille_1d):
+    """Channel with no-slip walls and the same wall shear rates (Dirichlet, 30 1/s) as the
+    1D problem; the sides are stress free. BC mapping: the coupled no-slip condition at
+    both walls is the 1D velocity's reference (v = 0 at the bottom wall; v = 0 at the
+    top wall by symmetry), and the shear-rate data are the same in both. The stress is
+    not given to the coupled solver; it finds mu = rho phi g |y - H/2|/P (exact in P1:
+    measured 5e-12) and converges to the 1D gdot and velocity at second order (measured
+    rates 2.0-2.2, errors 2.7e-3 and 3.0e-3 at ny = 160)."""
+    ref = poiseuille_1d
+    ns, eg, ew = (40, 80, 160), [], []
+    for ny in ns:
+        sol = solve(AntiPlaneProblem(channel(ny), CLUSTER, RHO_PHI_G, P,
+                                     walls=(Wall("bottom"), Wall("top")),
+                                     bcs=(ShearRate("bottom", 30.0), ShearRate("top", 30.0))))
+        y = sol.shear_rate.function_space.tabulate_dof_coordinates()[:, 1]
+        eg.append(np.abs(sol.shear_rate.x.array - np.interp(y, ref["y"], ref["shear_rate"])).max()
+                  / ref["shear_rate"].max())
+        mu_err = np.abs(sol.stress_ratio.x.array - np.interp(y, ref["y"], ref["stress_ratio"])).max()
+        assert mu_err < 1e-8, mu_err
+        yw = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
+        ew.append(np.abs(sol.velocity.x.array - np.interp(yw, ref["y"], ref["velocity"])).max()
+                  / ref["velocity"].max())
+        # the wall reactions balance the body force exactly and split evenly
+        forces = [v["force_per_length"] for v in sol.wall_forces().values()]
+        assert forces == pytest.approx([RHO_PHI_G * H * 2 * H / ny / 2] * 2, rel=1e-9)
+    for e in (eg, ew):
+        rate = -np.polyfit(np.log(ns), np.log(e), 1)[0]
+        assert 1.8 < rate < 2.5 and e[-1] < 5e-3, (rate, e)
+
+
+def test_wide_duct_with_zero_flux_walls_matches_the_1d_solve():
+    """Zero-flux walls in both problems (the paper's alternative BC): the coupled channel
+    equals the decoupled 2D solve of the same mesh to the discretisation difference of
+    the two formulations (measured 1.2e-3 on 80 cells)."""
+    dom = channel(80)
+    sol = solve(AntiPlaneProblem(dom, CLUSTER, RHO_PHI_G, P, walls=(Wall("bottom"), Wall("top")),
+                                 bcs=(Flux("bottom"), Flux("top"))))
+    ref = solve_decoupled(Problem(interval(H, 4000), CLUSTER, POIS,
+                                  (Flux("bottom"), Flux("top")))).profile()
+    y = sol.shear_rate.function_space.tabulate_dof_coordinates()[:, 1]
+    gap = np.abs(sol.shear_rate.x.array - np.interp(y, ref["y"], ref["shear_rate"])).max()
+    assert gap / ref["shear_rate"].max() < 5e-3, gap
+
+
+# --- manufactured solution ------------------------------------------------------------
+
+L = 20e-3
+G0 = 0.03 / T0
+I_MMS = 1e-3
+MMS_MODEL = NonlocalModel(GRAIN, LAW, ClusterLength(A=1.0))
+
+
+def w_exact(x, mod):
+    """w = U (x + y + (beta/pi)(sin(pi x/L) + sin(pi y/L))): |grad w| is smooth, > 0 and
+    has zero normal derivative on the square's sides (the zero-flux condition)."""
+    U = G0 * L / np.sqrt(2)
+    return U * ((x[0] + x[1]) / L + (0.5 / np.pi) * (mod.sin(np.pi * x[0] / L)
+                                                     + mod.sin(np.pi * x[1] / L)))
+
+
+def mms_errors(n, k):
+    dom = rectangle(L, L, n, n)
+    mesh = dom.mesh
+    x = ufl.SpatialCoordinate(mesh)
+    w = w_exact(x, ufl)
+    d = gradient_floor(LAW, I_MMS) / T0
+    g = ufl.sqrt(ufl.inner(ufl.grad(w), ufl.grad(w)) + d * d)  # (K) holds exactly
+    inv = MMS_MODEL.closure.inv_ell2(g, T0, GRAIN)
+    gb = g - MMS_MODEL.c / inv * ufl.div(ufl.grad(g))  # (N) holds exactly
+    m = regularised_stress_ratio(LAW, gb * T0, I_MMS)
+    tau = P * m * ufl.grad(w) / ufl.sqrt(g * g + d * d)
+    F = dolfinx.fem.functionspace(mesh, ("Lagrange", k + 3))
+    f = dolfinx.fem.Function(F)  # (M): f = -div(tau)
+    f.interpolate(dolfinx.fem.Expression(-ufl.div(tau), F.element.interpolation_points))
+    walls = [Wall(s, lambda xx: w_exact(xx, np)) for s in ("left", "right", "bottom", "top")]
+    sol = solve(AntiPlaneProblem(dom, MMS_MODEL, f, P, walls=walls),
+                CoupledOptions(degree=k, I_reg=I_MMS))
+    ew, eg, em = sol.velocity - w, sol.shear_rate - g, sol.stress_ratio - m
+    U = G0 * L
+    q = 2 * k + 6
+    return (L / n, _norm(ew**2, mesh, q) / U, _norm(ufl.inner(ufl.grad(ew), ufl.grad(ew)), mesh, q)
+            * L / U, _norm(eg**2, mesh, q) / G0, _norm(em**2, mesh, q))
+
+
+@pytest.mark.parametrize("k,ns", [(1, [8, 16, 32]), (2, [4, 8, 16])])
+def test_manufactured_solution_rates(k, ns):
+    """P_{k+1} x P_k x P_k: w in H1 and gdot in L2 at order k + 1 (measured 2.00/2.01 and
+    2.95/2.91); mu in L2 at k + 1/2 (measured 1.55, 2.43): mu is tied to the Laplacian of
+    gdot by eq. 4, whose discrete form loses half an order at the zero-flux boundary."""
+    h, ewL2, ewH1, egL2, emL2 = np.array([mms_errors(n, k) for n in ns]).T
+    rate = lambda e: np.polyfit(np.log(h), np.log(e), 1)[0]  # noqa: E731
+    assert abs(rate(ewH1) - (k + 1)) < 0.15, ewH1
+    assert abs(rate(egL2) - (k + 1)) < 0.15, egL2
+    assert abs(rate(emL2) - (k + 0.5)) < 0.2, emL2
+    assert rate(ewL2) > k + 1.7, ewL2
+    assert egL2[-1] < 1e-4 and emL2[-1] < 1e-5
+
+
+# --- symmetry, limits -----------------------------------------------------------------
+
+
+def crossed_square(n, side=20e-3):
+    """A square meshed with crossed diagonals: the mesh has the square's symmetries."""
+    mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [side, side]], [n, n],
+                                         dolfinx.mesh.CellType.triangle,
+                                         diagonal=dolfinx.mesh.DiagonalType.crossed)
+    tol = 1e-12 * side
+    return _tag_sides(mesh, {
+        "left": (1, lambda x: np.isclose(x[0], 0.0, atol=tol)),
+        "right": (2, lambda x: np.isclose(x[0], side, atol=tol)),
+        "bottom": (3, lambda x: np.isclose(x[1], 0.0, atol=tol)),
+        "top": (4, lambda x: np.isclose(x[1], side, atol=tol))})
+
+
+def test_symmetric_section_gives_a_symmetric_field():
+    """A square duct on a mesh with the square's symmetries (mirror in x, mirror in y,
+    the diagonal): every field equals its mirror image to solver tolerance (measured
+    < 1e-12 relative), so no orientation bias and no asymmetric root."""
+    side = 20e-3
+    dom = crossed_square(12, side)
+    sol = solve(AntiPlaneProblem(dom, CLUSTER, 70000.0, P,
+                                 walls=[Wall(s) for s in ("left", "right", "bottom", "top")],
+                                 bcs=[ShearRate(s, 20.0) for s in ("left", "right", "bottom", "top")]))
+    for name in ("velocity", "shear_rate", "stress_ratio"):
+        fn = sol.fields()[name]
+        x = fn.function_space.tabulate_dof_coordinates()
+        key = {tuple(np.round(p[:2] / side, 9)): v for p, v in zip(x, fn.x.array)}
+        scale = np.abs(fn.x.array).max()
+        for mirror in (lambda p: (1 - p[0], p[1]), lambda p: (p[0], 1 - p[1]),
+                       lambda p: (p[1], p[0])):
+            gap = max(abs(v - key[tuple(np.round(mirror(k), 9))]) for k, v in key.items())
+            assert gap < 1e-9 * scale, (name, gap / scale)
+
+
+def test_regularisation_effect_vanishes():
+    """Square duct, non-local: the distance to the solution at I_reg = 1e-5 (same mesh)
+    falls with I_reg at a fitted rate of 1.74 (velocity), 1.71 (shear rate), 1.45
+    (stress ratio) over I_reg = 1e-2 .. 3e-4 (theory: >= 1, the yield corner's first-order
+    error where the stress crosses yield; 2 away from it), and is < 3e-4 at 3e-4."""
+    dom = rectangle(20e-3, 20e-3, 16, 16)
+    walls = [Wall(s) for s in ("left", "right", "bottom", "top")]
+    prob = AntiPlaneProblem(dom, CLUSTER, 70000.0, P, walls=walls)
+    ref = solve(prob, CoupledOptions(I_reg=1e-5))
+    regs = [1e-2, 3e-3, 1e-3, 3e-4]
+    errs = []
+    for r in regs:
+        s = solve(prob, CoupledOptions(I_reg=r))
+        errs.append([_norm((a - b) ** 2, dom.mesh) / _norm(b**2, dom.mesh) for a, b in
+                     ((s.velocity, ref.velocity), (s.shear_rate, ref.shear_rate),
+                      (s.stress_ratio, ref.stress_ratio))])
+    errs = np.array(errs)
+    for i in range(3):
+        rate = np.polyfit(np.log(regs), np.log(errs[:, i]), 1)[0]
+        assert rate > 1.2 and errs[-1, i] < 3e-4, (i, rate, errs[:, i])
+
+
+def test_small_cluster_size_tends_to_the_local_viscoplastic_solution():
+    """A -> 0 (zero-flux walls, so no wall layers): the channel velocity tends to the
+    local mu(I) Poiseuille solution in closed form (plug + Bagnold-like layers); max
+    error 5.9 %, 2.5 %, 1.0 %, 0.42 % for A = 0.4 .. 0.05, fitted rate 1.27 (the creep
+    that eq. 4 adds in the plug scales with ell ~ A)."""
+    f = 2500.0 * 0.8 * 10.0  # mu_wall = 0.4
+    dom = channel(160)
+    y0 = LAW.mu0 * P / f  # half-width of the plug
+
+    def local_exact(y):
+        s = np.minimum(np.clip(H / 2 - np.abs(y - H / 2), 0, None), H / 2 - y0)
+        k = f / (P * LAW.b * T0)
+        return k * ((H / 2 - y0) * s - s**2 / 2)
+
+    As, errs = [0.4, 0.2, 0.1, 0.05], []
+    for A in As:
+        sol = solve(AntiPlaneProblem(dom, NonlocalModel(GRAIN, LAW, ClusterLength(A)), f, P,
+                                     walls=(Wall("bottom"), Wall("top")),
+                                     bcs=(Flux("bottom"), Flux("top"))))
+        y = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
+        ex = local_exact(y)
+        errs.append(np.abs(sol.velocity.x.array - ex).max() / ex.max())
+    assert np.all(np.diff(errs) < 0), errs
+    rate = np.polyfit(np.log(As), np.log(errs), 1)[0]
+    assert 1.0 < rate < 1.6 and errs[-1] < 6e-3, (rate, errs)
+
+
+def test_local_mode_is_the_viscoplastic_solution():
+    """``local=True`` solves the regularised mu(I) flow. In the channel its stress is the
+    static one except within the gradient floor's reach of the zero-stress centre line
+    (mu there is at most ~ mu0/100: measured 0.0019, and 3.1e-4, 1.3e-4, 4.4e-5, 7.5e-6
+    beyond 1, 2, 4, 8 mm from it); its velocity tends to the closed form of the exact
+    local law as I_reg falls (max error 11.9 % at 1e-2, 1.6 % at 3e-3: the regularised
+    law's viscous creep in the plug)."""
+    f = 2500.0 * 0.8 * 10.0
+    y0 = LAW.mu0 * P / f
+    errs = []
+    for I_reg in (1e-2, 3e-3):
+        sol = solve(AntiPlaneProblem(channel(80), CLUSTER, f, P,
+                                     walls=(Wall("bottom"), Wall("top")), local=True),
+                    CoupledOptions(I_reg=I_reg))
+        yw = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
+        s = np.minimum(np.clip(H / 2 - np.abs(yw - H / 2), 0, None), H / 2 - y0)
+        ex = f / (P * LAW.b * T0) * ((H / 2 - y0) * s - s**2 / 2)
+        errs.append(np.abs(sol.velocity.x.array - ex).max() / ex.max())
+        if I_reg == 1e-2:
+            y = sol.stress_ratio.function_space.tabulate_dof_coordinates()[:, 1]
+            gap = np.abs(sol.stress_ratio.x.array - f * np.abs(y - H / 2) / P)
+            assert gap.max() < 0.011 * LAW.mu0 and gap[np.abs(y - H / 2) > 8e-3].max() < 2e-5
+            assert np.all(sol.cluster_size.x.array == 0.0)  # no cluster size when local
+    assert errs[1] < errs[0] / 5 and errs[1] < 0.025, errs
+
+
+def test_hydrostatic_pressure_and_free_surface():
+    """An inclined layer (base wall, free top): the coupled solution has the incline's
+    static stress (to the P1 interpolation of a ratio of linear functions, 6.5e-6) under P = weight (h - y) + P_s."""
+    theta = np.radians(25.0)
+    rpg = 2500.0 * 0.6 * 9.81
+    h = 20e-3
+    dom = rectangle(4e-3, h, 1, 40, cell="quadrilateral")
+    sol = solve(AntiPlaneProblem(dom, CLUSTER, rpg * np.sin(theta),
+                                 HydrostaticPressure(rpg * np.cos(theta), 5.0),
+                                 walls=[Wall("bottom")], free_surfaces=["top"]))
+    y = sol.stress_ratio.function_space.tabulate_dof_coordinates()[:, 1]
+    Pn = rpg * np.cos(theta) * (h - y) + 5.0
+    assert np.allclose(sol.pressure.x.array, Pn, rtol=1e-12)
+    mu_static = rpg * np.sin(theta) * (h - y) / Pn  # = tan(theta) away from the lid
+    deep = y < h / 2
+    # mu = (linear)/(linear) is not in P1: measured 6.5e-6
+    assert np.abs(sol.stress_ratio.x.array[deep] - mu_static[deep]).max() < 5e-5
+
+
+def test_non_convergence_raises_with_history():
+    with pytest.raises(ConvergenceError, match="residual history") as exc:
+        solve(AntiPlaneProblem(channel(40), CLUSTER, RHO_PHI_G, P,
+                               walls=(Wall("bottom"), Wall("top"))),
+              CoupledOptions(max_it=1, continuation_steps=0))
+    assert len(exc.value.history) == 2 and exc.value.reason <= 0
+
+
+def test_coarse_mesh_negative_root_is_rejected():
+    """20 cells cannot resolve the wall layer of a 30 1/s wall rate: Newton converges to a
+    field with negative shear rates, which is an error, not a returned field."""
+    with pytest.raises(ConvergenceError, match="negative shear rate"):
+        solve(AntiPlaneProblem(channel(20), CLUSTER, RHO_PHI_G, P,
+                               walls=(Wall("bottom"), Wall("top")),
+                               bcs=(ShearRate("bottom", 30.0), ShearRate("top", 30.0))))
+
+
+def test_regularised_law_limits():
+    """I_e -> I_b as I_reg -> 0 (max gap I_reg at yield), I_e(0) = 0, monotone; and the
+    closed-form inverse used by the manufactured solution inverts it."""
+    mu = np.linspace(0.0, 0.8, 801)
+    for I_reg in (1e-2, 1e-3, 1e-4):
+        Ie = regularised_inertial_number(LAW, mu, I_reg, mod=np)
+        gap = np.abs(Ie - LAW.inertial_number(mu)).max()
+        assert I_reg * 0.9 < gap <= I_reg * 1.01 and Ie[0] == 0.0 and np.all(np.diff(Ie) > 0)
+        I = Ie[1:]
+        assert np.allclose(regularised_stress_ratio(LAW, I, I_reg, mod=np), mu[1:], atol=1e-10)
+
+
+# --- bad input ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"walls": ()}, "no wall holds the material"),
+    ({"walls": (Wall("floor"),)}, r"boundary 'floor' does not exist on this mesh; known "
+                                   r"boundaries: 1, 2, 3, 4, bottom, left, right, top"),
+    ({"free_surfaces": ("top",), "bcs": (ShearRate("top", 3.0),)},
+     "a free surface .'top'. cannot carry a Dirichlet shear rate"),
+    ({"body_force": 0.0}, "nothing drives flow"),
+    ({"free_surfaces": ("bottom",)}, "'bottom' cannot be both a wall and a free surface"),
+    ({"pressure": -5.0}, r"UniformPressure.P must be a finite number > 0, got -5.0"),
+    ({"pressure": HydrostaticPressure(1e4)}, "needs a free surface to measure depth"),
+    ({"bcs": (Flux("bottom"), ShearRate("bottom", 2.0))}, "two shear-rate conditions"),
+])
+def test_bad_input_is_rejected_before_the_solve(kwargs, match):
+    base = {"body_force": RHO_PHI_G, "pressure": P, "walls": (Wall("bottom"),)}
+    with pytest.raises(ValueError, match=match):
+        AntiPlaneProblem(rectangle(1e-2, 1e-2, 2, 2), CLUSTER, **(base | kwargs))
+
+
+def test_anti_plane_needs_a_2d_mesh():
+    with pytest.raises(ValueError, match="needs a 2D cross-section"):
+        AntiPlaneProblem(interval(1e-2, 4), CLUSTER, 1.0, P, walls=(Wall("bottom"),))
+
+
+def test_case_errors_name_the_problem(tmp_path):
+    from nonlocal_fem.case import CaseError, load_case
+
+    def case(flow: str) -> "object":
+        p = tmp_path / "c.toml"
+        p.write_text('[mesh]\nkind = "rectangle"\nLx = 0.01\nH = 0.01\nnx = 4\nny = 4\n'
+                     f'[flow]\nkind = "anti-plane"\n{flow}\n')
+        return load_case(p)
+
+    with pytest.raises(CaseError, match="boundary 'wall' does not exist"):
+        case('body_force = 1e4\nwalls = ["wall"]').problem()
+    with pytest.raises(CaseError, match="no wall holds the material"):
+        case('body_force = 1e4\nfree_surfaces = ["top"]').problem()
+    with pytest.raises(CaseError, match="unknown key 'gravity'"):
+        case('gravity = 9.81')
+    with pytest.raises(CaseError, match=r"wall_velocity.left = 'fast' must be a number"):
+        case('walls = ["bottom"]\nwall_velocity = {left = "fast"}')
+    c = case('walls = ["bottom"]\nwall_velocity = {top = 0.1}\npressure = 500.0')
+    prob = c.problem()
+    assert [(w.where, w.velocity) for w in prob.walls] == [("bottom", 0.0), ("top", 0.1)]
+    assert prob.pressure.P == 500.0
+
+
+def test_moving_wall_without_body_force_is_plane_shear():
+    """Wall velocity V on top, no body force, zero flux: uniform stress (plane shear) and
+    the local rate everywhere; the velocity is linear (to 1e-9) and Q = V H W/2."""
+    V, h = 0.05, 20e-3
+    dom = rectangle(4e-3, h, 1, 20, cell="quadrilateral")
+    sol = solve(AntiPlaneProblem(dom, CLUSTER, 0.0, P, walls=[Wall("bottom"), Wall("top", V)]))
+    y = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
+    assert np.abs(sol.velocity.x.array - V * y / h).max() < 1e-9 * V
+    assert np.allclose(sol.shear_rate.x.array, V / h, rtol=1e-9)
+    assert sol.flow_rate() == pytest.approx(V * h * 4e-3 / 2, rel=1e-9)
+    mu = LAW.mu(V / h * T0)
+    # the regularised law at I_reg = 1e-4 shifts mu by b I_reg^2/(mu - mu0) ~ 3e-6 here
+    assert np.allclose(sol.stress_ratio.x.array, mu, rtol=3e-5)
