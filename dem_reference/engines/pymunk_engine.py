@@ -15,9 +15,22 @@ boundaries. This adapter adds them:
   that is the only per-object Python work, a few bodies per step.
 * **Lees-Edwards.** The images above (``y + ly``) are shifted along x by the
   accumulated offset and move ``gdot ly`` faster; a grain leaving through the top
-  re-enters at the bottom with ``x - offset`` and ``v_x - gdot ly``. A barostat scales
-  the box height and the grain heights so that ``sigma_yy`` (contact virial from the
-  bodies' momentum changes plus the kinetic part) relaxes to P.
+  re-enters at the bottom with ``x - offset`` and ``v_x - gdot ly``. The barostat is a
+  virtual wall at the seam: the box height changes at the rate ``hdot``, which is also
+  the images' extra y-velocity, and ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` with
+  ``F_seam`` the force of the top grains on the images (their momentum change), ``K_yy``
+  the kinetic stress, M and c the mass and damping of the walled set-up's top wall. (A
+  proportional law that rescales the grain heights makes hard contacts oscillate: each
+  rescaling opens or closes every gap.) Re-labelling a grain that crosses the seam
+  changes the cell's momentum by an image offset; a uniform Galilean shift at every sync
+  keeps the mean peculiar velocity at zero.
+* **Bulk arrays, two kinds of step.** Every step reads and writes velocities and spins
+  of all bodies in bulk (``VELOCITY | ANGULAR_VELOCITY``) to fold the images; positions
+  (wraps, ghost re-sync with their accumulated position corrections, ghost bands) are
+  handled on *sync* steps, spaced so that no grain or image moves more than
+  ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
+  every ``step(n)`` call. Ghost bodies are pooled: a ghost leaving its band is parked
+  far away and reused.
 * **Rough walls.** A wall is one rigid body carrying its grains (three periodic
   copies of the row, so the wall is periodic); the bottom wall is kinematic, the top
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
