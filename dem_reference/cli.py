@@ -110,7 +110,8 @@ def _run(args) -> int:
                                 bar_format="{l_bar}{bar}| strain {n:.2f}/{total:.2f} "
                                            "[{elapsed}<{remaining}{postfix}]"))
             b = bar[0]
-            b.set_postfix_str(f"{info['grain_steps_per_s'] / 1e6:.2f} M grain-steps/s", refresh=False)
+            b.set_postfix_str(f"{info['steps_per_s']:.0f} steps/s, {info['grain_steps_per_s'] / 1e6:.2f} M "
+                              "grain-steps/s", refresh=False)
             b.update(min(info["strain"], info["target"]) - b.n)
     try:
         out = run(spec, args.out, resume=args.resume, progress=cb)

@@ -201,7 +201,7 @@ def run(spec: RunSpec, out, *, resume: bool = False,
         resume: Continue the run in ``out`` from its last checkpoint; the parameters
             must be the same as the run's.
         progress: Called after every sample with a dict (``strain``, ``target``,
-            ``steps``, ``time``, ``grain_steps_per_s``).
+            ``steps``, ``time`` [s], ``steps_per_s``, ``grain_steps_per_s``).
         stop_after_checkpoints: Stop (as if interrupted) after writing this many
             checkpoints in this call (for tests of resume).
 
@@ -272,9 +272,10 @@ def run(spec: RunSpec, out, *, resume: bool = False,
                 return out
         if progress is not None:
             el = _time.perf_counter() - wall0
+            sps = (engine.steps - steps0) / max(el, 1e-9)
             progress({"strain": rstate["strain"], "target": target, "steps": engine.steps,
-                      "time": engine.time,
-                      "grain_steps_per_s": (engine.steps - steps0) * system.positions.shape[0] / max(el, 1e-9)})
+                      "time": engine.time, "steps_per_s": sps,
+                      "grain_steps_per_s": sps * system.positions.shape[0]})
     meta["status"] = "completed"
     meta["finished"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
     if engine.time >= t_max and rstate["strain"] < target:

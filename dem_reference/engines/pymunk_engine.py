@@ -368,6 +368,16 @@ class PymunkEngine:
             groups.append(rest[np.sort(first)])
             rest = np.delete(rest, first)
         self._groups = [(k, self._ag[k]) for k in groups] if len(groups) > 1 else None
+        # dense copy of the active rows for the per-step fold (written back at each sync)
+        self._Ha = self._H[self._ai].copy()
+        self._off = np.zeros((len(self._ai), 3))
+        self._off[:, 0] = self._Ha[:, _HO]
+        self._off[:, 1] = self._Ha[:, _HOY]
+
+    def _write_back(self) -> None:
+        if len(self._ai):
+            self._Ha[:, _HOY] = self._off[:, 1]
+            self._H[self._ai] = self._Ha
 
     def _set_flags(self, slots, value: bool) -> None:
         for k in slots:
@@ -470,11 +480,12 @@ class PymunkEngine:
         """Fold the ghosts' change of velocity and spin into their grains, re-sync the ghosts.
 
         ``Bg``, ``Bh``: grain and ghost records (views into the batch buffer); columns
-        ``cv, cv + 1, cv + 2`` hold (vx, vy, w). Parked ghosts are left alone.
+        ``cv, cv + 1, cv + 2`` hold (vx, vy, w). Parked ghosts are left alone. Works on the
+        dense copy ``_Ha`` of the active ghosts' table rows.
         """
-        H, ai, gg = self._H, self._ai, self._ag
+        Ha, ai, gg = self._Ha, self._ai, self._ag
         blk = slice(cv, cv + 3)
-        d = Bh[ai, blk] - H[ai, _HVW]
+        d = Bh[ai, blk] - Ha[:, _HVW]
         if self._has_g:
             d[:, :2] -= self.g * self.dt
         if self._groups is None:                # at most one image per grain
@@ -484,17 +495,15 @@ class PymunkEngine:
                 Bg[g, blk] += d[k]
         hn = Bg[gg, blk]
         if self.periodic_y:
-            # inertial barostat: the images above are a virtual wall pushed by the seam contacts
-            if self.Mb > 0:             # barostat_mass = 0: fixed box height
+            if self.Mb > 0:             # barostat: the images above are a virtual wall
                 f_seam = float(self._a_my @ d[:, 1]) / self.dt
                 self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx
                                         - self.cb * self.hdot) / self.Mb
-            H[ai, _HOY] = self._a_isy * self.hdot
-            hn[:, 0] += H[ai, _HO]
-            hn[:, 1] += H[ai, _HOY]
+                self._off[:, 1] = self._a_isy * self.hdot
+            hn += self._off
         Bh[ai, blk] = hn
-        H[ai, _HVW] = hn
-        H[ai, _HP] += hn[:, :2] * self.dt       # where the ghost goes without corrections
+        Ha[:, _HVW] = hn
+        Ha[:, _HP] += hn[:, :2] * self.dt       # where the ghost goes without corrections
 
     def _wall_contact_force(self, B, cvy: int) -> None:
         for w in self._pressed:
@@ -524,6 +533,7 @@ class PymunkEngine:
         """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write)."""
         sp, dt, lx = self.space, self.dt, self.lx
         self._g_grain_solve = self._g_grain.copy()
+        self._write_back()
         buf = self._buf
         buf.clear()
         pb.get_space_bodies(sp, _BF, buf)
@@ -546,6 +556,7 @@ class PymunkEngine:
             # position corrections the ghosts received (beyond their set velocities)
             dp = Ah[ai, P] - self._H[ai, _HP]
             self._fold_velocities(Ag, Ah, cvx)
+            self._write_back()
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
             else:
