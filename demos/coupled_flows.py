@@ -63,14 +63,24 @@ def duct(side_d):
     return dom
 
 
-def show(paths, titles):
+def display(fig, name):
+    """Save a figure and show it (map_figure switches matplotlib to Agg, so the notebook
+    shows the saved PNG)."""
+    from IPython.display import Image, display as ipy_display
+    path = OUT / f"{name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    ipy_display(Image(filename=str(path)))
+
+
+def show(paths, titles, name):
     fig, ax = plt.subplots(1, len(paths), figsize=(4.2 * len(paths), 3.6))
     for a, p, t in zip(np.atleast_1d(ax), paths, titles):
         a.imshow(plt.imread(p))
         a.set_title(t, fontsize=9)
         a.axis("off")
     fig.tight_layout()
-    plt.show()
+    display(fig, name)
 
 
 # %% [markdown]
@@ -101,8 +111,8 @@ for name, s in (("nonlocal", nl), ("local", loc)):
                             "velocity w [m/s]"))
     paths.append(map_figure(s.shear_rate, OUT / f"duct_{name}_shear_rate.png",
                             f"duct, {name}", "shear rate [1/s]"))
-show(paths, ["non-local: velocity", "non-local: shear rate", "local: velocity",
-             "local: shear rate"])
+show(paths, ["non-local: velocity", "non-local: shear rate", "near-local: velocity",
+             "near-local: shear rate"], "duct_maps")
 
 # %%
 cut_nl = nl.cut((L / 2, 0.0), (L / 2, L), 161)
@@ -121,7 +131,7 @@ ax[2].set(xlabel="stress ratio mu")
 ax[0].legend(fontsize=8)
 ax[2].legend(fontsize=8)
 fig.tight_layout()
-plt.show()
+display(fig, "duct_cut")
 
 # %% [markdown]
 # ## 2. A half-pipe chute with a free surface
@@ -154,7 +164,7 @@ paths = [map_figure(cnl.velocity, OUT / "chute_nonlocal_velocity.png", "chute, n
                     "chute, local law at the same stress", "local shear rate [1/s]"),
          map_figure(cnl.stress_ratio, OUT / "chute_stress_ratio.png", "chute", "stress ratio mu")]
 show(paths, ["non-local: velocity", "non-local: shear rate", "local law at that stress",
-             "stress ratio"])
+             "stress ratio"], "chute_maps")
 
 # %% [markdown]
 # ## 3. Flow rate against driving force: a size-dependent threshold
@@ -203,5 +213,4 @@ ax.set(xlabel=r"mean wall stress ratio $\mu_w = fL/(4P)$", ylabel=r"flow rate $Q
        title="flow threshold depends on the duct size (non-local only)")
 ax.legend(fontsize=8)
 fig.tight_layout()
-fig.savefig(OUT / "flow_rate_threshold.png", dpi=120)
-plt.show()
+display(fig, "flow_rate_threshold")

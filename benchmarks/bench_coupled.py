@@ -1,0 +1,120 @@
+"""Coupled anti-plane solver benchmark: prints figures (not a test).
+
+Square duct (no-slip walls with a small wall shear rate, non-local closure), P2 x P1 x P1
+mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
+ratio to a decoupled solve (``nonlocal_fem.solve``, stress given: the duct's Newtonian
+stress field) on the same mesh, measured in the same run. The mixed Jacobian is solved
+with MUMPS (the saddle-point structure defeats CG + GAMG).
+
+    .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e6] [--ranks 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
+SIDE = 20e-3
+
+
+def worker(dofs_list: list[int]) -> list[dict]:
+    from nonlocal_fem._dolfinx import MPI
+    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve
+    from nonlocal_fem.flows import StressField
+    from nonlocal_fem.forms import ShearRate
+    from nonlocal_fem.mesh import rectangle
+    from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+    from nonlocal_fem.solve import Problem, SolverOptions
+    from nonlocal_fem.solve import solve as solve_decoupled
+
+    comm = MPI.COMM_WORLD
+    model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
+    sides = ("left", "right", "bottom", "top")
+    t0 = model.grain.inertial_time(1000.0)
+
+    def coupled(n):
+        dom = rectangle(SIDE, SIDE, n, n)
+        return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
+                                bcs=[ShearRate(s, 1e-2 / t0) for s in sides]), dom
+
+    def decoupled(dom):
+        # the statically admissible stress of the duct's first stage, given to solve.py
+        mu = lambda x: 0.27 + 0.2 * np.abs(x[0] - SIDE / 2) / SIDE + 0.2 * np.abs(x[1] - SIDE / 2) / SIDE  # noqa: E731
+        return Problem(dom, model, StressField(mu=mu, P=1000.0),
+                       [ShearRate(s, 1e-2 / t0) for s in sides])
+
+    prob, dom = coupled(8)
+    solve(prob)  # JIT
+    solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu"))
+    rows = []
+    for target in dofs_list:
+        # P2 + 2 P1 on n x n triangles: about 6 n^2 DOFs
+        n = max(4, int(round(np.sqrt(target / 6.0))))
+        prob, dom = coupled(n)
+        comm.Barrier()
+        t = time.perf_counter()
+        sol = solve(prob, CoupledOptions())
+        tc = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+        comm.Barrier()
+        t = time.perf_counter()
+        ref = solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu", lu_max_dofs=10**9))
+        td = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+        rows.append({"n": n, "dofs": sol.info["ndofs"], "ranks": comm.size, "coupled_s": tc,
+                     "newton": sol.info["newton_iterations"],
+                     "attempts": [a["kind"] for a in sol.info["attempts"]],
+                     "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
+                     "decoupled_newton": ref.info["newton_iterations"]})
+    return rows
+
+
+def run(ranks: int, dofs_list: list[int]) -> list[dict]:
+    mpiexec = Path(sys.executable).parent / "mpiexec"
+    cmd = [str(mpiexec), "-n", str(ranks), sys.executable, "-m", "mpi4py", __file__,
+           "--worker", *map(str, dofs_list)]
+    res = subprocess.run(cmd, capture_output=True, text=True,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr[-3000:])
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--min-dofs", type=float, default=1e4)
+    p.add_argument("--max-dofs", type=float, default=1e6)
+    p.add_argument("--points", type=int, default=5)
+    p.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--worker", type=int, nargs="+", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.worker:
+        rows = worker(args.worker)
+        from nonlocal_fem._dolfinx import MPI
+        if MPI.COMM_WORLD.rank == 0:
+            print(json.dumps(rows))
+        return
+    dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
+    print("Square duct, non-local closure, P2 x P1 x P1 (coupled, MUMPS) vs the decoupled "
+          "solve (P1, MUMPS) on the same mesh")
+    print(f"{'ranks':>5} {'DOFs':>9} {'Newton':>6} {'coupled [s]':>11} {'us/DOF':>7} "
+          f"{'decoupled [s]':>13} {'ratio':>6}")
+    for ranks in args.ranks:
+        rows = run(ranks, dofs)
+        per = [1e6 * r["coupled_s"] / r["dofs"] for r in rows]
+        for r, us in zip(rows, per):
+            print(f"{ranks:>5} {r['dofs']:>9} {r['newton']:>6} {r['coupled_s']:>11.3f} {us:>7.2f} "
+                  f"{r['decoupled_s']:>13.3f} {r['coupled_s'] / r['decoupled_s']:>6.2f}", flush=True)
+        print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
+              "(target <= 1.5)")
+
+
+if __name__ == "__main__":
+    main()
