@@ -23,6 +23,7 @@ Definitions used in the summary:
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,9 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     ell = []
     for c in clus[start:]:
         ell.append(cluster_profile(c, edges).ell_m)
-    ell_m = np.nanmean(np.array(ell), axis=0) if ell else None
+    with warnings.catch_warnings():       # layers without any cluster grain: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ell_m = np.nanmean(np.array(ell), axis=0) if ell else None
     summary["profiles"] = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
                            "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
                            "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),

@@ -172,6 +172,11 @@ class PymunkEngine:
         self._steps_timed = 0
         self._build(_dyn)
 
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return self._time * self._T
+
     # ------------------------------------------------------------------ set-up
     def _filters(self):
         return (pymunk.ShapeFilter(categories=_CAT_REAL, mask=_CAT_REAL | _CAT_GHOST | _CAT_WALL),
@@ -201,7 +206,7 @@ class PymunkEngine:
         self._rbody: list = []          # body of each native row (for the consistency check)
         L = self._L
         if dyn is None:
-            self.time = 0.0
+            self._time = 0.0
             self.steps = 0
             self.off_w = (s.x_offset / L) % self.lx
             self.n_wrap = 0
@@ -213,7 +218,7 @@ class PymunkEngine:
             self._acc = np.zeros(6)
             self.hdot = 0.0
         else:
-            self.time = float(dyn["time"])
+            self._time = float(dyn["time"])
             self.steps = int(dyn["steps"])
             self.off_w = float(dyn["off_w"])
             self.n_wrap = int(dyn["n_wrap"])
@@ -471,7 +476,7 @@ class PymunkEngine:
                 if k == n - 2:
                     self._until_sync = 1
                 self._fast_step(capture=self._until_sync == 1)
-            self.time += self.dt
+            self._time += self.dt
             self.steps += 1
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
@@ -721,7 +726,7 @@ class PymunkEngine:
         """Time-series sample (SI): see :class:`~dem_reference.engines.Engine`."""
         L, T, F = self._L, self._T, self._F
         pos, vel, om, A = self._grain_state()
-        out = {"time": self.time * T, "steps": float(self.steps),
+        out = {"time": self._time * T, "steps": float(self.steps),
                "vx_mean": float(vel[:, 0].mean()) * L / T,
                "kinetic_energy": float(0.5 * np.sum(self.m * (vel**2).sum(1))) * F * L,
                "n_ghosts": float(len(self._ai))}
@@ -834,7 +839,7 @@ class PymunkEngine:
             wk = self._wall_kinematics(A)
             box = Box(lx=self.lx * L, ly=(wk[1][1] - wk[0][1]) * L, periodic_x=True,
                       periodic_y=False, y0=wk[0][1] * L)
-        return Snapshot(time=self.time * T, positions=np.concatenate(P) * L,
+        return Snapshot(time=self._time * T, positions=np.concatenate(P) * L,
                         velocities=np.concatenate(V) * L / T, omega=np.concatenate(W) / T,
                         radii=np.concatenate(Rr) * L, masses=np.concatenate(Mm) * M,
                         kind=np.concatenate(Kk), box=box,
@@ -850,7 +855,7 @@ class PymunkEngine:
                             A[w.row, self._cvx + 1])
             if w.driver_row >= 0:
                 walls[k, 4] = A[w.driver_row, self._cx]
-        dyn = {"time": np.asarray(self.time), "steps": np.asarray(self.steps),
+        dyn = {"time": np.asarray(self._time), "steps": np.asarray(self.steps),
                "off_w": np.asarray(self.off_w), "n_wrap": np.asarray(self.n_wrap),
                "ly": np.asarray(self.ly), "pos": pos, "vel": vel, "omega": om, "walls": walls,
                "g_grain": self._g_grain[self._ai].copy(), "g_code": self._g_code[self._ai].copy(),
