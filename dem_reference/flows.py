@@ -23,7 +23,7 @@ Flows (see :mod:`dem_reference.params`):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

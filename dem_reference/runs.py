@@ -241,8 +241,36 @@ def run(spec: RunSpec, out, *, resume: bool = False,
         atomic_write_json(out / METADATA, meta)
     target = flow.strain
     t_max = flow.max_time_t0 * flow.t0 if isinstance(flow, Poiseuille) else float("inf")
-    n_ckpt_here = 0
     tacc = {"space_step": 0.0, "total": 0.0, "steps": 0}
+    try:
+        engine = _loop(out, spec, engine, system, rstate, rows, meta, progress,
+                       stop_after_checkpoints, t_max, tacc)
+    except KeyboardInterrupt:
+        meta["status"] = "interrupted"       # the last checkpoint is intact: --resume
+        atomic_write_json(out / METADATA, meta)
+        raise
+    if engine is None:                       # stopped after stop_after_checkpoints
+        return out
+    meta["status"] = "completed"
+    meta["finished"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
+    if engine.time >= t_max and rstate["strain"] < target:
+        meta["warning"] = (f"stopped at the time limit max_time_t0={flow.max_time_t0} with strain "
+                           f"{rstate['strain']:.4g} < {target}")
+    _add_timing(tacc, engine)
+    tm = tacc
+    meta["performance_last_session"] = {
+        "steps": int(tm["steps"]), "wall_time_s": tm["total"], "space_step_s": tm["space_step"],
+        "grain_steps_per_s": tm["steps"] * system.positions.shape[0] / max(tm["total"], 1e-12),
+        "wrapper_overhead": (tm["total"] - tm["space_step"]) / max(tm["space_step"], 1e-12)}
+    atomic_write_json(out / METADATA, meta)
+    return out
+
+
+def _loop(out, spec, engine, system, rstate, rows, meta, progress, stop_after_checkpoints, t_max, tacc):
+    """Step, sample, snapshot and checkpoint until the target strain; the final engine
+    (None when stopped by ``stop_after_checkpoints``)."""
+    num, target = spec.numerics, spec.flow.strain
+    n_ckpt_here = 0
     wall0 = _time.perf_counter()
     steps0 = engine.steps
     sample_dt = num.sample_steps * system.dt
@@ -269,26 +297,14 @@ def run(spec: RunSpec, out, *, resume: bool = False,
             if not done and stop_after_checkpoints is not None and n_ckpt_here >= stop_after_checkpoints:
                 meta["status"] = "interrupted"
                 atomic_write_json(out / METADATA, meta)
-                return out
+                return None
         if progress is not None:
             el = _time.perf_counter() - wall0
             sps = (engine.steps - steps0) / max(el, 1e-9)
             progress({"strain": rstate["strain"], "target": target, "steps": engine.steps,
                       "time": engine.time, "steps_per_s": sps,
                       "grain_steps_per_s": sps * system.positions.shape[0]})
-    meta["status"] = "completed"
-    meta["finished"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
-    if engine.time >= t_max and rstate["strain"] < target:
-        meta["warning"] = (f"stopped at the time limit max_time_t0={flow.max_time_t0} with strain "
-                           f"{rstate['strain']:.4g} < {target}")
-    _add_timing(tacc, engine)
-    tm = tacc
-    meta["performance_last_session"] = {
-        "steps": int(tm["steps"]), "wall_time_s": tm["total"], "space_step_s": tm["space_step"],
-        "grain_steps_per_s": tm["steps"] * system.positions.shape[0] / max(tm["total"], 1e-12),
-        "wrapper_overhead": (tm["total"] - tm["space_step"]) / max(tm["space_step"], 1e-12)}
-    atomic_write_json(out / METADATA, meta)
-    return out
+    return engine
 
 
 def _add_timing(acc: dict, engine) -> None:
