@@ -278,7 +278,6 @@ class PymunkEngine:
         self._ag = np.zeros(0, np.int64)        # their grains
         self._g_obj: list = []
         self._until_sync = 0
-        self._sig_dt = self.dt
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
         self._hasx = np.zeros(self.N, bool)
@@ -661,7 +660,6 @@ class PymunkEngine:
                            float(np.abs(Ag[low, cvx + 1] + self.hdot).max()))
         self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
         if self.periodic_y:
-            self._sig_dt = self._until_sync * dt
             if self._until_sync == 1:
                 self._vset = Ag[:, V].copy()
         wall_vy = A[[w.row for w in self.walls], cvx + 1] if self.walls else None
