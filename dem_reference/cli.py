@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
         typ = int if isinstance(_default(Numerics, opt), int) else float
         r.add_argument("--" + opt.replace("_", "-"), dest="num_" + opt, type=typ, default=None,
                        help=f"numerics {opt} [{_unit(Numerics, opt)}] (default {_default(Numerics, opt)})")
+    r.add_argument("--engine", choices=["pymunk", "lammps"], default=None,
+                   help=f"DEM engine (default {_default(RunSpec, 'engine')}); lammps: soft contacts, "
+                        "pip install -e '.[lammps]'")
     r.add_argument("--seed", type=int, default=None, help=f"seed (default {_default(RunSpec, 'seed')})")
     r.add_argument("--out", required=True, help="run directory (new or empty, or an existing run with --resume)")
     r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -92,7 +95,7 @@ def spec_from_args(args) -> RunSpec:
             raise ValueError("--inertial-number and --lees-edwards are plane-shear options, not Poiseuille ones")
         flow = Poiseuille(grain=grain, **given)
     num = Numerics(**{k: getattr(args, "num_" + k) for k in _NUM_OPTS if getattr(args, "num_" + k) is not None})
-    kw = {"seed": args.seed} if args.seed is not None else {}
+    kw = {k: getattr(args, k) for k in ("seed", "engine") if getattr(args, k) is not None}
     return RunSpec(flow=flow, numerics=num, **kw)
 
 

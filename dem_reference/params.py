@@ -300,7 +300,7 @@ class RunSpec:
         flow: The flow set-up.
         numerics: Numerical options.
         seed: Seed of the packing and of every random choice [-].
-        engine: Engine adapter name (``"pymunk"``).
+        engine: Engine adapter name (``"pymunk"``, or ``"lammps"`` for soft contacts).
     """
 
     flow: Flow = field(default_factory=PlaneShear)

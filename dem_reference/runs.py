@@ -273,11 +273,11 @@ def _loop(out, spec, engine, system, rstate, rows, meta, progress, stop_after_ch
     n_ckpt_here = 0
     wall0 = _time.perf_counter()
     steps0 = engine.steps
-    sample_dt = num.sample_steps * system.dt
     while rstate["strain"] < target and engine.time < t_max:
+        t_before = engine.time  # [s]; each engine has its own time step (soft contacts: smaller)
         engine.step(num.sample_steps)
         smp = engine.sample()
-        rstate["strain"] += strain_rate(spec, system, smp) * sample_dt
+        rstate["strain"] += strain_rate(spec, system, smp) * (engine.time - t_before)
         smp["strain"] = rstate["strain"]
         for k, v in smp.items():
             rows.setdefault(k, []).append(v)
@@ -309,7 +309,7 @@ def _loop(out, spec, engine, system, rstate, rows, meta, progress, stop_after_ch
 
 def _add_timing(acc: dict, engine) -> None:
     for k, v in engine.timing().items():
-        acc[k] += v
+        acc[k] = acc.get(k, 0) + v
 
 
 def _checkpoint(out: Path, engine, rstate: dict, rows: dict, spec: RunSpec):

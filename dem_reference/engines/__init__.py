@@ -14,7 +14,8 @@ from typing import Any, Protocol
 
 __all__ = ["ENGINES", "Engine", "create_engine", "restore_engine"]
 
-ENGINES = {"pymunk": "dem_reference.engines.pymunk_engine:PymunkEngine"}
+ENGINES = {"pymunk": "dem_reference.engines.pymunk_engine:PymunkEngine",
+           "lammps": "dem_reference.engines.lammps_engine:LammpsEngine"}
 """Engine name -> ``module:class`` of its adapter."""
 
 

@@ -290,3 +290,25 @@ def test_mpi_two_ranks_match_serial(tmp_path):
     assert np.allclose(one.positions, two["positions"], atol=1e-8 * D)
     key = lambda p: set(map(tuple, np.sort(p, axis=1)))       # noqa: E731
     assert key(one.contact_pairs) == key(two["pairs"])
+
+
+@needs_lammps
+def test_cli_runs_with_the_lammps_engine(tmp_path):
+    """`dem-reference run ... --engine lammps` goes through the same run layer (metadata,
+    snapshots, checkpoints, strain from the engine's own time step)."""
+    import json
+
+    from dem_reference.cli import main
+
+    args = ["run", "plane-shear", "--lees-edwards", "--engine", "lammps", "--grains", "200",
+            "--inertial-number", "0.05", "--seed", "3", "--no-progress", "--checkpoint-strain", "0.2"]
+    assert main(args + ["--strain", "0.4", "--out", str(tmp_path / "a")]) == 0
+    meta = json.loads((tmp_path / "a" / "metadata.json").read_text())
+    assert meta["parameters"]["engine"] == "lammps" and meta["engine"]["engine"] == "lammps"
+    assert meta["status"] == "completed"
+    ts = np.load(tmp_path / "a" / "timeseries.npz")
+    # strain integrates the imposed rate over the engine's time: strain = gdot * t exactly
+    gdot = meta["derived"]["shear_rate_imposed"]
+    assert ts["strain"][-1] == pytest.approx(gdot * ts["time"][-1], rel=1e-6)
+    assert ts["strain"][-1] >= 0.4
+    assert len(list((tmp_path / "a" / "snapshots").glob("snap_*.npz"))) >= 1
