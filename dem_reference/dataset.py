@@ -1,0 +1,259 @@
+"""The DEM reference dataset of the calibration chain: one table of runs, a runner, a packer.
+
+``DATASET`` is the one table of the runs (name, specification, purpose). Regenerate the
+whole dataset, or one run, with::
+
+    python -m dem_reference.dataset run --out RUNS [--only NAME] [--resume]
+    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME
+
+``run`` runs each table entry through :func:`dem_reference.runs.run` into ``RUNS/NAME``
+(checkpointed; ``--resume`` continues interrupted runs and skips completed ones, so a
+long dataset can be run in the background and restarted), then analyses it
+(:func:`dem_reference.analyze.analyze`) and extracts the calibration arrays
+(:func:`nonlocal_fem.dem_data.extract`). ``pack`` copies, per run, ``metadata.json``,
+``summary.json``, ``calibration.json`` (profiles, cluster statistics, wall positions;
+a few kB) and the last few snapshots (compressed) into a bundle directory with a
+``dataset.json`` of provenance: the exact command that regenerates each run, seed,
+package versions and wall time.
+
+``TINY`` is a pipeline-check table (a few hundred grains, short strains: minutes on one
+core); its numbers check the code, not the physics.
+
+Design of the full table (``DATASET``), after the probe of issue 4:
+
+* plane shear, bi-periodic Lees-Edwards (homogeneous shear, no walls) at 8 inertial
+  numbers from 0.002 to 0.3; 10,000 grains at the lowest two I (where the largest
+  cluster would otherwise saturate the system) plus a second size (2,500 grains) at
+  the lowest I for the system-size dependence; 2,500 grains elsewhere. The strain
+  target gives at least ~10 strain units after steady state (more at low I, where
+  clusters are large and decorrelate slowly);
+* Poiseuille between rough walls (wall grains 2 d as in the paper) at H/d = 20, 40
+  and 60 (aspect ratio 1: lx = H), with body forces spanning creep (wall stress ratio
+  mu_w = rho phi g H/(2 P) near the yield value 0.27) and flow (mu_w ~ 0.4-0.5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+
+__all__ = ["DatasetRun", "DATASET", "TINY", "TABLES", "command_of", "run_dataset", "pack"]
+
+
+@dataclass(frozen=True)
+class DatasetRun:
+    """One run of a dataset.
+
+    Attributes:
+        name: Directory name of the run (unique in its table).
+        spec: What to run (its ``seed`` and ``flow.strain`` are the run's seed and strain).
+        purpose: Why the run is in the table.
+    """
+
+    name: str
+    spec: RunSpec
+    purpose: str = ""
+
+
+def _le(name, n, I, strain, seed, purpose="mu(I), cluster law"):
+    return DatasetRun(name, RunSpec(PlaneShear(n_grains=n, inertial_number=I, strain=strain,
+                                               lees_edwards=True),
+                                    Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25), seed),
+                      purpose)
+
+
+def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity profile)"):
+    return DatasetRun(name, RunSpec(Poiseuille(n_grains=n, body_force=g, strain=strain,
+                                               max_time_t0=max_time_t0),
+                                    Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25), seed),
+                      purpose)
+
+
+# H/d of a square Poiseuille box of n grains at solid fraction 0.8: sqrt(n pi (1 + 0.04/3)/(4 0.8))
+# n = 400 -> ~20 d, 1600 -> ~40 d, 3600 -> ~60 d. mu_w = 0.04 g H/d [g in m/s^2; d = 1 mm,
+# rho = 2500, P = 1000, phi = 0.8] -> creep at mu_w ~ 0.28, flow at ~ 0.45.
+DATASET: tuple[DatasetRun, ...] = (
+    _le("ps_I0.002_N10000", 10000, 0.002, 12.0, 101, "mu(I), cluster law; lowest I"),
+    _le("ps_I0.002_N2500", 2500, 0.002, 12.0, 102, "system-size dependence at the lowest I"),
+    _le("ps_I0.004_N10000", 10000, 0.004, 15.0, 103),
+    _le("ps_I0.008_N2500", 2500, 0.008, 20.0, 104),
+    _le("ps_I0.016_N2500", 2500, 0.016, 20.0, 105),
+    _le("ps_I0.035_N2500", 2500, 0.035, 20.0, 106),
+    _le("ps_I0.07_N2500", 2500, 0.07, 20.0, 107),
+    _le("ps_I0.15_N2500", 2500, 0.15, 20.0, 108),
+    _le("ps_I0.3_N2500", 2500, 0.3, 20.0, 109),
+    _pois("pois_H20_g18", 400, 18.0, 20.0, 201, purpose="A; H = 20 d, flow (mu_w ~ 0.36)"),
+    _pois("pois_H40_g8", 1600, 8.0, 15.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.32)"),
+    _pois("pois_H40_g6", 1600, 6.0, 5.0, 203, purpose="A; H = 40 d, creep (mu_w ~ 0.24)"),
+    _pois("pois_H60_g6", 3600, 6.0, 10.0, 204, purpose="A; H = 60 d, flow (mu_w ~ 0.36)"),
+    _pois("pois_H60_g4.5", 3600, 4.5, 4.0, 205, purpose="A; H = 60 d, creep (mu_w ~ 0.27)"),
+)
+
+TINY: tuple[DatasetRun, ...] = (
+    _le("ps_I0.01", 300, 0.01, 2.0, 11, "pipeline check"),
+    _le("ps_I0.05", 300, 0.05, 2.0, 12, "pipeline check"),
+    _le("ps_I0.2", 300, 0.2, 2.0, 13, "pipeline check"),
+    _pois("pois_small", 300, 30.0, 2.0, 21, max_time_t0=3000.0, purpose="pipeline check"),
+    _pois("pois_large", 500, 25.0, 2.0, 22, max_time_t0=3000.0, purpose="pipeline check"),
+)
+
+TABLES = {"full": DATASET, "tiny": TINY}
+
+
+def _select(table, only) -> list[DatasetRun]:
+    names = [r.name for r in table]
+    if len(set(names)) != len(names):
+        raise ValueError(f"dataset table has duplicate names: {names}")
+    if only is None:
+        return list(table)
+    only = [only] if isinstance(only, str) else list(only)
+    bad = [o for o in only if o not in names]
+    if bad:
+        raise ValueError(f"--only {bad} not in the table; runs are {names}")
+    return [r for r in table if r.name in only]
+
+
+def command_of(entry: DatasetRun, table_name: str = "full", out: str = "RUNS") -> str:
+    """The exact command that (re)generates one run of a table."""
+    return (f"python -m dem_reference.dataset run --table {table_name} --out {out} "
+            f"--only {entry.name} --resume")
+
+
+def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
+                progress=print) -> list[Path]:
+    """Run (or resume) the runs of a table into ``out/NAME``, analyse and extract each.
+
+    Args:
+        out: Directory of the run directories.
+        table: ``"full"`` (the dataset) or ``"tiny"`` (pipeline check).
+        only: A name or names of the table to run (default all).
+        resume: Resume interrupted runs and skip completed ones (otherwise an existing
+            run directory is an error, as in :func:`dem_reference.runs.run`).
+        progress: Called with one line of text per event.
+
+    Returns:
+        The run directories.
+    """
+    from dem_reference.analyze import analyze
+    from dem_reference.runs import load_metadata, run
+    from nonlocal_fem.dem_data import extract
+
+    if table not in TABLES:
+        raise ValueError(f"table must be one of {sorted(TABLES)}, got {table!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dirs = []
+    for entry in _select(TABLES[table], only):
+        d = out / entry.name
+        t = time.perf_counter()
+        done = (d / "metadata.json").is_file() and load_metadata(d).get("status") == "completed"
+        if done and resume:
+            progress(f"{entry.name}: completed, skipped")
+        else:
+            progress(f"{entry.name}: running ({entry.spec.flow.kind}, {entry.spec.flow.n_grains} "
+                     f"grains, strain {entry.spec.flow.strain}, seed {entry.spec.seed})")
+            run(entry.spec, d, resume=resume and (d / "metadata.json").is_file())
+        if not (d / "calibration.json").is_file() or not done:
+            analyze(d, plots=True)
+            extract(d)
+        wall = time.perf_counter() - t
+        _provenance(d, entry, table, out, wall if not done else None)
+        progress(f"{entry.name}: done in {wall:.1f} s")
+        dirs.append(d)
+    return dirs
+
+
+def _provenance(d: Path, entry: DatasetRun, table: str, out: Path, wall) -> None:
+    from dem_reference.runs import atomic_write_json
+    p = d / "provenance.json"
+    old = json.loads(p.read_text()) if p.is_file() else {}
+    total = old.get("wall_time_s", 0.0) + (wall or 0.0)
+    atomic_write_json(p, {"name": entry.name, "table": table, "purpose": entry.purpose,
+                          "command": command_of(entry, table, str(out)), "seed": entry.spec.seed,
+                          "strain": entry.spec.flow.strain, "wall_time_s": total})
+
+
+def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
+    """Bundle the run directories in ``runs`` (analysed and extracted) into ``out``.
+
+    Per run ``out/NAME/``: ``metadata.json``, ``summary.json``, ``calibration.json``,
+    ``provenance.json`` and the last ``n_snapshots`` snapshots; ``out/dataset.json``:
+    the list of runs with their provenance and the package versions.
+
+    Raises:
+        ValueError: ``runs`` holds no extracted run, or a run lacks its files.
+    """
+    from dem_reference.runs import atomic_write_json, snapshot_paths
+    from nonlocal_fem.io import versions
+
+    runs, out = Path(runs), Path(out)
+    dirs = sorted(p.parent for p in runs.glob("*/metadata.json"))
+    if not dirs:
+        raise ValueError(f"{runs!s} holds no run directories (*/metadata.json)")
+    out.mkdir(parents=True, exist_ok=True)
+    index = []
+    for d in dirs:
+        missing = [f for f in ("summary.json", "calibration.json") if not (d / f).is_file()]
+        if missing:
+            raise ValueError(f"run {d!s} lacks {missing}: run `python -m dem_reference.dataset run` "
+                             f"(or analyze + nonlocal_fem.dem_data.extract) first")
+        dst = out / d.name
+        (dst / "snapshots").mkdir(parents=True, exist_ok=True)
+        for f in ("metadata.json", "summary.json", "calibration.json", "provenance.json"):
+            if (d / f).is_file():
+                shutil.copy2(d / f, dst / f)
+        for s in snapshot_paths(d)[-n_snapshots:]:
+            shutil.copy2(s, dst / "snapshots" / s.name)
+        meta = json.loads((d / "metadata.json").read_text())
+        prov = json.loads((d / "provenance.json").read_text()) if (d / "provenance.json").is_file() else {}
+        index.append({"name": d.name, "flow": meta["parameters"]["flow"]["kind"],
+                      "seed": meta["seed"], "status": meta.get("status"),
+                      "command": prov.get("command"), "wall_time_s": prov.get("wall_time_s"),
+                      "engine": meta.get("engine"), "git_commit": meta.get("git_commit")})
+    atomic_write_json(out / "dataset.json", {"format": "dem-reference dataset bundle",
+                                             "table": table, "runs": index, "versions": versions()})
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dem_reference.dataset", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run (or resume) the runs of a table")
+    r.add_argument("--out", type=Path, required=True)
+    r.add_argument("--table", choices=sorted(TABLES), default="full")
+    r.add_argument("--only", action="append", help="run only this name (repeatable)")
+    r.add_argument("--resume", action="store_true")
+    k = sub.add_parser("pack", help="bundle analysed runs into a small dataset directory")
+    k.add_argument("--runs", type=Path, required=True)
+    k.add_argument("--out", type=Path, required=True)
+    k.add_argument("--table", choices=sorted(TABLES), default=None)
+    k.add_argument("--snapshots", type=int, default=2)
+    ls = sub.add_parser("list", help="print the table")
+    ls.add_argument("--table", choices=sorted(TABLES), default="full")
+    a = p.parse_args(argv)
+    try:
+        if a.command == "run":
+            run_dataset(a.out, table=a.table, only=a.only, resume=a.resume)
+        elif a.command == "pack":
+            print(pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots))
+        else:
+            for e in TABLES[a.table]:
+                f = e.spec.flow
+                what = (f"I = {f.inertial_number}" if f.kind == "plane-shear" else f"g = {f.body_force} m/s^2")
+                print(f"{e.name:20s} {f.kind:12s} N = {f.n_grains:6d} {what:18s} strain {f.strain:5g} "
+                      f"seed {e.spec.seed:4d}  {e.purpose}")
+    except ValueError as exc:
+        print(f"dem_reference.dataset: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,401 @@
+"""DEM run directories (``dem_reference``) -> plain arrays for the calibration chain.
+
+:func:`extract` reads a run's snapshots once (after the steady state of its
+``summary.json``, made by :func:`dem_reference.analyze.analyze`) and writes
+``calibration.json`` next to them: the arrays below, SI units. :func:`load_run` reads
+``summary.json`` + ``calibration.json`` (so a packed bundle without most snapshots is
+enough) into :class:`PlaneShearData` or :class:`PoiseuilleData`.
+
+Measurements (all over the steady snapshots; errors are one-sigma block-average
+standard errors, :func:`dem_reference.measure.block_average`, or the naive standard
+error when there are fewer than 4 snapshots):
+
+* plane shear: band ``mu``, ``I``, ``P`` and the grain-weighted cluster size
+  ``ell_w = sum n sqrt(n) d / sum n`` exactly as in ``summary.json``; in addition the
+  number mean ``ell_n`` (each cluster once) and the **shuffled-velocity floor**: the
+  same grain-weighted size with the velocities randomly permuted among the grains
+  (``find_clusters(shuffle_seed=k)`` for snapshot k), i.e. the size that kinematic
+  noise alone gives;
+* Poiseuille, walls: each wall is the row of its glued grains; its **surface** is the
+  row's mean centre height plus (bottom) or minus (top) the mean wall-grain radius, per
+  snapshot, averaged. The solver's domain is between the two surfaces:
+  ``y0 = y_bottom``, ``H = y_top - y_bottom``;
+* Poiseuille, **wall shear rate** and **slip**: per snapshot, the mass-weighted
+  least-squares line ``v_x(y)`` of the flowing grains whose centres lie within
+  ``wall_window`` (default 2 d) of a wall surface; the rate is ``|slope|``, the slip
+  velocity the line's value at the surface;
+* Poiseuille, **solid fraction** ``phi = (area of the flowing grains)/(lx H)``: the
+  mean over the gap, the one that makes ``rho phi g H/2`` the wall shear stress that
+  the body force on all grains must balance; ``P`` the imposed wall pressure (also the
+  measured mean ``sigma_yy`` of the interior layers, ``P_measured``);
+* Poiseuille profiles: the 1-d layers of ``summary.json`` whose centres lie at least
+  ``d/2`` inside the surfaces: ``v_x`` (error from the per-snapshot layer means),
+  ``mu``, ``P``, ``phi``, ``I`` and ``ell_m`` (per-layer jammed criterion).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["PlaneShearData", "PoiseuilleData", "extract", "load_run", "load_runs",
+           "plane_shear_arrays", "check_same_grains", "CALIBRATION_FILE"]
+
+CALIBRATION_FILE = "calibration.json"
+FORMAT = "nonlocal-fem calibration arrays"
+VERSION = 1
+
+
+# ----------------------------------------------------------------------------- data classes
+@dataclass(frozen=True)
+class PlaneShearData:
+    """A plane-shear run as calibration data (SI; sizes in m).
+
+    Attributes:
+        name: Run name (directory name).
+        path: Run directory.
+        grain: Grain parameters of the run (dict of dem_reference.params.Grain).
+        n_grains: Flowing grains.
+        lees_edwards: Bi-periodic homogeneous shear.
+        d, rho: Mean diameter [m], density [kg/m^2].
+        mu, mu_err, I, I_err, P, P_err: Band stress ratio, inertial number, pressure [N/m].
+        ell_w, ell_w_err: Grain-weighted mean cluster size [m].
+        ell_n, ell_n_err: Number-mean cluster size [m].
+        floor_w, floor_w_err: Grain-weighted size with shuffled velocities [m].
+        largest_n, largest_n_err: Grains in the largest cluster.
+    """
+
+    name: str
+    path: Path
+    grain: dict
+    n_grains: int
+    lees_edwards: bool
+    d: float
+    rho: float
+    mu: float
+    mu_err: float
+    I: float
+    I_err: float
+    P: float
+    P_err: float
+    ell_w: float
+    ell_w_err: float
+    ell_n: float
+    ell_n_err: float
+    floor_w: float
+    floor_w_err: float
+    largest_n: float
+    largest_n_err: float
+    kind = "plane-shear"
+
+
+@dataclass(frozen=True)
+class PoiseuilleData:
+    """A Poiseuille run as calibration data (SI).
+
+    Attributes:
+        name, path, grain, n_grains, d, rho: As in :class:`PlaneShearData`.
+        g: Body force per unit mass [m/s^2].
+        y_bottom, y_top: Wall surfaces [m]; ``H = y_top - y_bottom`` [m].
+        y: (n,) layer centres between the surfaces [m].
+        v, v_err: (n,) velocity v_x and its error [m/s].
+        mu, P_profile, phi_profile, I_profile, ell_m: (n,) layer profiles
+            (``ell_m`` [m], NaN where a layer had no cluster grain).
+        wall_rates, wall_rates_err: (2,) |dv_x/dy| at the bottom and top walls [1/s].
+        slip, slip_err: (2,) v_x at the bottom and top surfaces [m/s].
+        phi: Mean solid fraction of the gap [-].
+        P: Imposed wall pressure [N/m]; P_measured the interior mean sigma_yy.
+        wall_window: Distance from a surface of the grains of the wall fit [m].
+    """
+
+    name: str
+    path: Path
+    grain: dict
+    n_grains: int
+    d: float
+    rho: float
+    g: float
+    y_bottom: float
+    y_top: float
+    y: np.ndarray
+    v: np.ndarray
+    v_err: np.ndarray
+    mu: np.ndarray
+    P_profile: np.ndarray
+    phi_profile: np.ndarray
+    I_profile: np.ndarray
+    ell_m: np.ndarray
+    wall_rates: np.ndarray
+    wall_rates_err: np.ndarray
+    slip: np.ndarray
+    slip_err: np.ndarray
+    phi: float
+    P: float
+    P_measured: float
+    wall_window: float
+    extra: dict = field(default_factory=dict)
+    kind = "poiseuille"
+
+    @property
+    def H(self) -> float:
+        """Wall-to-wall distance seen by the solver [m]."""
+        return self.y_top - self.y_bottom
+
+
+# ----------------------------------------------------------------------------- statistics
+def _stat(x) -> tuple[float, float]:
+    from dem_reference.measure import block_average
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return float("nan"), float("nan")
+    if len(x) >= 4:
+        b = block_average(x)
+        return b.mean, b.stderr
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def _stat_columns(a) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(a, float)
+    out = [_stat(a[:, j]) for j in range(a.shape[1])]
+    return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+
+
+def _line(y, v, m, y_at):
+    """Mass-weighted least-squares line: (slope, value at y_at)."""
+    if len(y) < 3:
+        return float("nan"), float("nan")
+    yb, vb = np.average(y, weights=m), np.average(v, weights=m)
+    den = np.sum(m * (y - yb) ** 2)
+    s = float(np.sum(m * (y - yb) * (v - vb)) / den) if den > 0 else float("nan")
+    return s, float(vb + s * (y_at - yb))
+
+
+# ----------------------------------------------------------------------------- extraction
+def _steady_snapshots(run_dir: Path, summary: dict):
+    from dem_reference.runs import load_snapshot, snapshot_paths
+    start = summary["steady_state"]["start_strain"]
+    out = []
+    for p in snapshot_paths(run_dir):
+        snap, strain = load_snapshot(p)
+        if strain >= start - 1e-12:
+            out.append(snap)
+    if len(out) < 2:
+        raise ValueError(f"run {run_dir.name!r} ({run_dir!s}): {len(out)} steady snapshot(s); "
+                         f"the calibration arrays need at least 2")
+    return out
+
+
+def extract(run_dir, *, wall_window_d: float = 2.0) -> dict:
+    """Measure the calibration arrays of an analysed run and write ``calibration.json``.
+
+    Args:
+        run_dir: A run directory with ``summary.json`` (runs :func:`dem_reference.analyze.analyze`
+            first if it has none) and its snapshots.
+        wall_window_d: Poiseuille wall fits use the grains within this many d of a wall.
+
+    Returns:
+        The JSON-able content written.
+    """
+    from dem_reference.runs import atomic_write_json, load_spec
+
+    run_dir = Path(run_dir)
+    spec = load_spec(run_dir)
+    if not (run_dir / "summary.json").is_file():
+        from dem_reference.analyze import analyze
+        analyze(run_dir, plots=False)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    snaps = _steady_snapshots(run_dir, summary)
+    flow = spec.flow
+    d = flow.grain.diameter
+    if flow.kind == "plane-shear":
+        out = _extract_plane_shear(snaps, d)
+    else:
+        out = _extract_poiseuille(snaps, summary, d, wall_window_d * d)
+    out = {"format": FORMAT, "version": VERSION, "run": run_dir.name, "kind": flow.kind,
+           "n_snapshots": len(snaps), "units": "SI (m, m/s, 1/s, N/m)", **out}
+    atomic_write_json(run_dir / CALIBRATION_FILE, out)
+    return out
+
+
+def _extract_plane_shear(snaps, d) -> dict:
+    from dem_reference.clusters import cluster_stats, snapshot_clusters
+    ell_n, floor = [], []
+    for k, s in enumerate(snaps):
+        ell_n.append(cluster_stats(snapshot_clusters(s)).ell_mean)
+        floor.append(cluster_stats(snapshot_clusters(s, shuffle_seed=k)).ell_weighted)
+    (a, ae), (b, be) = _stat(ell_n), _stat(floor)
+    return {"ell_number_mean": a, "ell_number_mean_err": ae, "shuffled_floor_ell_weighted": b,
+            "shuffled_floor_ell_weighted_err": be,
+            "shuffled_floor": "grain-weighted ell with velocities permuted among the grains "
+                              "(np.random.default_rng(k), k the steady snapshot index)"}
+
+
+def _extract_poiseuille(snaps, summary, d, window) -> dict:
+    from dem_reference.snapshot import FLOWING, WALL
+    y_c = np.asarray(summary["profiles"]["y"], float)
+    h = float(np.mean(np.diff(y_c)))
+    edges = np.append(y_c - h / 2, y_c[-1] + h / 2)
+    yb, yt, phi, rates, slips, vlay = [], [], [], [], [], []
+    for s in snaps:
+        y, r = s.positions[:, 1], s.radii
+        wall = s.kind == WALL
+        mid = s.box.y0 + 0.5 * s.box.ly
+        bot, top = wall & (y < mid), wall & (y >= mid)
+        if not bot.any() or not top.any():
+            raise ValueError("a Poiseuille snapshot without two walls of wall grains")
+        b = float(np.mean(y[bot]) + np.mean(r[bot]))
+        t = float(np.mean(y[top]) - np.mean(r[top]))
+        fl = s.kind == FLOWING
+        yf, vf, mf = y[fl], s.velocities[fl, 0], s.masses[fl]
+        yb.append(b)
+        yt.append(t)
+        phi.append(np.sum(np.pi * r[fl] ** 2) / (s.box.lx * (t - b)))
+        nb, nt = yf < b + window, yf > t - window
+        sb, vb = _line(yf[nb], vf[nb], mf[nb], b)
+        st, vt = _line(yf[nt], vf[nt], mf[nt], t)
+        rates.append([sb, -st])
+        slips.append([vb, vt])
+        lay = np.searchsorted(edges, yf) - 1
+        ok = (lay >= 0) & (lay < len(y_c))
+        mass = np.bincount(lay[ok], mf[ok], len(y_c))
+        mom = np.bincount(lay[ok], mf[ok] * vf[ok], len(y_c))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            vlay.append(mom / mass)
+    rates, slips = np.array(rates), np.array(slips)
+    rm, re = _stat_columns(rates)
+    sm, se = _stat_columns(slips)
+    _, verr = _stat_columns(np.array(vlay))
+    return {"y_bottom": float(np.mean(yb)), "y_top": float(np.mean(yt)),
+            "y_bottom_std": float(np.std(yb)), "y_top_std": float(np.std(yt)),
+            "phi": float(np.mean(phi)), "wall_rates": rm.tolist(), "wall_rates_err": re.tolist(),
+            "slip": sm.tolist(), "slip_err": se.tolist(), "v_x_err": verr.tolist(),
+            "wall_window": window,
+            "wall_definition": "surface = mean wall-grain centre height +- mean wall-grain radius",
+            "wall_rate_definition": f"|slope| of the mass-weighted LSQ line v_x(y) of the flowing "
+                                    f"grains within {window:.4g} m of the surface, per snapshot"}
+
+
+# ----------------------------------------------------------------------------- loading
+def _num(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def load_run(run_dir, *, extract_missing: bool = True):
+    """Load a run (or a packed run) into :class:`PlaneShearData` / :class:`PoiseuilleData`.
+
+    Args:
+        run_dir: Run directory with ``metadata.json``; ``summary.json`` and
+            ``calibration.json`` are made when missing (needs the snapshots).
+        extract_missing: Make the missing files (otherwise ValueError).
+
+    Raises:
+        ValueError: not a run directory, or files missing (the message names the run).
+    """
+    from dem_reference.runs import RunError, load_spec
+
+    run_dir = Path(run_dir)
+    try:
+        spec = load_spec(run_dir)
+    except RunError as exc:
+        raise ValueError(f"run {run_dir.name!r}: {exc}") from exc
+    cal_path = run_dir / CALIBRATION_FILE
+    if not cal_path.is_file() or not (run_dir / "summary.json").is_file():
+        if not extract_missing:
+            raise ValueError(f"run {run_dir.name!r} ({run_dir!s}) has no {CALIBRATION_FILE}; "
+                             f"call nonlocal_fem.dem_data.extract on it")
+        if not (run_dir / "summary.json").is_file():
+            from dem_reference.analyze import analyze
+            analyze(run_dir, plots=False)
+        extract(run_dir)
+    s = json.loads((run_dir / "summary.json").read_text())
+    c = json.loads(cal_path.read_text())
+    flow = spec.flow
+    grain = {k: getattr(flow.grain, k) for k in ("diameter", "density", "friction", "restitution",
+                                                  "polydispersity")}
+    d, rho = flow.grain.diameter, flow.grain.density
+    common = dict(name=run_dir.name, path=run_dir, grain=grain, n_grains=flow.n_grains, d=d, rho=rho)
+    st = lambda k: (_num(s[k]["mean"]), _num(s[k]["stderr"]))  # noqa: E731
+    if flow.kind == "plane-shear":
+        return PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
+                              mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
+                              I_err=st("inertial_number")[1], P=st("pressure")[0],
+                              P_err=st("pressure")[1],
+                              ell_w=st("cluster_ell_weighted_over_d")[0] * d,
+                              ell_w_err=st("cluster_ell_weighted_over_d")[1] * d,
+                              ell_n=_num(c["ell_number_mean"]), ell_n_err=_num(c["ell_number_mean_err"]),
+                              floor_w=_num(c["shuffled_floor_ell_weighted"]),
+                              floor_w_err=_num(c["shuffled_floor_ell_weighted_err"]),
+                              largest_n=st("largest_cluster_n")[0],
+                              largest_n_err=st("largest_cluster_n")[1])
+    pr = {k: np.array([np.nan if v is None else v for v in (s["profiles"][k] or [])], float)
+          for k in ("y", "v_x", "mu", "pressure", "solid_fraction", "inertial_number", "ell_m")}
+    if len(pr["ell_m"]) == 0:
+        pr["ell_m"] = np.full_like(pr["y"], np.nan)
+    verr = np.array([np.nan if v is None else v for v in c["v_x_err"]], float)
+    yb, yt = float(c["y_bottom"]), float(c["y_top"])
+    inside = (pr["y"] >= yb + 0.5 * d) & (pr["y"] <= yt - 0.5 * d) & np.isfinite(pr["v_x"])
+    interior = inside & (pr["y"] >= yb + d) & (pr["y"] <= yt - d)
+    return PoiseuilleData(**common, g=float(flow.body_force), y_bottom=yb, y_top=yt,
+                          y=pr["y"][inside], v=pr["v_x"][inside], v_err=verr[inside],
+                          mu=pr["mu"][inside], P_profile=pr["pressure"][inside],
+                          phi_profile=pr["solid_fraction"][inside],
+                          I_profile=pr["inertial_number"][inside], ell_m=pr["ell_m"][inside],
+                          wall_rates=np.array(c["wall_rates"], float),
+                          wall_rates_err=np.array([_num(v) for v in c["wall_rates_err"]]),
+                          slip=np.array(c["slip"], float), slip_err=np.array([_num(v) for v in c["slip_err"]]),
+                          phi=float(c["phi"]), P=float(flow.pressure),
+                          P_measured=float(np.nanmean(pr["pressure"][interior])),
+                          wall_window=float(c["wall_window"]),
+                          extra={"y_bottom_std": c.get("y_bottom_std"), "y_top_std": c.get("y_top_std")})
+
+
+def check_same_grains(runs: Sequence) -> None:
+    """Raise ValueError naming the runs when runs of different grain parameters are mixed."""
+    groups: dict = {}
+    for r in runs:
+        groups.setdefault(tuple(sorted(r.grain.items())), []).append(r.name)
+    if len(groups) > 1:
+        desc = "; ".join(f"{dict(k)}: {v}" for k, v in groups.items())
+        raise ValueError(f"runs with different grain parameters cannot be calibrated together: {desc}")
+
+
+def load_runs(paths: Sequence) -> list:
+    """:func:`load_run` on each path; ValueError when grain parameters differ or a path
+    is given twice."""
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("no runs given")
+    seen = [p.resolve() for p in paths]
+    dup = sorted({str(p) for p in paths if seen.count(p.resolve()) > 1})
+    if dup:
+        raise ValueError(f"runs given more than once: {dup}")
+    runs = [load_run(p) for p in paths]
+    check_same_grains(runs)
+    return runs
+
+
+def plane_shear_arrays(runs: Sequence, min_runs: int = 3, purpose: str = "the mu(I) fit") -> dict:
+    """Arrays over plane-shear runs, sorted by I (dict of (n,) arrays + ``names``).
+
+    Raises:
+        ValueError: a run is not plane shear, fewer than ``min_runs`` runs, or grain
+            parameters differ (the message names the runs).
+    """
+    wrong = [f"{r.name} ({r.kind})" for r in runs if r.kind != "plane-shear"]
+    if wrong:
+        raise ValueError(f"{purpose} needs plane-shear runs; got runs of another kind: {wrong}")
+    if len(runs) < min_runs:
+        raise ValueError(f"{purpose} needs at least {min_runs} plane-shear runs, got {len(runs)}: "
+                         f"{[r.name for r in runs]}")
+    check_same_grains(runs)
+    runs = sorted(runs, key=lambda r: r.I)
+    keys = ("I", "I_err", "mu", "mu_err", "P", "P_err", "ell_w", "ell_w_err", "ell_n", "ell_n_err",
+            "floor_w", "floor_w_err", "largest_n", "largest_n_err", "n_grains")
+    out = {k: np.array([getattr(r, k) for r in runs], float) for k in keys}
+    out["names"] = [r.name for r in runs]
+    return out
