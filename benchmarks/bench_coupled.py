@@ -39,18 +39,17 @@ def worker(dofs_list: list[int]) -> list[dict]:
     comm = MPI.COMM_WORLD
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
     sides = ("left", "right", "bottom", "top")
-    t0 = model.grain.inertial_time(1000.0)
 
     def coupled(n):
         dom = rectangle(SIDE, SIDE, n, n)
         return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
-                                bcs=[ShearRate(s, 1e-2 / t0) for s in sides]), dom
+                                bcs=[ShearRate(s, 20.0) for s in sides]), dom
 
     def decoupled(dom):
         # the statically admissible stress of the duct's first stage, given to solve.py
         mu = lambda x: 0.27 + 0.2 * np.abs(x[0] - SIDE / 2) / SIDE + 0.2 * np.abs(x[1] - SIDE / 2) / SIDE  # noqa: E731
         return Problem(dom, model, StressField(mu=mu, P=1000.0),
-                       [ShearRate(s, 1e-2 / t0) for s in sides])
+                       [ShearRate(s, 20.0) for s in sides])
 
     prob, dom = coupled(8)
     solve(prob)  # JIT
@@ -107,13 +106,21 @@ def main() -> None:
     print(f"{'ranks':>5} {'DOFs':>9} {'Newton':>6} {'coupled [s]':>11} {'us/DOF':>7} "
           f"{'decoupled [s]':>13} {'ratio':>6}")
     for ranks in args.ranks:
-        rows = run(ranks, dofs)
-        per = [1e6 * r["coupled_s"] / r["dofs"] for r in rows]
-        for r, us in zip(rows, per):
+        per = []
+        for d in dofs:  # one mpiexec per size: a failure costs one row
+            try:
+                r = run(ranks, [d])[0]
+            except RuntimeError as exc:
+                print(f"{ranks:>5} {d:>9}  failed: {str(exc).strip().splitlines()[-2][:100]}",
+                      flush=True)
+                continue
+            us = 1e6 * r["coupled_s"] / r["dofs"]
+            per.append(us)
             print(f"{ranks:>5} {r['dofs']:>9} {r['newton']:>6} {r['coupled_s']:>11.3f} {us:>7.2f} "
                   f"{r['decoupled_s']:>13.3f} {r['coupled_s'] / r['decoupled_s']:>6.2f}", flush=True)
-        print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
-              "(target <= 1.5)")
+        if per:
+            print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
+                  "(target <= 1.5)")
 
 
 if __name__ == "__main__":
