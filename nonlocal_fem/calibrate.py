@@ -20,7 +20,16 @@ import numpy as np
 from scipy.optimize import curve_fit, least_squares
 
 __all__ = ["Fit", "fit_linear_law", "fit_jop_law", "fit_power_law", "VelocityProfile",
-           "fit_closure", "predict_velocity"]
+           "fit_closure", "predict_velocity", "cluster_fit_mask", "SATURATION_FRACTION",
+           "FLOOR_SIGMAS"]
+
+SATURATION_FRACTION = 0.1
+"""A plane-shear point is system-size saturated when its mean largest cluster holds more
+than this fraction of the grains (fixed before looking at any data)."""
+
+FLOOR_SIGMAS = 3.0
+"""A point is at the shuffled-velocity floor unless its cluster size exceeds the floor by
+more than this many combined standard errors."""
 
 
 @dataclass(frozen=True)
@@ -234,3 +243,46 @@ def fit_closure(profiles: Sequence[VelocityProfile], model, make_closure: Callab
     return Fit({name: val}, {name: val * float(np.sqrt(var_log))}, np.array([[val**2 * var_log]]),
                chi2, float(np.sqrt(np.mean(all_d**2))), n,
                {"rms_by_profile": rms, "at_bound": at_bound, "weighted": weighted})
+
+
+def cluster_fit_mask(ell, ell_err, floor, floor_err, largest_n, n_grains,
+                     saturation: float = SATURATION_FRACTION, floor_sigmas: float = FLOOR_SIGMAS):
+    """The fitted range of the cluster law: a data-independent rule.
+
+    A point is kept when both hold:
+
+    * not saturated by the system size: ``largest_n <= saturation * n_grains``;
+    * clear of the shuffled-velocity floor:
+      ``ell - floor > floor_sigmas * sqrt(ell_err^2 + floor_err^2)``
+      (a missing floor keeps the point; a missing error counts as 0).
+
+    The thresholds are constants fixed beforehand (:data:`SATURATION_FRACTION`,
+    :data:`FLOOR_SIGMAS`); they never depend on the exponent they lead to.
+
+    Args:
+        ell, ell_err: (n,) cluster sizes and errors (any one unit).
+        floor, floor_err: (n,) shuffled-velocity floor and its error (same unit).
+        largest_n: (n,) mean grains in the largest cluster.
+        n_grains: (n,) grains of the run.
+
+    Returns:
+        (keep (n,) bool, reasons (n,) list of str: "" for kept points).
+    """
+    a = [np.asarray(x, float).ravel() for x in (ell, ell_err, floor, floor_err, largest_n, n_grains)]
+    n = len(a[0])
+    if any(x.shape != (n,) for x in a):
+        raise ValueError(f"cluster_fit_mask: all arrays must have the shape ({n},), got "
+                         f"{[x.shape for x in a]}")
+    ell, ee, fl, fe, big, N = a
+    sig = np.sqrt(np.nan_to_num(ee) ** 2 + np.nan_to_num(fe) ** 2)
+    sat = big > saturation * N
+    at_floor = np.isfinite(fl) & ~(ell - fl > floor_sigmas * sig)
+    reasons = []
+    for i in range(n):
+        r = []
+        if sat[i]:
+            r.append(f"largest cluster {big[i]:.0f} > {saturation:g} N = {saturation * N[i]:.0f}")
+        if at_floor[i]:
+            r.append(f"within {floor_sigmas:g} sigma of the shuffled floor ({ell[i]:.4g} vs {fl[i]:.4g})")
+        reasons.append("; ".join(r))
+    return ~(sat | at_floor), reasons
