@@ -1,4 +1,5 @@
-"""Command line: ``nonlocal-fem solve CASE.toml --out DIR`` and ``nonlocal-fem demo``.
+"""Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem demo``,
+``nonlocal-fem calibrate RUN... --out params.toml``, ``nonlocal-fem validate --out DIR``.
 
 Thin: parses, calls the library, reports.
 """
@@ -63,6 +64,16 @@ def _parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the main job: verified solves of the canonical flows, "
                                     "with figures")
     d.add_argument("--out", type=Path, default=Path("results/demo"))
+    c = sub.add_parser("calibrate", help="fit mu0, b, the cluster law and A from DEM run "
+                                         "directories (plane shear and Poiseuille)")
+    c.add_argument("runs", type=Path, nargs="+", help="dem_reference run directories")
+    c.add_argument("--out", type=Path, required=True,
+                   help="params.toml ([material], [law], [closure]; sidecar params.json)")
+    v = sub.add_parser("validate", help="calibrate on a DEM dataset and compare the solver with "
+                                        "it (figures of the paper's Fig. 1b and 3, metrics.json)")
+    v.add_argument("--out", type=Path, required=True, help="output directory")
+    v.add_argument("--data", type=Path, default=None,
+                   help="dataset directory of run directories (default: the bundled dataset)")
     return p
 
 
@@ -80,6 +91,19 @@ def main(argv=None) -> int:
             from nonlocal_fem.demo import run_demo
             ok = run_demo(args.out)
             return 0 if ok else 1
+        elif args.command == "calibrate":
+            from nonlocal_fem.dem_calibration import calibrate, format_calibration, write_params
+            cal = calibrate(args.runs)
+            print(format_calibration(cal))
+            toml, side = write_params(cal, args.out)
+            print(f"wrote {toml} and {side}")
+        elif args.command == "validate":
+            from nonlocal_fem.validate import validate
+            m = validate(args.out, args.data)
+            for name, w in m["widths"].items():
+                print(f"{name}: H = {w['H_over_d']:.1f} d, RMS non-local {w['rms_nonlocal']:.3g} m/s, "
+                      f"local {w['rms_local']:.3g} m/s")
+            print(f"best closure: {m['best_closure']}; results in {args.out}/")
     except (CaseError, FileNotFoundError, ValueError, ConvergenceError) as exc:
         print(f"nonlocal-fem: error: {exc}", file=sys.stderr)
         return 2
