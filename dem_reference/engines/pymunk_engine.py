@@ -277,6 +277,8 @@ class PymunkEngine:
         self._groups = None
         self._ag = np.zeros(0, np.int64)        # their grains
         self._g_obj: list = []
+        self._g_joint: list = []                 # (pivot, gear) joining an x ghost to its grain
+        self._mfac = np.ones(self.N)             # Chipmunk mass of each grain / its mass
         self._until_sync = 0
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
@@ -336,6 +338,7 @@ class PymunkEngine:
         H[:, _HO] = vo[:, 0]
         H[:, _HOY] = vo[:, 1]
         ppos = H[:, _HP].copy()
+        slot0 = len(self._g_obj)
         for k in range(len(gg)):
             i = int(gg[k])
             b = pymunk.Body(float(self.m[i]), float(self.moment[i]))
@@ -346,8 +349,10 @@ class PymunkEngine:
             self.space.add(b, c)
             self._rbody.append(b)
             self._g_obj.append((b, c))
+            self._g_joint.append(None)
             if gc[k] == _XCODE:
                 self._hasx[i] = True
+                self._join(slot0 + k, i)
             else:
                 kk = int(gc[k]) + self.n_wrap
                 if -2 <= kk <= 1:
@@ -359,11 +364,48 @@ class PymunkEngine:
         self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
         self._update_active()
 
+    def _join(self, slot: int, i: int) -> None:
+        """Make the x ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
+
+        A pivot and a gear joint without position correction (``max_bias = 0``) hold the
+        two at the same velocity and spin *during* the solver iterations, so the impulses of
+        the seam contacts and of the grain's own contacts are solved together (folding a
+        separately solved ghost after the step leaves a residual normal velocity at every
+        seam contact, which Chipmunk then bounces at the next step). Each half carries half
+        the mass and moment, so the pair is the grain. (The x images have no velocity offset;
+        the Lees-Edwards y images, which move ``gdot ly`` faster, are still folded.)
+        """
+        gb = self._g_obj[slot][0]
+        rb = self._rbody[self._nw + i]
+        hm, hI = 0.5 * float(self.m[i]), 0.5 * float(self.moment[i])
+        rb.mass, rb.moment, gb.mass, gb.moment = hm, hI, hm, hI
+        pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
+        gj = pymunk.GearJoint(rb, gb, 0.0, 1.0)
+        pj.max_bias = gj.max_bias = 0.0
+        pj.collide_bodies = gj.collide_bodies = False
+        self.space.add(pj, gj)
+        self._g_joint[slot] = (pj, gj)
+        self._mfac[i] = 0.5
+
+    def _unjoin(self, slot: int) -> None:
+        jj = self._g_joint[slot]
+        if jj is None:
+            return
+        self.space.remove(*jj)
+        self._g_joint[slot] = None
+        i = int(self._g_grain[slot])
+        rb = self._rbody[self._nw + i]
+        rb.mass, rb.moment = float(self.m[i]), float(self.moment[i])
+        self._mfac[i] = 1.0
+
     def _update_active(self) -> None:
         self._ai = np.flatnonzero(self._g_active)
         self._ag = self._g_grain[self._ai]
         self._a_isy = self._g_code[self._ai] != _XCODE
         self._a_my = self.m[self._ag] * self._a_isy
+        self._a_jx = ~self._a_isy                # joined ghosts (x images)
+        self._jx_any = bool(self._a_jx.any())
+        self._a_mc = self.m[self._ag] * np.where(self._a_jx, 0.5, 1.0)   # Chipmunk masses
         # split the active ghosts into groups whose grains are distinct (a grain in a corner
         # of a Lees-Edwards cell has several images), so each group folds with a plain +=
         groups, rest = [], np.arange(len(self._ag))
@@ -398,6 +440,8 @@ class PymunkEngine:
         if len(slots) == 0:
             return
         self._set_flags(slots, False)
+        for k in slots:
+            self._unjoin(int(k))
         self._g_active[slots] = False
         cx, cvx = self._cx, self._cvx
         park = np.column_stack([3.0 * slots.astype(float), np.full(len(slots), -1e5 - 10 * self.ly)])
@@ -414,14 +458,17 @@ class PymunkEngine:
             return new_g, new_c
         slots, gg, gc = free[:n], new_g[:n], new_c[:n]
         for k, i in zip(slots, gg):
+            b, c = self._g_obj[k]
             if self._g_grain[k] != i:
-                b, c = self._g_obj[k]
-                b.mass = float(self.m[i])
-                b.moment = float(self.moment[i])
                 c.unsafe_set_radius(float(self.r[i]))
+            b.mass = float(self.m[i])
+            b.moment = float(self.moment[i])
         self._g_grain[slots], self._g_code[slots] = gg, gc
         self._g_active[slots] = True
         self._set_flags(slots, True)
+        for k, i, c in zip(slots, gg, gc):
+            if c == _XCODE:
+                self._join(int(k), int(i))
         cx, cvx = self._cx, self._cvx
         sh, vo = self._shifts(gc)
         H = self._H
@@ -492,6 +539,9 @@ class PymunkEngine:
         d = Bh[ai, blk] - Ha[:, _HVW]
         if self._has_g:
             d[:, :2] -= self.g * self.dt
+        if self._jx_any:                        # joined halves: the pair's mean velocity
+            jx = self._a_jx
+            d[jx] = 0.5 * (Bh[ai[jx], blk] - Bg[gg[jx], blk])
         if self._groups is None:                # at most one image per grain
             Bg[gg, blk] += d
         else:                                   # some grains have several images
@@ -553,12 +603,18 @@ class PymunkEngine:
         if self.periodic_y:
             # contact virial sum_k F_k (x) p_k from the bodies' momentum changes (before folding)
             c = (0.5 * lx, 0.5 * self.ly)
-            wv = ((Ag[:, V] - self._vset) * self._m_dt[:, None]).T @ (Ag[:, P] - c)
+            # (Chipmunk masses: a joined grain and its x image carry half each; the joint
+            # impulses then add J lx to the x column, i.e. to sigma_xx only)
+            wv = ((Ag[:, V] - self._vset) * (self._m_dt * self._mfac)[:, None]).T @ (Ag[:, P] - c)
             if G:
-                wv += ((Ah[ai, V] - self._H[ai, _HV]) * self._m_dt[gg][:, None]).T @ (Ah[ai, P] - c)
+                wv += ((Ah[ai, V] - self._H[ai, _HV]) * (self._a_mc / dt)[:, None]).T @ (Ah[ai, P] - c)
         if G:
             # position corrections the ghosts received (beyond their set velocities)
             dp = Ah[ai, P] - self._H[ai, _HP]
+            if self._jx_any:                    # joined: half the drift from the grain's image
+                jx = self._a_jx
+                dp[jx] = 0.5 * (Ah[ai[jx], P] - Ag[gg[jx], P])
+                dp[jx, 0] -= 0.5 * lx
             self._fold_velocities(Ag, Ah, cvx)
             self._write_back()
             if self._groups is None:
