@@ -215,7 +215,9 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
         prov = json.loads((d / "provenance.json").read_text()) if (d / "provenance.json").is_file() else {}
         index.append({"name": d.name, "flow": meta["parameters"]["flow"]["kind"],
                       "seed": meta["seed"], "status": meta.get("status"),
-                      "command": prov.get("command"), "wall_time_s": prov.get("wall_time_s"),
+                      "command": prov.get("command"),
+                      "wall_time_s": prov.get("wall_time_s") or
+                      meta.get("performance_last_session", {}).get("wall_time_s"),
                       "engine": meta.get("engine"), "git_commit": meta.get("git_commit")})
     atomic_write_json(out / "dataset.json", {"format": "dem-reference dataset bundle",
                                              "table": table, "runs": index, "versions": versions()})

@@ -33,8 +33,9 @@ DATA_DIR = Path(__file__).resolve().parents[1] / "dem_reference" / "data"
 
 def bundled_dataset() -> Path | None:
     """The bundled dataset directory (``dem_reference/data/*/dataset.json``), or None."""
+    import json
     found = sorted(p.parent for p in DATA_DIR.glob("*/dataset.json")
-                   if '"table": "tiny"' not in p.read_text())
+                   if json.loads(p.read_text()).get("table") != "tiny")
     return found[0] if found else None
 
 
