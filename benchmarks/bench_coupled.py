@@ -51,8 +51,8 @@ def worker(dofs_list: list[int]) -> list[dict]:
         return Problem(dom, model, StressField(mu=mu, P=1000.0),
                        [ShearRate(s, 20.0) for s in sides])
 
-    prob, dom = coupled(8)
-    solve(prob)  # JIT
+    prob, dom = coupled(24)
+    solve(prob)  # JIT (a mesh that resolves the wall layers)
     solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu"))
     rows = []
     for target in dofs_list:
