@@ -91,3 +91,63 @@ def test_fit_constant_ell_and_profile_closure():
                               label=p.label) for p in profiles]
     fitA = fit_closure(with_m, true, lambda A, p: ProfileLength(p.y, A * p.ell_m), x0=1.0)
     assert within(fitA, "A", 0.5)
+
+
+# --- the DEM chain (nonlocal_fem.dem_calibration) on synthetic runs with known parameters ---
+
+def synthetic_runs(rng, model, alpha=0.5, c=1.3):
+    """Plane-shear and Poiseuille 'runs' (the loader's data classes) made from known laws and
+    the solver, with noise; a floor and a saturated point that the fitted range must drop."""
+    from pathlib import Path
+
+    from nonlocal_fem.dem_data import PlaneShearData, PoiseuilleData
+    d = model.grain.d
+    grain = {"diameter": d, "density": model.grain.rho, "friction": 0.5, "restitution": 0.5,
+             "polydispersity": 0.2}
+    plane = []
+    for k, I in enumerate(np.geomspace(0.002, 0.3, 9)):
+        ell = c * d * I**-alpha * np.exp(rng.normal(0, 0.03))
+        big = 5000.0 if k == 0 else 300.0                 # lowest I: system-size saturated
+        plane.append(PlaneShearData(
+            f"ps{k}", Path("."), grain, 10000, True, d, model.grain.rho,
+            model.law.mu(I) + rng.normal(0, 0.001), 0.001, I, 0.01 * I, 1000.0, 5.0,
+            ell, 0.03 * ell, 2.2 * d, 0.05 * d, 3.1 * d, 0.02 * d, big, 20.0))
+    pois = []
+    for H, g in ((30e-3, 14.0), (45e-3, 10.0), (60e-3, 8.0)):
+        flow = Poiseuille(H=H, P=1000.0, g=g, rho=2500.0, phi=0.8)
+        y = np.linspace(0.5e-3, H - 0.5e-3, 40)
+        v = predict_velocity(VelocityProfile(y, 0 * y, flow, (30.0, 30.0)), model) + rng.normal(0, 2e-3, y.size)
+        nan = np.full_like(y, np.nan)
+        pois.append(PoiseuilleData(f"pois_H{H * 1e3:.0f}", Path("."), grain, 1000, d, 2500.0, g, 0.0, H,
+                                   y, v, np.full_like(y, 2e-3), nan, nan, nan, nan, np.full_like(y, 3 * d),
+                                   np.array([30.0, 30.0]), np.array([1.0, 1.0]), np.zeros(2),
+                                   np.zeros(2), 0.8, 1000.0, 1000.0, 2e-3))
+    return plane, pois
+
+
+def test_dem_chain_recovers_known_parameters():
+    from nonlocal_fem.dem_calibration import calibrate_runs
+    true = NonlocalModel(GRAIN, LinearLaw(0.266, 1.54), ClusterLength(0.55))
+    plane, pois = synthetic_runs(np.random.default_rng(7), true)
+    cal = calibrate_runs(plane + pois)
+    assert within(cal.linear, "mu0", 0.266) and within(cal.linear, "b", 1.54)
+    cl = cal.cluster
+    # the rule drops the saturated point (I = 0.002) and those at the floor (I >= ~0.2)
+    assert not cl["keep"][0] and "largest cluster" in cl["reasons"][0]
+    assert not cl["keep"][-1] and "shuffled floor" in cl["reasons"][-1]
+    assert cl["keep"][1:6].all()
+    assert within(cl["fit"], "alpha", 0.5) and within(cl["fit"], "c", 1.3)
+    assert within(cal.A, "A", 0.55), (cal.A.params, cal.A.errors)
+    assert cal.A.errors["A"] < 0.05
+    assert set(cal.A.info["rms_by_profile"]) == {"pois_H30", "pois_H45", "pois_H60"}
+    assert cal.jop is not None
+
+
+def test_cluster_fit_mask_rule():
+    from nonlocal_fem.calibrate import cluster_fit_mask
+    keep, why = cluster_fit_mask([10, 5, 3.05, 4], [0.5, 0.2, 0.05, 0.1], [3, 3, 3, np.nan],
+                                 [0.05] * 4, [900, 50, 20, 20], [1000] * 4)
+    assert keep.tolist() == [False, True, False, True]
+    assert "largest cluster 900 > 0.1 N" in why[0] and "shuffled floor" in why[2] and why[1] == ""
+    with pytest.raises(ValueError, match="all arrays must have the shape"):
+        cluster_fit_mask([1, 2], [1], [1, 2], [1, 2], [1, 2], [1, 2])
