@@ -1,0 +1,168 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Calibrating the non-local model from DEM, step by step
+#
+# The chain of the paper (and of `docs/physics.md`, "Calibration chain"):
+#
+# 1. plane-shear DEM runs at several inertial numbers give the local law
+#    $\mu(I) = \mu_0 + bI$ and the cluster law $\ell = c\,d\,I^{-\alpha}$;
+# 2. Poiseuille DEM runs give the prefactor $A$ of the closure $\ell = A d/\sqrt{I}$, by
+#    matching the solver's velocity profile to the DEM one with the measured wall shear
+#    rates as boundary data.
+#
+# `nonlocal-fem calibrate RUN... --out params.toml` does all of it; here each step is done
+# by hand with the same library functions. **Data**: the bundled dataset when
+# `dem_reference/data/` holds one; otherwise a *tiny* dataset generated here
+# (300-500 grains, strain 2: a pipeline check whose numbers are not physics).
+
+# %%
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from nonlocal_fem.validate import bundled_dataset
+
+data = bundled_dataset()
+if data is None:
+    from dem_reference.dataset import TINY, run_dataset
+    data = Path("results/calibration_demo/runs")
+    print("No bundled dataset: generating the TINY pipeline-check dataset "
+          f"({len(TINY)} runs, a few hundred grains each) into {data}")
+    run_dataset(data, table="tiny", resume=True, progress=lambda s: None)
+    TINY_DATA = True
+else:
+    print(f"Using the bundled dataset {data}")
+    TINY_DATA = False
+runs_dirs = sorted(p.parent for p in data.glob("*/metadata.json"))
+
+# %% [markdown]
+# ## Loading the runs
+#
+# `nonlocal_fem.dem_data.load_runs` turns each run directory into plain arrays (it
+# refuses runs with different grain parameters). Plane-shear runs give band averages;
+# Poiseuille runs give profiles between the wall surfaces, the wall shear rates (slope
+# of $v_x(y)$ of the grains within 2 d of each wall) and the slip.
+
+# %%
+from nonlocal_fem.dem_data import load_runs
+
+runs = load_runs(runs_dirs)
+plane = [r for r in runs if r.kind == "plane-shear"]
+pois = [r for r in runs if r.kind == "poiseuille"]
+d = runs[0].d
+for r in plane:
+    print(f"{r.name:18s} N = {r.n_grains:5d}  I = {r.I:.4f} +- {r.I_err:.4f}  mu = {r.mu:.3f} +- "
+          f"{r.mu_err:.3f}  ell_w/d = {r.ell_w / d:.2f}  floor/d = {r.floor_w / d:.2f}  "
+          f"largest = {r.largest_n:.0f}")
+for r in pois:
+    print(f"{r.name:18s} H = {r.H / d:.1f} d  g = {r.g} m/s^2  phi = {r.phi:.3f}  wall rates = "
+          f"{np.round(r.wall_rates, 1)} 1/s  slip = {np.round(r.slip, 3)} m/s")
+
+# %% [markdown]
+# ## Step 1: the local law
+
+# %%
+from nonlocal_fem.dem_calibration import fit_cluster_law, fit_local_laws
+
+lin, jop, notes = fit_local_laws(plane)
+print(f"mu0 = {lin['mu0']:.4f} +- {lin.errors['mu0']:.4f}, b = {lin['b']:.3f} +- {lin.errors['b']:.3f} "
+      f"(paper: 0.266, 1.54)")
+print(*notes, sep="\n")
+I = np.array([r.I for r in plane])
+fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+ax[0].errorbar(I, [r.mu for r in plane], [r.mu_err for r in plane], xerr=[r.I_err for r in plane],
+               fmt="o", label="DEM (plane shear)")
+Ig = np.linspace(0, I.max() * 1.1, 50)
+ax[0].plot(Ig, lin["mu0"] + lin["b"] * Ig, label="fit $\\mu_0 + bI$")
+ax[0].set_xlabel("I")
+ax[0].set_ylabel(r"$\mu$")
+ax[0].legend()
+
+# %% [markdown]
+# ## Step 2: the cluster law
+#
+# The grain-weighted mean cluster size (the cluster a random grain belongs to) is fitted
+# over a range fixed by a rule that does not look at the exponent: drop points whose
+# largest cluster holds more than 10 % of the grains (system-size saturation) and points
+# within 3 combined standard errors of the shuffled-velocity floor.
+
+# %%
+cl = fit_cluster_law(plane)
+for n, k, why in zip(cl["names"], cl["keep"], cl["reasons"]):
+    print(f"{n:18s} {'fitted' if k else 'excluded: ' + why}")
+f = cl["fit"]
+print(cl.get("note") or f"alpha = {f['alpha']:.3f} +- {f.errors['alpha']:.3f}, c = {f['c']:.3f}")
+keep = cl["keep"]
+ax[1].errorbar(I[keep], cl["ell_w_over_d"][keep], cl["ell_w_err_over_d"][keep], fmt="o", label="grain-weighted (fitted)")
+ax[1].errorbar(I[~keep], cl["ell_w_over_d"][~keep], cl["ell_w_err_over_d"][~keep], fmt="o", mfc="none",
+               label="grain-weighted (excluded)")
+ax[1].plot(I, cl["ell_n_over_d"], "s", label="number mean")
+ax[1].plot(I, cl["floor_over_d"], "x--", color="grey", label="shuffled floor")
+ax[1].plot(I, cl["ell_w_over_d"][0] * (I / I[0]) ** -0.5, "k:", label="slope -1/2")
+if f is not None:
+    ax[1].plot(I[keep], f["c"] * I[keep] ** -f["alpha"], "-", label="fit")
+ax[1].set_xscale("log")
+ax[1].set_yscale("log")
+ax[1].set_xlabel("I")
+ax[1].set_ylabel(r"$\ell/d$")
+ax[1].legend(fontsize=7)
+fig.suptitle("tiny pipeline-check dataset (not physics)" if TINY_DATA else "bundled dataset")
+plt.show()
+
+# %% [markdown]
+# ## Step 3: A from the Poiseuille profiles
+#
+# One least-squares problem over all widths; each evaluation is a solve of eq. 4 with the
+# measured wall shear rates (Dirichlet) and the measured bottom slip.
+
+# %%
+from nonlocal_fem.calibrate import predict_velocity
+from nonlocal_fem.dem_calibration import fit_A, model_of, velocity_profiles
+from nonlocal_fem.rheology import ClusterLength
+from nonlocal_fem.validate import local_velocity
+
+profiles = velocity_profiles(pois)
+A = fit_A(profiles, model_of(runs[0].grain, lin), "cluster")
+print(f"A = {A['A']:.3f} +- {A.errors['A']:.3f} (paper: 0.55); chi2_red = {A.chi2_red:.3g}")
+model = model_of(runs[0].grain, lin, ClusterLength(A["A"]))
+fig, ax = plt.subplots(1, len(profiles), figsize=(5 * len(profiles), 4), squeeze=False)
+for a, p in zip(ax[0], profiles):
+    v_nl = predict_velocity(p, model)
+    v_loc, _ = local_velocity(p, model, p.y)
+    a.errorbar(p.y / d, p.v, p.v_err, fmt="o", ms=3, label="DEM")
+    a.plot(p.y / d, v_nl, label=f"non-local (RMS {np.sqrt(np.mean((v_nl - p.v) ** 2)):.3g} m/s)")
+    a.plot(p.y / d, v_loc, "--", label=f"local (RMS {np.sqrt(np.mean((v_loc - p.v) ** 2)):.3g} m/s)")
+    a.set_xlabel("y/d")
+    a.set_ylabel("$v_x$ [m/s]")
+    a.set_title(p.label)
+    a.legend(fontsize=8)
+plt.show()
+assert A.errors["A"] > 0 and np.isfinite(A["A"])
+
+# %% [markdown]
+# ## The parameter file
+#
+# `write_params` gives `[material]`, `[law]` and `[closure]` tables that drop into a case
+# file, with the uncertainties and provenance in comments and in the JSON sidecar.
+
+# %%
+import tomllib
+
+from nonlocal_fem.dem_calibration import calibrate_runs, write_params
+
+cal = calibrate_runs(runs)
+toml, side = write_params(cal, Path("results/calibration_demo/params.toml"))
+print(toml.read_text())
+assert tomllib.loads(toml.read_text())["closure"]["A"] == cal.A["A"]
