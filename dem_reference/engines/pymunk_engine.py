@@ -74,6 +74,8 @@ _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # velocity offsets along x and y (Lees-Edwards images above)
 _HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
 _NH = 7
+_KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
+_AFJ = pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
 _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
        | pb.ArbiterFields.NORMAL | pb.ArbiterFields.POINT_A_1 | pb.ArbiterFields.POINT_B_1
        | pb.ArbiterFields.DISTANCE_1)
@@ -277,8 +279,16 @@ class PymunkEngine:
         self._groups = None
         self._ag = np.zeros(0, np.int64)        # their grains
         self._g_obj: list = []
-        self._g_joint: list = []                 # (pivot, gear) joining an x ghost to its grain
-        self._mfac = np.ones(self.N)             # Chipmunk mass of each grain / its mass
+        self._g_joint: list = []                 # constraints joining a ghost to its grain
+        self._g_c: list = []                     # offset carrier body of each slot (Lees-Edwards)
+        self._g_bid = np.zeros(0, np.uint64)     # body id of each slot's ghost
+        self._nimg = np.zeros(self.N, np.int64)  # joined images of each grain
+        self._ny = np.zeros(self.N, np.int64)    # of which y images (each with a carrier)
+        self._gs = 2 if self.periodic_y else 1   # body rows per ghost slot (ghost, carrier)
+        self._vo = np.array([self.gdot * self.ly, self.hdot])   # y-image offset in the joints
+        self._mis = np.zeros(2)                  # image shift change not carried by _vo
+        self._ids_cache = None
+        self._ajb = pb.Buffer()
         self._until_sync = 0
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
@@ -350,9 +360,14 @@ class PymunkEngine:
             self._rbody.append(b)
             self._g_obj.append((b, c))
             self._g_joint.append(None)
+            self._g_bid = np.append(self._g_bid, np.uint64(b.id))
+            if self.periodic_y:
+                cb = pymunk.Body(float(self.m[i]), float(self.moment[i]))
+                self.space.add(cb)
+                self._rbody.append(cb)
+                self._g_c.append(cb)
             if gc[k] == _XCODE:
                 self._hasx[i] = True
-                self._join(slot0 + k, i)
             else:
                 kk = int(gc[k]) + self.n_wrap
                 if -2 <= kk <= 1:
@@ -360,32 +375,55 @@ class PymunkEngine:
         H[:, _HP] += H[:, _HV] * self.dt
         self._g_grain = np.concatenate([self._g_grain, gg])
         self._g_code = np.concatenate([self._g_code, gc])
+        for k in range(len(gg)):
+            i = int(gg[k])
+            if gc[k] != _XCODE:        # carrier: far behind its grain, moving with the image
+                cb = self._g_c[slot0 + k]
+                cb.position = (float(grains_full[i, cx] - vo[k, 0] * self.dt / _KC),
+                               float(grains_full[i, cx + 1] - vo[k, 1] * self.dt / _KC))
+                cb.velocity = (float(H[k, 2]), float(H[k, 3]))
+            self._join(slot0 + k, i, int(gc[k]))
         self._H = np.concatenate([self._H, H])
         self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
         self._update_active()
 
-    def _join(self, slot: int, i: int) -> None:
-        """Make the x ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
+    def _join(self, slot: int, i: int, code: int) -> None:
+        """Make the ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
 
-        A pivot and a gear joint without position correction (``max_bias = 0``) hold the
-        two at the same velocity and spin *during* the solver iterations, so the impulses of
-        the seam contacts and of the grain's own contacts are solved together (folding a
-        separately solved ghost after the step leaves a residual normal velocity at every
-        seam contact, which Chipmunk then bounces at the next step). Each half carries half
-        the mass and moment, so the pair is the grain. (The x images have no velocity offset;
-        the Lees-Edwards y images, which move ``gdot ly`` faster, are still folded.)
+        Joints without position correction (``max_bias = 0``) hold the ghost at its grain's
+        velocity (plus the image offset) and spin *during* the solver iterations, so the
+        impulses of the seam contacts and of the grain's own contacts are solved together.
+        (Folding a separately solved ghost after the step left a residual normal velocity at
+        every seam contact, which Chipmunk bounced at the next step: seam contacts 10-30x
+        hotter than the bulk.) An x image: a pivot (anchors at the centres) and a gear joint.
+        A Lees-Edwards y image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless carrier
+        body sits ``_vo dt / _KC`` behind the grain, a pivot with bias coefficient ``_KC``
+        makes it move ``_vo`` faster than the grain, a second pivot (no bias) carries the
+        ghost with it, and a gear joint keeps the spins equal. All bodies of a grain share its
+        mass equally (the moment between the grain and its images), so together they are
+        the grain.
         """
         gb = self._g_obj[slot][0]
         rb = self._rbody[self._nw + i]
-        hm, hI = 0.5 * float(self.m[i]), 0.5 * float(self.moment[i])
-        rb.mass, rb.moment, gb.mass, gb.moment = hm, hI, hm, hI
         pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
         gj = pymunk.GearJoint(rb, gb, 0.0, 1.0)
         pj.max_bias = gj.max_bias = 0.0
-        pj.collide_bodies = gj.collide_bodies = False
-        self.space.add(pj, gj)
-        self._g_joint[slot] = (pj, gj)
-        self._mfac[i] = 0.5
+        if code == _XCODE:
+            jj = (pj, gj)
+        else:
+            cb = self._g_c[slot]
+            pc = pymunk.PivotJoint(rb, cb, (0.0, 0.0), (0.0, 0.0))
+            pc.error_bias = (1.0 - _KC) ** (1.0 / self.dt)
+            pj = pymunk.PivotJoint(cb, gb, (0.0, 0.0), (0.0, 0.0))
+            pj.max_bias = 0.0
+            jj = (pc, pj, gj)
+            self._ny[i] += 1
+        for j in jj:
+            j.collide_bodies = False
+        self.space.add(*jj)
+        self._g_joint[slot] = jj
+        self._nimg[i] += 1
+        self._set_masses(i)
 
     def _unjoin(self, slot: int) -> None:
         jj = self._g_joint[slot]
@@ -394,18 +432,38 @@ class PymunkEngine:
         self.space.remove(*jj)
         self._g_joint[slot] = None
         i = int(self._g_grain[slot])
+        self._nimg[i] -= 1
+        if len(jj) == 3:
+            self._ny[i] -= 1
+        b = self._g_obj[slot][0]
+        b.mass, b.moment = float(self.m[i]), float(self.moment[i])
+        self._set_masses(i)
+
+    def _set_masses(self, i: int) -> None:
+        """Share grain ``i``'s mass among its body, its joined images and their carriers."""
+        n = 1 + self._nimg[i] + self._ny[i]
+        m, mo = float(self.m[i]) / n, float(self.moment[i]) / (1 + self._nimg[i])
         rb = self._rbody[self._nw + i]
-        rb.mass, rb.moment = float(self.m[i]), float(self.moment[i])
-        self._mfac[i] = 1.0
+        rb.mass, rb.moment = m, mo
+        for k in np.flatnonzero(self._g_grain == i):
+            if self._g_joint[k] is not None:
+                b = self._g_obj[k][0]
+                b.mass, b.moment = m, mo
+                if len(self._g_joint[k]) == 3:
+                    self._g_c[k].mass = m
 
     def _update_active(self) -> None:
         self._ai = np.flatnonzero(self._g_active)
         self._ag = self._g_grain[self._ai]
         self._a_isy = self._g_code[self._ai] != _XCODE
         self._a_my = self.m[self._ag] * self._a_isy
-        self._a_jx = ~self._a_isy                # joined ghosts (x images)
-        self._jx_any = bool(self._a_jx.any())
-        self._a_mc = self.m[self._ag] * np.where(self._a_jx, 0.5, 1.0)   # Chipmunk masses
+        self._a_y = np.flatnonzero(self._a_isy)
+        self._ai_y = self._ai[self._a_y]
+        self._ag_y = self._ag[self._a_y]
+        nimg = self._nimg[self._ag]
+        self._a_wv = 1.0 / (1 + nimg + self._ny[self._ag])      # velocity weight of a body
+        self._a_ws = 1.0 / (1 + nimg)                           # spin weight of an image
+        self._yids = np.sort(self._g_bid[self._ai_y])
         # split the active ghosts into groups whose grains are distinct (a grain in a corner
         # of a Lees-Edwards cell has several images), so each group folds with a plain +=
         groups, rest = [], np.arange(len(self._ag))
@@ -435,7 +493,7 @@ class PymunkEngine:
                 if -2 <= kk <= 1:
                     self._hasy[i, kk + 2] = value
 
-    def _park(self, slots, Ah) -> None:
+    def _park(self, slots, Ah, Ac=None) -> None:
         """Retire ghost slots: park their bodies far below the box, at rest, in the buffer."""
         if len(slots) == 0:
             return
@@ -447,6 +505,8 @@ class PymunkEngine:
         park = np.column_stack([3.0 * slots.astype(float), np.full(len(slots), -1e5 - 10 * self.ly)])
         Ah[slots, cx:cx + 2] = park
         Ah[slots, cvx:cvx + 3] = 0.0
+        if Ac is not None:
+            Ac[slots, cvx:cvx + 3] = 0.0
         self._H[slots, _HP] = park
         self._H[slots, 2:] = 0.0
 
@@ -461,14 +521,11 @@ class PymunkEngine:
             b, c = self._g_obj[k]
             if self._g_grain[k] != i:
                 c.unsafe_set_radius(float(self.r[i]))
-            b.mass = float(self.m[i])
-            b.moment = float(self.moment[i])
         self._g_grain[slots], self._g_code[slots] = gg, gc
         self._g_active[slots] = True
         self._set_flags(slots, True)
         for k, i, c in zip(slots, gg, gc):
-            if c == _XCODE:
-                self._join(int(k), int(i))
+            self._join(int(k), int(i), int(c))
         cx, cvx = self._cx, self._cvx
         sh, vo = self._shifts(gc)
         H = self._H
@@ -508,6 +565,8 @@ class PymunkEngine:
             self.space.step(self.dt)
             self._t_space += _time.perf_counter() - ta
             if self.periodic_y:
+                self._mis[0] += (self.gdot * self.ly - self._vo[0]) * self.dt
+                self._mis[1] += (self.hdot - self._vo[1]) * self.dt
                 self.off_w += self.gdot * self.ly * self.dt
                 self.ly += self.hdot * self.dt
                 if not 0.0 <= self.off_w < self.lx:
@@ -527,37 +586,85 @@ class PymunkEngine:
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
 
-    def _fold_velocities(self, Bg, Bh, cv: int) -> None:
-        """Fold the ghosts' change of velocity and spin into their grains, re-sync the ghosts.
+    def _fold_velocities(self, Bg, Bh, Bc, cv: int) -> None:
+        """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
-        ``Bg``, ``Bh``: grain and ghost records (views into the batch buffer); columns
-        ``cv, cv + 1, cv + 2`` hold (vx, vy, w). Parked ghosts are left alone. Works on the
-        dense copy ``_Ha`` of the active ghosts' table rows.
+        ``Bg``, ``Bh``, ``Bc``: grain, ghost and carrier records (views into the batch
+        buffer; ``Bc`` None without Lees-Edwards); columns ``cv, cv + 1, cv + 2`` hold
+        (vx, vy, w). The joints keep the bodies together to the solver's tolerance; the
+        mean (equal masses) conserves the momentum exactly. Parked ghosts are left alone.
         """
-        Ha, ai, gg = self._Ha, self._ai, self._ag
+        ai, gg = self._ai, self._ag
         blk = slice(cv, cv + 3)
-        d = Bh[ai, blk] - Ha[:, _HVW]
-        if self._has_g:
-            d[:, :2] -= self.g * self.dt
-        if self._jx_any:                        # joined halves: the pair's mean velocity
-            jx = self._a_jx
-            d[jx] = 0.5 * (Bh[ai[jx], blk] - Bg[gg[jx], blk])
+        vg = Bg[gg, blk]
+        d = Bh[ai, blk] - vg
+        d[:, :2] -= self._off[:, :2]
+        d[:, :2] *= self._a_wv[:, None]
+        d[:, 2] *= self._a_ws
+        if Bc is not None and len(self._a_y):
+            y = self._a_y
+            d[y, :2] += (Bc[self._ai_y, cv:cv + 2] - vg[y, :2] - self._off[y, :2]) * self._a_wv[y, None]
         if self._groups is None:                # at most one image per grain
             Bg[gg, blk] += d
         else:                                   # some grains have several images
             for k, g in self._groups:
                 Bg[g, blk] += d[k]
         hn = Bg[gg, blk]
-        if self.periodic_y:
-            if self.Mb > 0:             # barostat: the images above are a virtual wall
-                f_seam = float(self._a_my @ d[:, 1]) / self.dt
-                self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx
-                                        - self.cb * self.hdot) / self.Mb
-                self._off[:, 1] = self._a_isy * self.hdot
-            hn += self._off
+        hn[:, :2] += self._off[:, :2]
         Bh[ai, blk] = hn
-        Ha[:, _HVW] = hn
-        Ha[:, _HP] += hn[:, :2] * self.dt       # where the ghost goes without corrections
+        if Bc is not None and len(self._a_y):
+            Bc[self._ai_y, cv:cv + 2] = hn[self._a_y, :2]
+            Bc[self._ai_y, cv + 2] = 0.0
+
+    def _arbiter_impulses(self):
+        """Body ids (a, b) and impulse on a of every contact of the last step."""
+        ab = self._ajb
+        ab.clear()
+        pb.get_space_arbiters(self.space, _AFJ, ab)
+        lay = pb.get_arbiter_layout(_AFJ) if not hasattr(self, "_ajlay") else self._ajlay
+        self._ajlay = lay
+        fi = np.frombuffer(ab.float_buf(), np.float64)
+        ii = np.frombuffer(ab.int_buf(), np.uintp)
+        AF = pb.ArbiterFields
+        ia = np.asarray(lay.component(ii, AF.BODY_A_ID, 0), np.uint64)
+        ib = np.asarray(lay.component(ii, AF.BODY_B_ID, 0), np.uint64)
+        J = np.column_stack([lay.component(fi, AF.TOTAL_IMPULSE, 0), lay.component(fi, AF.TOTAL_IMPULSE, 1)])
+        return ia, ib, J
+
+    def _barostat(self, arb) -> None:
+        """Lees-Edwards barostat: the images above are a virtual wall (their contact force)."""
+        if not (self.periodic_y and self.Mb > 0):
+            return
+        ia, ib, J = arb
+        y = self._yids
+        if len(y):
+            ka = np.minimum(np.searchsorted(y, ia), len(y) - 1)
+            kb = np.minimum(np.searchsorted(y, ib), len(y) - 1)
+            # impulse on the images (J acts on body a); order-free sums
+            f_seam = (math.fsum(J[y[ka] == ia, 1]) - math.fsum(J[y[kb] == ib, 1])) / self.dt
+        else:
+            f_seam = 0.0
+        self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
+
+    def _contact_virial(self, arb, pos) -> np.ndarray:
+        """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
+        ia, ib, J = arb
+        if len(ia) == 0:
+            return np.zeros((2, 2))
+        n = len(self._rbody)
+        if self._ids_cache is None or len(self._ids_cache[0]) != n:
+            b = self._idbuf
+            b.clear()
+            pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, b)
+            ids = np.frombuffer(b.int_buf(), np.uintp).astype(np.uint64)
+            order = np.argsort(ids)
+            self._ids_cache = (ids[order], order)
+        sid, order = self._ids_cache
+        ra, rb = order[np.searchsorted(sid, ia)], order[np.searchsorted(sid, ib)]
+        k = np.lexsort((np.maximum(ra, rb), np.minimum(ra, rb)))     # canonical contact order
+        f = -J[k] / self.dt
+        r = pos[rb[k]] - pos[ra[k]]
+        return f.T @ r
 
     def _wall_contact_force(self, B, cvy: int) -> None:
         for w in self._pressed:
@@ -565,20 +672,39 @@ class PymunkEngine:
         self._acc[4] += 1
 
     def _fast_step(self, capture: bool) -> None:
-        """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY)."""
+        """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY).
+
+        With the Lees-Edwards barostat, positions too: the y images' offset follows ``hdot``
+        at every step, through their carriers' positions.
+        """
         buf = self._buf
         buf.clear()
-        pb.get_space_bodies(self.space, _VF, buf)
-        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._vstride)
-        o = self._nw
-        self._wall_contact_force(B, self._fv + 1)
+        track = self.periodic_y and self.Mb > 0
+        fields, stride, fv = (_BF, self._stride, self._cvx) if track else (_VF, self._vstride, self._fv)
+        pb.get_space_bodies(self.space, fields, buf)
+        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, stride)
+        o, gs = self._nw, self._gs
+        self._wall_contact_force(B, fv + 1)
         if len(self._ai):
-            self._fold_velocities(B[o:o + self.N], B[o + self.N:], self._fv)
+            self._fold_velocities(B[o:o + self.N], B[o + self.N::gs],
+                                  B[o + self.N + 1::gs] if gs == 2 else None, fv)
+        if track:
+            self._barostat(self._arbiter_impulses())
+            dvo = np.array([self.gdot * self.ly, self.hdot]) - self._vo
+            self._vo += dvo
+            if len(self._a_y):
+                y, g = self._ai_y, self._ag_y
+                self._off[self._a_y, :2] = self._vo
+                Bh, Bc, Bg = B[o + self.N::gs], B[o + self.N + 1::gs], B[o:o + self.N]
+                Bh[y, fv:fv + 2] += dvo
+                Bc[y, fv:fv + 2] += dvo
+                cx = self._cx
+                Bc[y, cx:cx + 2] = Bg[g, cx:cx + 2] - self._vo * (self.dt / _KC)
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
-            self._vset = B[o:o + self.N, self._fv:self._fv + 2].copy()
-        pb.set_space_bodies(self.space, _VF, buf)
+            self._vset = B[o:o + self.N, fv:fv + 2].copy()
+        pb.set_space_bodies(self.space, fields, buf)
         for w in self._pressed:
-            v = B[w.row, self._fv + 1]
+            v = B[w.row, fv + 1]
             w.f_applied = w.sign * self.P * self.lx - w.damping * v
             w.body.force = (0.0, w.f_applied)
             w.vy_set = v
@@ -596,26 +722,27 @@ class PymunkEngine:
         cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
         P, V = slice(cx, cx + 2), slice(cvx, cvx + 2)
         o = self._nw
-        Ag, Ah = A[o:o + self.N], A[o + self.N:]
+        gs = self._gs
+        Ag, Ah = A[o:o + self.N], A[o + self.N::gs]
+        Ac = A[o + self.N + 1::gs] if gs == 2 else None
         ai, gg = self._ai, self._ag
         G = len(ai)
         self._wall_contact_force(A, cvx + 1)
         if self.periodic_y:
-            # contact virial sum_k F_k (x) p_k from the bodies' momentum changes (before folding)
-            c = (0.5 * lx, 0.5 * self.ly)
-            # (Chipmunk masses: a joined grain and its x image carry half each; the joint
-            # impulses then add J lx to the x column, i.e. to sigma_xx only)
-            wv = ((Ag[:, V] - self._vset) * (self._m_dt * self._mfac)[:, None]).T @ (Ag[:, P] - c)
-            if G:
-                wv += ((Ah[ai, V] - self._H[ai, _HV]) * (self._a_mc / dt)[:, None]).T @ (Ah[ai, P] - c)
+            # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
+            # impulses would enter a virial taken from the bodies' momentum changes)
+            arb = self._arbiter_impulses()
+            wv = self._contact_virial(arb, A[:, P])
+            self._barostat(arb)
         if G:
-            # position corrections the ghosts received (beyond their set velocities)
-            dp = Ah[ai, P] - self._H[ai, _HP]
-            if self._jx_any:                    # joined: half the drift from the grain's image
-                jx = self._a_jx
-                dp[jx] = 0.5 * (Ah[ai[jx], P] - Ag[gg[jx], P])
-                dp[jx, 0] -= 0.5 * lx
-            self._fold_velocities(Ag, Ah, cvx)
+            # position corrections the ghosts received: their drift from the grain's image
+            # (beyond the image's own motion), shared like the mass
+            sh = self._shifts(self._g_code[ai])[0]
+            dp = Ah[ai, P] - Ag[gg, P] - sh
+            if len(self._a_y):
+                dp[self._a_y] += self._mis
+            dp *= self._a_ws[:, None]
+            self._fold_velocities(Ag, Ah, Ac, cvx)
             self._write_back()
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
@@ -680,7 +807,7 @@ class PymunkEngine:
                 keep = x[gg] < self.w_out
             if not keep.all():
                 drop = ai[~keep]
-                self._park(drop, Ah)
+                self._park(drop, Ah, Ac)
                 keep_ai = ai[keep]
                 ai, gg = keep_ai, self._g_grain[keep_ai]
         cand = np.flatnonzero(x < self.w_in)
@@ -707,6 +834,15 @@ class PymunkEngine:
         if len(new_g):
             new_g, new_c = self._reuse(new_g, new_c, Ag, Ah)
         self._update_active()
+        if self.periodic_y:
+            self._vo[:] = (self.gdot * self.ly, self.hdot)
+            self._mis[:] = 0.0
+            self._off[self._a_y, :2] = self._vo
+            if len(self._a_y):
+                y, g = self._ai_y, self._ag_y
+                Ac[y, P] = Ag[g, P] - self._vo * (dt / _KC)
+                Ac[y, V] = Ag[g, V] + self._vo
+                Ac[y, cw] = 0.0
         # next sync: no grain (nor an image, relative to its partners) moves more than _MAX_MOVE
         vmax = float(np.abs(Ag[:, V]).max()) + 1e-12
         if self.periodic_y:      # images above move gdot ly faster than their grains
@@ -859,7 +995,7 @@ class PymunkEngine:
             g = (rows >= o) & (rows < o + N)
             idx[g] = rows[g] - o
             h = rows >= o + N
-            idx[h] = g_solve[rows[h] - o - N]
+            idx[h] = g_solve[(rows[h] - o - N) // self._gs]
             for w in self.walls:
                 sel = rows == w.row
                 if not sel.any():
