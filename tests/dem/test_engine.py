@@ -203,3 +203,42 @@ def test_poiseuille_runs_and_walls_hold():
     assert np.all(snap.positions[fl, 1] > snap.box.y0) and np.all(snap.positions[fl, 1] < snap.box.y0 + snap.box.ly)
     # wall grains of diameter 2 d
     assert np.mean(snap.radii[~fl]) == pytest.approx(D, rel=0.1)
+
+
+def _seam_and_bulk_dv(e, snap):
+    """Mean |relative normal velocity| of the contacts across a periodic seam and of the others."""
+    fl = snap.kind == 0
+    a, b = snap.contact_pairs.T
+    ok = fl[a] & fl[b]
+    a, b, br = a[ok], b[ok], snap.contact_branches[ok]
+    box = snap.box
+    d = snap.positions[b] - snap.positions[a]
+    seam = np.linalg.norm(d - br, axis=1) > 1e-6 * box.lx
+    vb = snap.velocities[b].copy()
+    if box.periodic_y:               # b's image above (k = 1) or below (k = -1) moves faster
+        k = np.round((br[:, 1] - d[:, 1]) / box.ly)
+        vb[:, 0] += k * box.shear_rate * box.ly
+        vb[:, 1] += k * e.hdot * e._L / e._T
+    n = br / np.linalg.norm(br, axis=1)[:, None]
+    dv = np.abs(((vb - snap.velocities[a]) * n).sum(1))
+    return dv[seam].sum(), seam.sum(), dv[~seam].sum(), (~seam).sum()
+
+
+@pytest.mark.parametrize("lees_edwards", [False, True])
+def test_seam_contacts_are_not_hotter_than_the_bulk(lees_edwards):
+    """Contacts across the periodic seams move like the bulk ones (dense flow, small I).
+
+    A ghost solved as a separate body and folded into its grain after the step left a
+    residual normal velocity at every seam contact: their mean |dv| was 25-30x the bulk's.
+    """
+    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.02, lees_edwards=lees_edwards), seed=1)
+    e = create_engine("pymunk", build_system(spec), spec.numerics)
+    spu = int(1.0 / spec.flow.shear_rate / (spec.numerics.dt_t0 * spec.flow.t0))   # steps per strain
+    e.step(spu)
+    acc = np.zeros(4)
+    for _ in range(20):
+        e.step(spu // 40)
+        acc += _seam_and_bulk_dv(e, e.snapshot())
+    assert acc[1] > 100 and acc[3] > 2000                 # enough contacts of both kinds
+    ratio = (acc[0] / acc[1]) / (acc[2] / acc[3])
+    assert ratio < (3.0 if lees_edwards else 2.0), ratio
