@@ -137,6 +137,21 @@ def _make(table, cls, kwargs):
         raise CaseError(f"[{table}]: {exc}") from exc
 
 
+def _bcs(data: dict) -> list:
+    """The [[bc]] blocks as boundary-condition objects."""
+    bcs = []
+    bc_list = data.get("bc", [])
+    if not isinstance(bc_list, list):
+        raise CaseError("[[bc]] must be an array of tables ([[bc]] blocks)")
+    for i, b in enumerate(bc_list):
+        b = dict(b)
+        btype = b.pop("type", None)
+        if btype not in BCS:
+            raise CaseError(f"[[bc]] #{i + 1}: type = {btype!r}; allowed: {', '.join(BCS)}")
+        bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
+    return bcs
+
+
 @dataclass(frozen=True)
 class Case:
     """A parsed, validated case: everything but the mesh is built."""
@@ -228,16 +243,7 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
                                 f"{k} = {fkw.get(k)!r}")
     flow = _make("flow", fcls, fkw)
 
-    bcs = []
-    bc_list = data.get("bc", [])
-    if not isinstance(bc_list, list):
-        raise CaseError("[[bc]] must be an array of tables ([[bc]] blocks)")
-    for i, b in enumerate(bc_list):
-        b = dict(b)
-        btype = b.pop("type", None)
-        if btype not in BCS:
-            raise CaseError(f"[[bc]] #{i + 1}: type = {btype!r}; allowed: {', '.join(BCS)}")
-        bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
+    bcs = _bcs(data)
 
     options = _make("solver", SolverOptions, _check("solver", data.get("solver", {}), SolverOptions))
     out = dict(OUTPUT_KEYS)
@@ -326,16 +332,7 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
         raise CaseError(f"[flow]: {exc}") from exc
     if not isinstance(flow["local"], bool):
         raise CaseError(f"[flow]: local = {flow['local']!r} must be true or false")
-    bcs = []
-    bc_list = data.get("bc", [])
-    if not isinstance(bc_list, list):
-        raise CaseError("[[bc]] must be an array of tables ([[bc]] blocks)")
-    for i, b in enumerate(bc_list):
-        b = dict(b)
-        btype = b.pop("type", None)
-        if btype not in BCS:
-            raise CaseError(f"[[bc]] #{i + 1}: type = {btype!r}; allowed: {', '.join(BCS)}")
-        bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
+    bcs = _bcs(data)
     options = _make("solver", coupled.CoupledOptions,
                     _check("solver", data.get("solver", {}), coupled.CoupledOptions))
     out = dict(OUTPUT_KEYS)

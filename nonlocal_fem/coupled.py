@@ -42,7 +42,7 @@ from nonlocal_fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
     ProfileLength
-from nonlocal_fem.solve import ConvergenceError
+from nonlocal_fem.solve import ConvergenceError, check_newton_options
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
            "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "run_case"]
@@ -233,13 +233,7 @@ class CoupledOptions:
             raise ValueError(f"degree must be 1 or 2, got {self.degree!r}")
         if not (isinstance(self.I_reg, (int, float)) and 0 < self.I_reg < 1):
             raise ValueError(f"I_reg must lie in (0, 1), got {self.I_reg!r}")
-        if not (0 < self.rtol < 1):
-            raise ValueError(f"rtol must lie in (0, 1), got {self.rtol!r}")
-        if not (isinstance(self.max_it, int) and self.max_it >= 1):
-            raise ValueError(f"max_it must be an integer >= 1, got {self.max_it!r}")
-        if not (isinstance(self.continuation_steps, int) and self.continuation_steps >= 0):
-            raise ValueError(f"continuation_steps must be an integer >= 0, got "
-                             f"{self.continuation_steps!r}")
+        check_newton_options(self)
         if self.linear_solver not in ("lu", "gmres-fieldsplit"):
             raise ValueError(f"linear_solver must be 'lu' or 'gmres-fieldsplit', got "
                              f"{self.linear_solver!r}")
@@ -761,7 +755,7 @@ def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarr
 def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Path:
     """Velocity, shear rate (with the local law's) and stress ratio along cuts
     {label: cut}; coordinates in grain diameters when d is given."""
-    from nonlocal_fem.plot import _plt
+    from nonlocal_fem.plot import _plt, save_figure
     plt = _plt()
     scale, unit = (d, "d") if d else (1.0, "m")
     fig, ax = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
@@ -775,15 +769,7 @@ def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Pat
     ax[0].legend(fontsize=8)
     ax[1].set(xlabel="shear rate [1/s] (dotted: local law)")
     ax[2].set(xlabel="stress ratio mu")
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, ax, path, title)
 
 
 def run_case(case, out: Path, progress=print) -> dict:

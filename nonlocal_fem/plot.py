@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["profile_figure", "map_figure"]
+__all__ = ["profile_figure", "map_figure", "save_figure"]
 
 
 def _plt():
@@ -14,6 +14,20 @@ def _plt():
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
     return plt
+
+
+def save_figure(fig, axes, path, title: str = "") -> Path:
+    """Grid every axis, title, save (dpi 120, folders made) and close a figure."""
+    plt = _plt()
+    for a in np.atleast_1d(axes):
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def profile_figure(profile: dict, path, title: str = "", d: float | None = None,
@@ -45,15 +59,7 @@ def profile_figure(profile: dict, path, title: str = "", d: float | None = None,
     ax[2].set_xlabel(f"cluster size $\\ell$ [{unit}]")
     ax[3].semilogx(np.maximum(profile["inertial_number"], 1e-12), y, "C3", lw=2)
     ax[3].set_xlabel("inertial number I")
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, ax, path, title)
 
 
 def map_figure(function, path, title: str = "", label: str = "shear rate [1/s]") -> Path:

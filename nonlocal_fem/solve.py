@@ -41,6 +41,18 @@ class ConvergenceError(RuntimeError):
         self.reason = reason
 
 
+def check_newton_options(opts) -> None:
+    """Validate the Newton fields shared by the solvers' options: rtol, max_it,
+    continuation_steps."""
+    if not (0 < opts.rtol < 1):
+        raise ValueError(f"rtol must lie in (0, 1), got {opts.rtol!r}")
+    if not (isinstance(opts.max_it, int) and opts.max_it >= 1):
+        raise ValueError(f"max_it must be an integer >= 1, got {opts.max_it!r}")
+    if not (isinstance(opts.continuation_steps, int) and opts.continuation_steps >= 0):
+        raise ValueError(f"continuation_steps must be an integer >= 0, got "
+                         f"{opts.continuation_steps!r}")
+
+
 @dataclass(frozen=True)
 class SolverOptions:
     """Numerical options (one source of defaults for API, CLI and case files).
@@ -73,13 +85,7 @@ class SolverOptions:
         if self.linear_solver not in ("auto", "lu", "cg-gamg", "gmres-gamg"):
             raise ValueError(f"linear_solver must be auto, lu, cg-gamg or gmres-gamg, got "
                              f"{self.linear_solver!r}")
-        if not (0 < self.rtol < 1):
-            raise ValueError(f"rtol must lie in (0, 1), got {self.rtol!r}")
-        if not (isinstance(self.max_it, int) and self.max_it >= 1):
-            raise ValueError(f"max_it must be an integer >= 1, got {self.max_it!r}")
-        if not (isinstance(self.continuation_steps, int) and self.continuation_steps >= 0):
-            raise ValueError(f"continuation_steps must be an integer >= 0, got "
-                             f"{self.continuation_steps!r}")
+        check_newton_options(self)
 
 
 @dataclass(frozen=True)
