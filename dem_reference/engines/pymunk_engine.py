@@ -8,17 +8,27 @@ boundaries. This adapter adds them:
   real grains collide with real grains, ghosts and walls; ghosts and walls only
   with real grains). Only "positive" shifts are used -- ``(+lx, 0)`` for grains near
   the left seam and ``(x_offset + k lx, +ly)`` for grains near the bottom (Lees-Edwards)
-  -- so every pair of grains meets through exactly one pair of bodies. After each
-  step the ghost's change in velocity, spin and its position correction are folded
-  back into its grain, and the ghost is put back on its grain's image. Ghosts are
-  created and removed as grains enter and leave the seam bands (with hysteresis);
-  that is the only per-object Python work, a few bodies per step.
+  -- so every pair of grains meets through exactly one pair of bodies. Each ghost is
+  *joined* to its grain inside Chipmunk's solve (joints without position correction: a
+  pivot with anchors at the centres and a gear joint), so the seam contacts and the
+  grain's own contacts are solved together, and the grain's mass and moment are shared
+  among its bodies. (Solving the ghost as a separate body and folding its velocity change
+  into the grain after the step left a residual normal velocity at every seam contact,
+  which Chipmunk bounced at the next step: seam contacts were 20-30x hotter than the bulk,
+  mu too high at small I, falling as 1/sqrt(N).) A Lees-Edwards y image moves
+  ``(gdot ly, hdot)`` faster than its grain: a shapeless carrier body placed ``_vo dt /
+  _KC`` behind the grain is pulled to that relative velocity by a pivot of bias
+  coefficient ``_KC`` and carries the ghost (second pivot, no bias). After each step the
+  grain takes the mean velocity and spin of its bodies (exact momentum), the ghost's
+  position drift goes back into the grain, and the ghost is put back on its grain's image.
+  Ghosts are created and removed as grains enter and leave the seam bands (with
+  hysteresis); that is the only per-object Python work, a few bodies per step.
 * **Lees-Edwards.** The images above (``y + ly``) are shifted along x by the
   accumulated offset and move ``gdot ly`` faster; a grain leaving through the top
   re-enters at the bottom with ``x - offset`` and ``v_x - gdot ly``. The barostat is a
   virtual wall at the seam: the box height changes at the rate ``hdot``, which is also
   the images' extra y-velocity, and ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` with
-  ``F_seam`` the force of the top grains on the images (their momentum change), ``K_yy``
+  ``F_seam`` the force of the top grains on the images (their contact impulses), ``K_yy``
   the kinetic stress, M and c the mass and damping of the walled set-up's top wall. (A
   proportional law that rescales the grain heights makes hard contacts oscillate: each
   rescaling opens or closes every gap.) Re-labelling a grain that crosses the seam
@@ -30,7 +40,10 @@ boundaries. This adapter adds them:
   handled on *sync* steps, spaced so that no grain or image moves more than
   ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
   every ``step(n)`` call. Ghost bodies are pooled: a ghost leaving its band is parked
-  far away and reused.
+  far away and reused. With the Lees-Edwards barostat every step also reads and writes
+  positions (the carriers follow ``hdot``) and the contact impulses (``F_seam``); the
+  contact virial is taken from the arbiters at sync steps (a virial from the bodies'
+  momentum changes would count the joints' internal impulses).
 * **Rough walls.** A wall is one rigid body carrying its grains (three periodic
   copies of the row, so the wall is periodic); the bottom wall is kinematic, the top
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
