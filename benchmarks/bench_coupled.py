@@ -14,12 +14,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _mpi import run_worker
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
@@ -76,14 +75,7 @@ def worker(dofs_list: list[int]) -> list[dict]:
 
 
 def run(ranks: int, dofs_list: list[int]) -> list[dict]:
-    mpiexec = Path(sys.executable).parent / "mpiexec"
-    cmd = [str(mpiexec), "-n", str(ranks), sys.executable, "-m", "mpi4py", __file__,
-           "--worker", *map(str, dofs_list)]
-    res = subprocess.run(cmd, capture_output=True, text=True,
-                         env=dict(os.environ, OMP_NUM_THREADS="1"))
-    if res.returncode != 0:
-        raise RuntimeError(res.stderr[-3000:])
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return run_worker(__file__, ranks, dofs_list)
 
 
 def main() -> None:
