@@ -42,7 +42,7 @@ from nonlocal_fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
     ProfileLength
-from nonlocal_fem.solve import ConvergenceError, check_newton_options
+from nonlocal_fem.solve import ConvergenceError, check_newton_options, residual_norm
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
            "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "run_case"]
@@ -415,15 +415,6 @@ class _Newton:
             last["residuals"], last["reason"])
 
 
-def _residual_norm(F, u, bcs) -> float:
-    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    dolfinx.fem.petsc.set_bc(b, bcs, u.x.petsc_vec, alpha=0.0)
-    n = b.norm()
-    b.destroy()
-    return n
-
-
 def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
           initial: AntiPlaneSolution | None = None) -> AntiPlaneSolution:
     """Solve a coupled anti-plane flow.
@@ -519,7 +510,7 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         # relative to the residual of the first iterate of each stage
         key = id(F)
         if key not in F0:
-            F0[key] = _residual_norm(F, u, bcs)
+            F0[key] = residual_norm(F, u, bcs)
         return max(options.rtol * F0[key], 1e-300)
 
     newton = _Newton(u, w_bcs + g_bcs, petsc_opts, atol_of)

@@ -262,7 +262,7 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     reset()
     # Convergence is judged against the residual of the initial guess, also in the
     # continuation that may follow.
-    F0 = _residual_norm(nonlocal_residual(g, v, inv_of(g), gb, model.c, weight, boundary_terms),
+    F0 = residual_norm(nonlocal_residual(g, v, inv_of(g), gb, model.c, weight, boundary_terms),
                         g, dirichlet)
     atol = max(options.rtol * F0, 1e-300)
 
@@ -347,8 +347,9 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
 
 
-def _residual_norm(F, g, dirichlet) -> float:
-    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it)."""
+def residual_norm(F, g, dirichlet) -> float:
+    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it);
+    also used by the coupled solver."""
     b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
     b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
     dolfinx.fem.petsc.set_bc(b, dirichlet, g.x.petsc_vec, alpha=0.0)
