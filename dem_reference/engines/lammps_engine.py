@@ -270,6 +270,7 @@ class LammpsEngine:
         self._t_total = 0.0
         self._steps_timed = 0
         self._pre = True
+        self._baro_applied = -1
         self._avg_n = 0
         self._tmp = None
         self._build(_restart)
@@ -573,12 +574,18 @@ fix pyy_mean all ave/time 1 {kb} {kb} c_pdef[2]
             kb = self.options.barostat_steps
             left = n
             while left > 0:
+                # The barostat update due at a multiple of kb is applied when stepping
+                # resumes, never at the end of step(): a snapshot or sample taken in between
+                # then sees the forces of the run itself, not of a `run 0` re-set-up after
+                # change_box (whose Lees-Edwards image velocities biased the contact stress).
+                # Due-ness follows from the step count, so a restored engine agrees.
+                if self.steps > 0 and self.steps % kb == 0 and self._baro_applied != self.steps:
+                    self._barostat()
+                    self._baro_applied = self.steps
                 k = min(left, kb - self.steps % kb)
                 self._run(k)
                 self.steps += k
                 left -= k
-                if self.steps % kb == 0:
-                    self._barostat()
             self._strain += self.gdot * n * self._dt      # d xy / dt = gdot ly(t) exactly
             self.steps -= n
         elif n > 0:

@@ -312,3 +312,27 @@ def test_cli_runs_with_the_lammps_engine(tmp_path):
     assert ts["strain"][-1] == pytest.approx(gdot * ts["time"][-1], rel=1e-6)
     assert ts["strain"][-1] >= 0.4
     assert len(list((tmp_path / "a" / "snapshots").glob("snap_*.npz"))) >= 1
+
+
+@needs_lammps
+def test_snapshot_stress_matches_the_engine_pressure_tensor_after_barostat_steps():
+    """A snapshot taken right at a barostat step (a multiple of barostat_steps) must carry
+    the contact forces of the run itself. It did not when change_box came last and the
+    contacts were re-computed by a `run 0` set-up: the Love-Weber mu of such snapshots
+    was 0.04-0.29 against 0.29-0.45 from LAMMPS' own pressure tensor (I = 0.1)."""
+    spec = RunSpec(flow=PlaneShear(n_grains=600, inertial_number=0.1, lees_edwards=True), seed=1,
+                   engine="lammps")
+    e = le.LammpsEngine(build_system(spec))
+    kb = e.options.barostat_steps
+    per_strain = int(1 / spec.flow.shear_rate / e.dt)
+    e.step(3 * per_strain - (3 * per_strain) % kb)  # past the compaction from phi = 0.55
+    gaps = []
+    for _ in range(6):
+        e.step(kb * max(1, per_strain // (8 * kb)))
+        smp = e.sample()
+        s = love_weber_stress(e.snapshot())
+        gaps.append(abs(s[0, 1] / s[1, 1] - smp["sigma_xy"] / smp["sigma_yy"]))
+    # kinetic parts are defined slightly differently (local mean flow vs temp/deform):
+    # measured mean gap 0.008 (600 grains); the broken snapshots were off by 0.1-0.4
+    assert np.mean(gaps) < 0.03 and max(gaps) < 0.06, gaps
+    e.close()
