@@ -78,7 +78,6 @@ def main() -> None:
     ax[1].set(xscale="log", yscale="log", xlabel="I", ylabel="grain-weighted ell / d")
     from matplotlib.ticker import NullFormatter
     ax[1].xaxis.set_minor_formatter(NullFormatter())
-    ax[1].yaxis.set_minor_formatter(NullFormatter())
     for a in ax:
         a.legend()
         a.grid(alpha=0.3)
