@@ -89,6 +89,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem_reference.flows import System
+from dem_reference.params import _in_range, _integer
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 __all__ = ["LammpsEngine", "LammpsOptions", "load_lammps", "contact_time", "INSTALL_HINT"]
@@ -137,13 +138,6 @@ def load_lammps():
     return _lammps_module
 
 
-def _check(name: str, value, lo: float, hi: float, *, lo_open: bool = True) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        raise ValueError(f"{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
-
-
 @dataclass(frozen=True)
 class LammpsOptions:
     """Numerical options of the LAMMPS adapter (dimensionless).
@@ -173,17 +167,15 @@ class LammpsOptions:
     top_margin: float = 0.5
 
     def __post_init__(self) -> None:
-        _check("LammpsOptions.kappa", self.kappa, 0.0, 0.1)
-        _check("LammpsOptions.tangential_stiffness_ratio", self.tangential_stiffness_ratio, 0.0, 10.0)
-        _check("LammpsOptions.tangential_damping_ratio", self.tangential_damping_ratio, 0.0, 10.0,
-               lo_open=False)
-        _check("LammpsOptions.dt_tc", self.dt_tc, 0.0, 0.2)
-        _check("LammpsOptions.skin_d", self.skin_d, 0.0, 2.0)
-        _check("LammpsOptions.barostat_max_step", self.barostat_max_step, 0.0, 10.0)
-        if isinstance(self.barostat_steps, bool) or not isinstance(self.barostat_steps, int) \
-                or self.barostat_steps < 1:
-            raise ValueError(f"LammpsOptions.barostat_steps must be an integer >= 1, got {self.barostat_steps!r}")
-        _check("LammpsOptions.top_margin", self.top_margin, 0.0, 10.0)
+        _in_range("LammpsOptions.kappa", self.kappa, 0.0, 0.1, lo_open=True)
+        _in_range("LammpsOptions.tangential_stiffness_ratio", self.tangential_stiffness_ratio,
+                  0.0, 10.0, lo_open=True)
+        _in_range("LammpsOptions.tangential_damping_ratio", self.tangential_damping_ratio, 0.0, 10.0)
+        _in_range("LammpsOptions.dt_tc", self.dt_tc, 0.0, 0.2, lo_open=True)
+        _in_range("LammpsOptions.skin_d", self.skin_d, 0.0, 2.0, lo_open=True)
+        _in_range("LammpsOptions.barostat_max_step", self.barostat_max_step, 0.0, 10.0, lo_open=True)
+        _integer("LammpsOptions.barostat_steps", self.barostat_steps, 1)
+        _in_range("LammpsOptions.top_margin", self.top_margin, 0.0, 10.0, lo_open=True)
 
 
 def contact_time(mass_eff: float, k_n: float, restitution: float) -> float:
