@@ -37,8 +37,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
 from nonlocal_fem.reference import (Problem1D, Profile, Wall, check_branch, check_grid,
-                                    dinv_ell2, initial_guess, rate_scale, solve_reference,
-                                    velocity)
+                                    dinv_ell2, solve_reference, start, velocity)
 
 __all__ = ["window_operator", "solve_integral", "compare_with_eq4"]
 
@@ -175,13 +174,10 @@ def solve_integral(problem: Problem1D, y, *, guess=None, tol: float = 1e-10,
     """
     y = check_grid(y, problem.span)
     _windows(y, 0.0, problem.left, problem.right)                 # validate the walls
-    S = rate_scale(problem, y)
+    y, S, g, zero = start(problem, y, guess, "integral")
+    if zero is not None:
+        return zero
     gb = np.asarray(problem.gdot_b(y), float)
-    g = initial_guess(problem, y) if guess is None else np.array(guess, float)
-    if g.shape != y.shape:
-        raise ValueError(f"guess must have the shape of y {y.shape}, got {g.shape}")
-    if S == 0:
-        return Profile(y, np.zeros_like(y), {"method": "integral", "note": "no drive"})
     n = y.size
 
     def residual(g):

@@ -186,6 +186,23 @@ def initial_guess(problem: Problem1D, y: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(gb, walls), 0.05 * rate_scale(problem, y))
 
 
+def start(problem: Problem1D, y, guess, method: str):
+    """What the 1D solvers share before iterating: the checked grid, the rate scale, the
+    initial guess (default :func:`initial_guess`) and, when nothing drives flow (scale 0),
+    the zero Profile to return.
+
+    Returns:
+        (y (n,) [m], scale [1/s], guess (n,) [1/s], Profile or None)
+    """
+    y = check_grid(y, problem.span)
+    S = rate_scale(problem, y)
+    g = initial_guess(problem, y) if guess is None else np.array(guess, float)
+    if g.shape != y.shape:
+        raise ValueError(f"guess must have the shape of y {y.shape}, got {g.shape}")
+    zero = Profile(y, np.zeros_like(y), {"method": method, "note": "no drive"}) if S == 0 else None
+    return y, S, g, zero
+
+
 def dinv_ell2(problem: Problem1D, g: np.ndarray, y: np.ndarray, scale: float) -> np.ndarray:
     """Pointwise derivative d(1/ell^2)/d(gdot) [s/m^2] by central differences."""
     dg = 1e-6 * (np.abs(g) + scale)
@@ -249,14 +266,10 @@ def solve_reference(problem: Problem1D, y, *, guess=None, tol: float = 1e-6,
         RuntimeError: solve_bvp did not converge (its message and max residual), or the
             result is negative or the jammed root while the data drive flow.
     """
-    y = check_grid(y, problem.span)
+    y, S, g0, zero = start(problem, y, guess, "solve_bvp")
+    if zero is not None:
+        return zero
     a, H = problem.span[0], problem.H
-    S = rate_scale(problem, y)
-    if S == 0:
-        return Profile(y, np.zeros_like(y), {"method": "solve_bvp", "note": "no drive"})
-    g0 = initial_guess(problem, y) if guess is None else np.asarray(guess, float)
-    if g0.shape != y.shape:
-        raise ValueError(f"guess must have the shape of y {y.shape}, got {g0.shape}")
     Y = (y - a) / H
     c = problem.c
 
@@ -312,13 +325,9 @@ def solve_fd(problem: Problem1D, y, *, guess=None, tol: float = 1e-10,
     Raises:
         RuntimeError: no convergence (with the residual history), or the jammed root.
     """
-    y = check_grid(y, problem.span)
-    S = rate_scale(problem, y)
-    if S == 0:
-        return Profile(y, np.zeros_like(y), {"method": "fd", "note": "no drive"})
-    g = initial_guess(problem, y) if guess is None else np.array(guess, float)
-    if g.shape != y.shape:
-        raise ValueError(f"guess must have the shape of y {y.shape}, got {g.shape}")
+    y, S, g, zero = start(problem, y, guess, "fd")
+    if zero is not None:
+        return zero
     h, c, gb = np.diff(y), problem.c, np.asarray(problem.gdot_b(y), float)
     m = 0.5 * (np.concatenate([h, [0]]) + np.concatenate([[0], h]))   # dual-cell lengths
     K = c * diags_array([np.concatenate([1 / h, [0]]) + np.concatenate([[0], 1 / h]), -1 / h, -1 / h],
