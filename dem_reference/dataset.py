@@ -22,14 +22,14 @@ core); its numbers check the code, not the physics.
 Design of the full table (``DATASET``), after the probe of issue 4:
 
 * plane shear, bi-periodic Lees-Edwards (homogeneous shear, no walls) at 8 inertial
-  numbers from 0.002 to 0.3; 10,000 grains at the lowest two I (where the largest
-  cluster would otherwise saturate the system) plus a second size (2,500 grains) at
-  the lowest I for the system-size dependence; 2,500 grains elsewhere. The strain
+  numbers from 0.002 to 0.3; 10,000 grains at the lowest I (where the largest
+  cluster would otherwise saturate the system) plus a second size (2,500 grains) there
+  for the system-size dependence; 2,500 grains elsewhere. The strain
   target gives at least ~10 strain units after steady state (more at low I, where
   clusters are large and decorrelate slowly);
 * Poiseuille between rough walls (wall grains 2 d as in the paper) at H/d = 20, 40
-  and 60 (aspect ratio 1: lx = H), with body forces spanning creep (wall stress ratio
-  mu_w = rho phi g H/(2 P) near the yield value 0.27) and flow (mu_w ~ 0.4-0.5).
+  and 60 (aspect ratio 1: lx = H), driven at wall stress ratios mu_w = rho phi g H/(2 P)
+  ~ 0.5 (flow over most of the width) and ~ 0.4 (a wide central plug that creeps).
 """
 
 from __future__ import annotations
@@ -77,23 +77,27 @@ def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity prof
 
 
 # H/d of a square Poiseuille box of n grains at solid fraction 0.8: sqrt(n pi (1 + 0.04/3)/(4 0.8))
-# n = 400 -> ~20 d, 1600 -> ~40 d, 3600 -> ~60 d. mu_w = 0.04 g H/d [g in m/s^2; d = 1 mm,
-# rho = 2500, P = 1000, phi = 0.8] -> creep at mu_w ~ 0.28, flow at ~ 0.45.
+# n = 400 -> ~20 d, 1600 -> ~40 d, 3600 -> ~60 d. Wall stress ratio mu_w = rho phi g H/(2 P)
+# [d = 1 mm, rho = 2500 kg/m^2, P = 1000 N/m, phi = 0.8]: g = mu_w / (H/d 1e-3) m/s^2.
+# A packing compacted from rest at H = 20 d and mu_w = 0.36 froze (kinetic energy 1e-36,
+# wall mu 0.34: static friction of a jammed packing exceeds mu_0), so the flows are driven at
+# mu_w ~ 0.5 (flow across most of the channel) and, for H = 40 and 60 d, at mu_w ~ 0.4 (a
+# plug a third to a half of the width wide, where the non-local creep shows).
 DATASET: tuple[DatasetRun, ...] = (
-    _le("ps_I0.002_N10000", 10000, 0.002, 12.0, 101, "mu(I), cluster law; lowest I"),
+    _le("ps_I0.002_N10000", 10000, 0.002, 8.0, 101, "mu(I), cluster law; lowest I"),
     _le("ps_I0.002_N2500", 2500, 0.002, 12.0, 102, "system-size dependence at the lowest I"),
-    _le("ps_I0.004_N10000", 10000, 0.004, 15.0, 103),
+    _le("ps_I0.004_N2500", 2500, 0.004, 15.0, 103),
     _le("ps_I0.008_N2500", 2500, 0.008, 20.0, 104),
     _le("ps_I0.016_N2500", 2500, 0.016, 20.0, 105),
     _le("ps_I0.035_N2500", 2500, 0.035, 20.0, 106),
     _le("ps_I0.07_N2500", 2500, 0.07, 20.0, 107),
     _le("ps_I0.15_N2500", 2500, 0.15, 20.0, 108),
     _le("ps_I0.3_N2500", 2500, 0.3, 20.0, 109),
-    _pois("pois_H20_g18", 400, 18.0, 20.0, 201, purpose="A; H = 20 d, flow (mu_w ~ 0.36)"),
-    _pois("pois_H40_g8", 1600, 8.0, 15.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.32)"),
-    _pois("pois_H40_g6", 1600, 6.0, 5.0, 203, purpose="A; H = 40 d, creep (mu_w ~ 0.24)"),
-    _pois("pois_H60_g6", 3600, 6.0, 10.0, 204, purpose="A; H = 60 d, flow (mu_w ~ 0.36)"),
-    _pois("pois_H60_g4.5", 3600, 4.5, 4.0, 205, purpose="A; H = 60 d, creep (mu_w ~ 0.27)"),
+    _pois("pois_H20_g25", 400, 25.0, 20.0, 201, purpose="A; H = 20 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H40_g12.5", 1600, 12.5, 20.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H40_g10", 1600, 10.0, 10.0, 203, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),
+    _pois("pois_H60_g8.33", 3600, 8.33, 15.0, 204, purpose="A; H = 60 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H60_g6.67", 3600, 6.67, 10.0, 205, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
 )
 
 TINY: tuple[DatasetRun, ...] = (

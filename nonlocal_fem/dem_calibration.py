@@ -47,7 +47,7 @@ class Calibration:
         cluster: dict with ``fit`` (Fit of c [d], alpha, or None), ``keep``, ``reasons``,
             ``average``, the arrays used.
         A: Fit of A (errors scaled by sqrt(chi2_red) when > 1; ``info["rms_by_profile"]``
-            gives the RMS misfit per width [m/s]).
+            gives the RMS misfit per width [m/s]), with the local law ``law``.
         grain: Grain parameters of the runs (dict).
         runs: Names and paths by kind.
         notes: Human-readable notes (what was not fitted and why).
@@ -62,6 +62,12 @@ class Calibration:
     notes: list = field(default_factory=list)
     plane: list = field(default_factory=list)
     poiseuille: list = field(default_factory=list)
+    law: str = "linear"
+
+    @property
+    def local_law(self) -> Fit:
+        """The fit of the local law the chain uses (``law``: "linear" or "jop")."""
+        return self.jop if self.law == "jop" else self.linear
 
 
 def fit_local_laws(runs: Sequence) -> tuple[Fit, Fit | None, list]:
@@ -115,12 +121,24 @@ def fit_cluster_law(runs: Sequence) -> dict:
     return out
 
 
-def model_of(grain: dict, linear: Fit, closure=None):
-    """The :class:`~nonlocal_fem.rheology.NonlocalModel` of fitted parameters."""
-    from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
-    return NonlocalModel(Grain(grain["diameter"], grain["density"]),
-                         LinearLaw(linear["mu0"], linear["b"]),
+def model_of(grain: dict, law: Fit, closure=None):
+    """The :class:`~nonlocal_fem.rheology.NonlocalModel` of fitted parameters (``law``: a
+    fit of the linear law, mu0 and b, or of the Jop law, mu_s, mu_2 and I0)."""
+    from nonlocal_fem.rheology import ClusterLength, Grain, JopLaw, LinearLaw, NonlocalModel
+    local = (JopLaw(law["mu_s"], law["mu_2"], law["I0"]) if "mu_s" in law.params
+             else LinearLaw(law["mu0"], law["b"]))
+    return NonlocalModel(Grain(grain["diameter"], grain["density"]), local,
                          ClusterLength(0.55) if closure is None else closure)
+
+
+def choose_law(linear: Fit, jop: Fit | None) -> tuple[str, str]:
+    """The local law the chain uses: the one with the lower reduced chi^2 on the
+    plane-shear points (the linear law when the Jop law was not fitted); (name, why)."""
+    if jop is None:
+        return "linear", "the Jop law was not fitted"
+    name = "jop" if jop.chi2_red < linear.chi2_red else "linear"
+    return name, (f"reduced chi^2 on the plane-shear points: linear {linear.chi2_red:.3g}, "
+                  f"Jop {jop.chi2_red:.3g}")
 
 
 def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile]:
@@ -197,13 +215,15 @@ def calibrate_runs(runs: Sequence) -> Calibration:
     cl = fit_cluster_law(plane)
     if cl.get("note"):
         notes.append(cl["note"])
+    law, why = choose_law(lin, jop)
+    notes.append(f"local law used for A: {law} ({why})")
     profiles = velocity_profiles(pois)
-    A = fit_A(profiles, model_of(plane[0].grain, lin), "cluster")
+    A = fit_A(profiles, model_of(plane[0].grain, jop if law == "jop" else lin), "cluster")
     if A.info.get("warning"):
         notes.append(A.info["warning"])
     return Calibration(lin, jop, cl, A, dict(plane[0].grain),
                        {"plane-shear": {r.name: str(r.path) for r in plane},
-                        "poiseuille": {r.name: str(r.path) for r in pois}}, notes, plane, pois)
+                        "poiseuille": {r.name: str(r.path) for r in pois}}, notes, plane, pois, law)
 
 
 def calibrate(paths: Sequence) -> Calibration:
@@ -238,7 +258,7 @@ def as_dict(cal: Calibration) -> dict:
                 meta[name] = {}
     return {"format": "nonlocal-fem calibration", "created": _dt.datetime.now(_dt.timezone.utc).isoformat(),
             "grain": cal.grain, "linear_law": _fit_dict(cal.linear), "jop_law": _fit_dict(cal.jop),
-            "cluster_law": cl, "closure_A": _fit_dict(cal.A), "runs": cal.runs, "run_metadata": meta,
+            "local_law_used": cal.law, "cluster_law": cl, "closure_A": _fit_dict(cal.A), "runs": cal.runs, "run_metadata": meta,
             "notes": cal.notes, "versions": versions()}
 
 
@@ -269,7 +289,8 @@ def write_params(cal: Calibration, out) -> tuple[Path, Path]:
         lines.append("#   note: " + n.replace("\n", " "))
     lines.append("#   runs: " + ", ".join(list(cal.runs["plane-shear"]) + list(cal.runs["poiseuille"])))
     lines += ["", "[material]", f"d = {cal.grain['diameter']!r}", f"rho = {cal.grain['density']!r}",
-              "", "[law]", 'kind = "linear"', f"mu0 = {lin['mu0']!r}", f"b = {lin['b']!r}",
+              "", "[law]", f'kind = "{cal.law}"',
+              *[f"{k} = {v!r}" for k, v in cal.local_law.params.items()],
               "", "[closure]", 'kind = "cluster"', f"A = {A['A']!r}", ""]
     atomic_write(out, "\n".join(lines))
     write_json(side, as_dict(cal))
@@ -285,7 +306,8 @@ def format_calibration(cal: Calibration) -> str:
     f = cal.cluster.get("fit")
     s.append("cluster law (grain-weighted) " + (f"c = {_pm(f, 'c')}, alpha = {_pm(f, 'alpha')}"
                                                 if f is not None else "not determined"))
-    s.append(f"A (ell = A d/sqrt(I)) A = {_pm(A, 'A')}, chi2_red {A.chi2_red:.3g}")
+    s.append(f"A (ell = A d/sqrt(I)) A = {_pm(A, 'A')}, chi2_red {A.chi2_red:.3g} "
+             f"(local law: {cal.law})")
     for k, v in A.info["rms_by_profile"].items():
         s.append(f"  RMS misfit {k}: {v:.3g} m/s")
     s += [f"note: {n}" for n in cal.notes]

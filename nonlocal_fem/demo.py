@@ -6,7 +6,11 @@
    the FEM solution against scipy's ``solve_bvp`` (an independent solver of eq. 4),
    the distance between eq. 4 and the integral form eq. 3, and the local law;
    plane shear against the closed form.
-3. ``validation.json`` (errors, tolerances, pass/fail) and ``poiseuille_validation.png``.
+3. Validation against the bundled DEM dataset (``dem_reference/data``, when present):
+   calibration of mu0, b, the cluster law and A, then the Poiseuille velocity profiles of
+   the DEM against the non-local model and the local law (:func:`nonlocal_fem.validate.validate`,
+   figures in ``dem_validation/``).
+4. ``validation.json`` (errors, tolerances, pass/fail) and ``poiseuille_validation.png``.
 """
 
 from __future__ import annotations
@@ -82,6 +86,36 @@ def _poiseuille_check(out: Path) -> dict:
             "newton_iterations": sol.info["newton_iterations"]}
 
 
+def _dem_validation(out: Path, progress) -> dict | None:
+    """Calibrate on the bundled DEM dataset and validate the Poiseuille profiles (None
+    when no dataset is bundled)."""
+    from nonlocal_fem.validate import bundled_dataset, validate
+
+    data = bundled_dataset()
+    if data is None:
+        progress("[dem] no DEM dataset bundled: skipping the validation against DEM")
+        return None
+    progress(f"[dem] calibration and validation on {data.name}")
+    m = validate(out / "dem_validation", data, progress=lambda s: progress("    " + s))
+    keep = ("mu0", "mu0_err", "b", "b_err", "alpha", "alpha_err", "A", "A_err", "A_chi2_red",
+            "cluster_fit_range_I", "best_closure", "paper", "widths")
+    return {"data": data.name, **{k: m[k] for k in keep}}
+
+
+def _dem_lines(dem: dict) -> str:
+    paper = dem["paper"]
+    rows = [f"  DEM calibration ({dem['data']}):"]
+    for k in ("mu0", "b", "alpha", "A"):
+        v, e = dem[k], dem[f"{k}_err"]
+        rows.append(f"    {k:<6} {v:.3f} +- {e:.3f}   (paper {paper[k]})" if v is not None
+                    else f"    {k:<6} not fitted")
+    for name, w in dem["widths"].items():
+        rows.append(f"    {name}: H = {w['H_over_d']:.0f} d, mu_w = {w['mu_wall']:.3f}: velocity RMS "
+                    f"non-local {w['rms_nonlocal']:.3g}, local {w['rms_local']:.3g} m/s "
+                    f"(ratio {w['rms_ratio_local_over_nonlocal']:.1f})")
+    return "\n".join(rows)
+
+
 def _plane_shear_check() -> float:
     from nonlocal_fem import analytic
     from nonlocal_fem.flows import PlaneShear
@@ -122,8 +156,14 @@ def run_demo(out: Path, progress=print) -> bool:
         "plane_shear_vs_closed_form": (plane, 1e-3),
         "poiseuille_fem_vs_solve_bvp": (pois["fem_vs_solve_bvp_max_rel"], 1e-3),
     }
+    dem = _dem_validation(out, progress)
+    if dem is not None:
+        # the non-local model must beat the local law on every DEM width by the factor the
+        # paper's Fig. 3c shows (>= 3 in velocity RMS): the ratio nonlocal/local <= 1/3
+        checks["dem_poiseuille_rms_nonlocal_over_local"] = (
+            max(w["rms_nonlocal"] / w["rms_local"] for w in dem["widths"].values()), 1 / 3)
     ok = all(v <= tol for v, tol in checks.values())
-    result = {"schema_version": SCHEMA_VERSION, "passed": ok,
+    result = {"schema_version": SCHEMA_VERSION, "passed": ok, "dem": dem,
               "checks": {k: {"value": v, "tolerance": t, "passed": v <= t} for k, (v, t) in checks.items()},
               "poiseuille": pois, "cases": cases, "versions": versions()}
     write_json(out / "validation.json", result)
@@ -135,5 +175,7 @@ def run_demo(out: Path, progress=print) -> bool:
              f"{pois['centre_shear_rate_eq4']:.3g} (eq. 4) vs {pois['centre_shear_rate_eq3']:.3g} 1/s (eq. 3)")
     progress(f"  flow rate per unit width: non-local {pois['flow_rate_eq4']:.4g}, local law "
              f"{pois['flow_rate_local']:.4g} m^2/s")
+    if dem is not None:
+        progress(_dem_lines(dem))
     progress(f"\nfigures and results in {out}/ ({'all checks passed' if ok else 'CHECKS FAILED'})")
     return ok

@@ -97,7 +97,7 @@ def validate(out, data=None, progress=print) -> dict:
     cal = calibrate(_run_dirs(data))
     write_params(cal, out / "params.toml")
     d = cal.grain["diameter"]
-    model = model_of(cal.grain, cal.linear, ClusterLength(cal.A["A"]))
+    model = model_of(cal.grain, cal.local_law, ClusterLength(cal.A["A"]))
     profiles = velocity_profiles(cal.poiseuille)
     progress("comparing the closures")
     closures = {}
@@ -108,7 +108,16 @@ def validate(out, data=None, progress=print) -> dict:
                               "rms": f.rms, "rms_by_width": f.info["rms_by_profile"]}
         except ValueError as exc:
             closures[kind] = {"error": str(exc)}
-    ok = {k: v for k, v in closures.items() if "rms" in v}
+    if cal.law != "linear":
+        # the paper's chain (linear law) for comparison with the chosen law
+        try:
+            f = fit_A(profiles, model_of(cal.grain, cal.linear), "cluster")
+            closures["cluster_linear_law"] = {"params": f.params, "errors": f.errors,
+                                              "chi2_red": f.chi2_red, "rms": f.rms,
+                                              "rms_by_width": f.info["rms_by_profile"]}
+        except ValueError as exc:
+            closures["cluster_linear_law"] = {"error": str(exc)}
+    ok = {k: v for k, v in closures.items() if "rms" in v and k != "cluster_linear_law"}
     best = min(ok, key=lambda k: ok[k]["rms"]) if ok else None
     progress("widths: non-local vs local, eq. 3 vs eq. 4")
     widths, curves = {}, {}
@@ -154,7 +163,9 @@ def validate(out, data=None, progress=print) -> dict:
                                                            cl["floor_over_d"], cl["largest_n"],
                                                            cl["keep"], cl["reasons"])},
         "A": cal.A["A"], "A_err": cal.A.errors["A"], "A_chi2_red": cal.A.chi2_red,
-        "jop": None if cal.jop is None else {"params": cal.jop.params, "errors": cal.jop.errors},
+        "jop": None if cal.jop is None else {"params": cal.jop.params, "errors": cal.jop.errors,
+                                             "chi2_red": cal.jop.chi2_red},
+        "linear_chi2_red": cal.linear.chi2_red, "local_law": cal.law,
         "widths": widths, "closures": closures, "best_closure": best,
         "paper": {"mu0": 0.266, "b": 1.54, "alpha": 0.5, "A": 0.55},
         "notes": cal.notes, "versions": versions(),

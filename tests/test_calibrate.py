@@ -37,6 +37,24 @@ def test_jop_law_recovered():
         assert within(fit, k, v), (k, fit.params, fit.errors)
 
 
+def test_the_chain_picks_the_law_the_plane_shear_points_support():
+    from nonlocal_fem.dem_calibration import choose_law, model_of
+    I = np.geomspace(0.002, 0.3, 9)
+    err = np.full_like(I, 0.003)
+    noise = RNG.normal(0, 0.003, I.size)
+    curved = JopLaw(0.27, 0.78, 0.33).mu(I) + noise  # the saturation our LE data show
+    straight = 0.266 + 1.0 * I + noise
+    picks = {}
+    for name, mu in (("curved", curved), ("straight", straight)):
+        lin, jop = fit_linear_law(I, mu, err), fit_jop_law(I, mu, err)
+        picks[name] = choose_law(lin, jop)[0]
+    assert picks == {"curved": "jop", "straight": "linear"}, picks
+    assert choose_law(lin, None)[0] == "linear"
+    # the model of a Jop fit is a Jop law with the fitted parameters
+    m = model_of({"diameter": 1e-3, "density": 2500.0}, fit_jop_law(I, curved, err))
+    assert isinstance(m.law, JopLaw) and abs(m.law.mu_s - 0.27) < 0.02
+
+
 def test_power_law_recovered_in_range():
     I = np.geomspace(1e-3, 0.3, 12)
     ell = 1.3 * I**-0.5 * np.exp(RNG.normal(0, 0.03, I.size))
