@@ -24,7 +24,9 @@ Design of the full table (``DATASET``), after the probe of issue 4:
 * plane shear, bi-periodic Lees-Edwards (homogeneous shear, no walls) at 8 inertial
   numbers from 0.002 to 0.3; 10,000 grains at the lowest I (where the largest
   cluster would otherwise saturate the system) plus a second size (2,500 grains) there
-  for the system-size dependence; 2,500 grains elsewhere. The strain
+  for the system-size dependence; 2,500 grains elsewhere. At I = 0.002 the time step is
+  0.02 t0 (strain 4e-5 per step; at I = 0.01 mu did not depend on dt from 0.005 to
+  0.02 t0, README "Seams"), elsewhere 0.01 t0. The strain
   target gives at least ~10 strain units after steady state (more at low I, where
   clusters are large and decorrelate slowly);
 * Poiseuille between rough walls (wall grains 2 d as in the paper) at H/d = 20, 40
@@ -62,10 +64,11 @@ class DatasetRun:
     purpose: str = ""
 
 
-def _le(name, n, I, strain, seed, purpose="mu(I), cluster law"):
+def _le(name, n, I, strain, seed, purpose="mu(I), cluster law", dt_t0=0.01):
     return DatasetRun(name, RunSpec(PlaneShear(n_grains=n, inertial_number=I, strain=strain,
                                                lees_edwards=True),
-                                    Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25), seed),
+                                    Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25,
+                                             dt_t0=dt_t0), seed),
                       purpose)
 
 
@@ -84,8 +87,9 @@ def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity prof
 # mu_w ~ 0.5 (flow across most of the channel) and, for H = 40 and 60 d, at mu_w ~ 0.4 (a
 # plug a third to a half of the width wide, where the non-local creep shows).
 DATASET: tuple[DatasetRun, ...] = (
-    _le("ps_I0.002_N10000", 10000, 0.002, 8.0, 101, "mu(I), cluster law; lowest I"),
-    _le("ps_I0.002_N2500", 2500, 0.002, 12.0, 102, "system-size dependence at the lowest I"),
+    _le("ps_I0.002_N10000", 10000, 0.002, 8.0, 101, "mu(I), cluster law; lowest I", dt_t0=0.02),
+    _le("ps_I0.002_N2500", 2500, 0.002, 12.0, 102, "system-size dependence at the lowest I",
+        dt_t0=0.02),
     _le("ps_I0.004_N2500", 2500, 0.004, 15.0, 103),
     _le("ps_I0.008_N2500", 2500, 0.008, 20.0, 104),
     _le("ps_I0.016_N2500", 2500, 0.016, 20.0, 105),
