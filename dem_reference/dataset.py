@@ -134,8 +134,27 @@ def command_of(entry: DatasetRun, table_name: str = "full", out: str = "RUNS") -
             f"--only {entry.name} --resume")
 
 
+def _every(interval_s: float, name: str, progress):
+    """A :func:`dem_reference.runs.run` progress callback that writes one line (strain,
+    speed, estimated time left) at most every ``interval_s`` seconds."""
+    state = {"t0": time.perf_counter(), "last": -float("inf"), "s0": None}
+
+    def cb(info):
+        now = time.perf_counter()
+        if state["s0"] is None:
+            state["s0"] = info["strain"]
+        if now - state["last"] < interval_s:
+            return
+        state["last"] = now
+        rate = (info["strain"] - state["s0"]) / max(now - state["t0"], 1e-9)
+        left = (info["target"] - info["strain"]) / rate if rate > 0 else float("inf")
+        progress(f"{name}: strain {info['strain']:.2f}/{info['target']:.2f}, "
+                 f"{info['grain_steps_per_s'] / 1e6:.2f} M grain-steps/s, ~{left / 60:.0f} min left")
+    return cb
+
+
 def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
-                progress=print) -> list[Path]:
+                progress=print, progress_interval_s: float = 60.0) -> list[Path]:
     """Run (or resume) the runs of a table into ``out/NAME``, analyse and extract each.
 
     Args:
@@ -144,7 +163,9 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
         only: A name or names of the table to run (default all).
         resume: Resume interrupted runs and skip completed ones (otherwise an existing
             run directory is an error, as in :func:`dem_reference.runs.run`).
-        progress: Called with one line of text per event.
+        progress: Called with one line of text per event (and per ``progress_interval_s``
+            seconds of a run: strain, speed, time left).
+        progress_interval_s: Seconds between progress lines during a run.
 
     Returns:
         The run directories.
@@ -167,7 +188,8 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
         else:
             progress(f"{entry.name}: running ({entry.spec.flow.kind}, {entry.spec.flow.n_grains} "
                      f"grains, strain {entry.spec.flow.strain}, seed {entry.spec.seed})")
-            run(entry.spec, d, resume=resume and (d / "metadata.json").is_file())
+            run(entry.spec, d, resume=resume and (d / "metadata.json").is_file(),
+                progress=_every(progress_interval_s, entry.name, progress))
         if not (d / "calibration.json").is_file() or not done:
             analyze(d, plots=True)
             extract(d)
@@ -250,7 +272,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         if a.command == "run":
-            run_dataset(a.out, table=a.table, only=a.only, resume=a.resume)
+            run_dataset(a.out, table=a.table, only=a.only, resume=a.resume,
+                        progress=lambda line: print(line, flush=True))
         elif a.command == "pack":
             print(pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots))
         else:

@@ -146,3 +146,16 @@ def test_dataset_pack_round_trip(dem_runs, tmp_path):
     assert max(low) >= 10000 and len(set(low)) >= 2
     assert len({round(np.sqrt(s.flow.n_grains)) for s in po}) >= 3
     assert len({e.spec.seed for e in DATASET}) == len(DATASET) and len(TINY) == 5
+
+
+def test_dataset_runner_progress_lines_are_throttled_and_estimate_the_time_left(monkeypatch):
+    import dem_reference.dataset as ds
+    clock = iter([0.0, 0.0, 10.0, 30.0, 70.0, 75.0, 140.0])
+    monkeypatch.setattr(ds.time, "perf_counter", lambda: next(clock))
+    lines = []
+    cb = ds._every(60.0, "run", lines.append)     # reads the clock once at creation
+    for strain in (0.0, 0.5, 1.0, 2.0, 2.1, 3.0):  # at t = 0, 10, 30, 70, 75, 140 s
+        cb({"strain": strain, "target": 10.0, "grain_steps_per_s": 1e6})
+    assert len(lines) == 3, lines                  # at t = 0, 70 and 140 s only
+    # at t = 70 s: 2 strain in 70 s, 8 left -> 280 s ~ 5 min
+    assert lines[1].startswith("run: strain 2.00/10.00") and "~5 min left" in lines[1], lines
