@@ -18,7 +18,8 @@ together with the non-local relation; the residuals and the regularisation are i
    start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
    i.e. the cluster size by sqrt(s)) from s = 1/64 at ``I_reg = 0.1``, then by
    continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
-   step doubles on success, halves on failure).
+   step doubles on success, halves on failure, the last step too), and a step whose
+   Newton stalls (3 iterations without halving the residual) is given up at once.
 
 Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
 is stress free (a free surface, or a symmetry line of the section). The shear rate takes
@@ -384,7 +385,8 @@ class _Newton:
         self.attempts = []
         self._count = 0
 
-    def __call__(self, F, kind: str, bcs=None, max_it: int | None = None) -> bool:
+    def __call__(self, F, kind: str, bcs=None, max_it: int | None = None,
+                 stall: bool = False) -> bool:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         prob = dolfinx.fem.petsc.NonlinearProblem(
@@ -396,6 +398,8 @@ class _Newton:
         snes.setTolerances(atol=atol)
         if max_it is not None:
             snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
+        if stall:  # a continuation step: give up early, a smaller step is cheaper
+            snes.setConvergenceTest(_stall_test(snes, STALL_IT))
         t = time.perf_counter()
         prob.solve()
         reason = int(snes.getConvergedReason())
@@ -569,6 +573,41 @@ DIRECT_MAX_IT = 15  # Newton iterations of a direct attempt before a continuatio
 S_START = 1.0 / 64.0  # first value of the continuation in the non-local term
 
 
+STALL_IT = 3  # an attempt stops when 3 iterations have not halved its best residual
+
+
+def _stall_test(snes, window: int):
+    """SNES's own test (``atol``, ``rtol``, ``max_it``; no step-size test) plus a stall
+    test: after ``2 window`` iterations, stop (DIVERGED_LOCAL_MIN) once the last
+    ``window`` iterations have not halved the best residual before them. Used for the
+    steps of a continuation: Newton there is often stuck near a minimum of |F| that is
+    not a root (seen in ducts: |F| frozen at 1e-3 of its start for 20-40 iterations), and
+    the continuation then takes a smaller step at once. The convergence criteria are
+    SNES's, unchanged."""
+    rtol, atol, _, max_it = snes.getTolerances()
+    hist = []
+    R = PETSc.SNES.ConvergedReason
+
+    def test(snes_, it, norms):
+        fnorm = norms[2]
+        if it == 0:
+            hist.clear()
+        hist.append(fnorm)
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FUNCTION_NANORINF
+        if fnorm < atol:
+            return R.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= rtol * hist[0]:
+            return R.CONVERGED_FNORM_RELATIVE
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        if it >= 2 * window and min(hist[-window:]) > 0.5 * min(hist[:-window]):
+            return R.DIVERGED_LOCAL_MIN
+        return R.CONVERGED_ITERATING
+
+    return test
+
+
 def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, bcs=None) -> bool:
     """Move the Constant ``const`` from a (solved) to b geometrically, ``steps`` steps at
     first; a step doubles after a success and halves (from the last converged field)
@@ -582,9 +621,11 @@ def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, b
     while abs(x_end - x) > 1e-12:
         saved = u.x.array.copy()
         k += 1
-        trial = x_end if abs(x_end - x) <= abs(step) else x + step
+        if abs(x_end - x) <= abs(step):
+            step = x_end - x  # the last step: a failure halves what is left
+        trial = x + step
         const.value = np.exp(trial)
-        if newton(F, f"{kind}{k}", bcs=bcs):
+        if newton(F, f"{kind}{k}", bcs=bcs, stall=True):
             x, step = trial, 2 * step
         else:
             u.x.array[:] = saved

@@ -287,12 +287,19 @@ def test_non_convergence_raises_with_history():
 
 
 def test_coarse_mesh_negative_root_is_rejected():
-    """20 cells cannot resolve the wall layer of a 30 1/s wall rate: Newton converges to a
-    field with negative shear rates, which is an error, not a returned field."""
+    """16-20 cells cannot resolve the wall layer of a 30 1/s wall rate: Newton either
+    converges to a field with negative shear rates (16 cells at I_reg = 3e-4: measured
+    min -0.52 1/s) or does not converge at all (20 cells, default I_reg: the continuation
+    steps stall); both are errors, never a returned field."""
+    def channel_problem(ny):
+        return AntiPlaneProblem(channel(ny), CLUSTER, RHO_PHI_G, P,
+                                walls=(Wall("bottom"), Wall("top")),
+                                bcs=(ShearRate("bottom", 30.0), ShearRate("top", 30.0)))
+
     with pytest.raises(ConvergenceError, match="negative shear rate"):
-        solve(AntiPlaneProblem(channel(20), CLUSTER, RHO_PHI_G, P,
-                               walls=(Wall("bottom"), Wall("top")),
-                               bcs=(ShearRate("bottom", 30.0), ShearRate("top", 30.0))))
+        solve(channel_problem(16), CoupledOptions(I_reg=3e-4))
+    with pytest.raises(ConvergenceError):
+        solve(channel_problem(20))
 
 
 def test_regularised_law_limits():
