@@ -84,7 +84,7 @@ import platform
 import sys
 import tempfile
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -92,7 +92,8 @@ from dem_reference.flows import System
 from dem_reference.params import _in_range, _integer
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
-__all__ = ["LammpsEngine", "LammpsOptions", "load_lammps", "contact_time", "INSTALL_HINT"]
+__all__ = ["LammpsEngine", "LammpsOptions", "load_lammps", "contact_time", "options_from_state",
+           "INSTALL_HINT"]
 
 INSTALL_HINT = ("the LAMMPS engine needs the `lammps` Python module: install it with "
                 "`pip install lammps` (or `pip install -e '.[lammps]'` in the project)")
@@ -140,31 +141,35 @@ def load_lammps():
 
 @dataclass(frozen=True)
 class LammpsOptions:
-    """Numerical options of the LAMMPS adapter (dimensionless).
+    """Numerical options of the LAMMPS adapter (dimensionless), the one source of their defaults.
+
+    A run sets them through :attr:`dem_reference.params.RunSpec.engine_options` (the CLI:
+    ``--engine-option KEY=VALUE``); the run metadata records all of them, with the unit of
+    each (``field(metadata={"unit": ...})``) in its units table.
 
     Attributes:
         kappa: P / k_n, the typical relative overlap (the paper's P/E = 1e-3) [-].
         tangential_stiffness_ratio: k_t / k_n [-].
         tangential_damping_ratio: Tangential over normal damping coefficient
             (``x_gamma_t`` of ``linear_history``) [-].
-        dt_tc: Time step in units of the contact time of the two smallest grains [-].
-        skin_d: Neighbour-list skin in units of d [-].
+        dt_tc: Time step in units of the contact time of the two smallest grains [t_c].
+        skin_d: Neighbour-list skin in units of d [d].
         barostat_steps: Lees-Edwards: steps between two barostat updates of the box
-            height [-].
+            height [steps].
         barostat_max_step: Largest |change of ln ly| per barostat update, in units of
             kappa (an affine step changes the vertical overlaps by about that times d,
-            so it must stay below the typical overlap kappa d) [-].
-        top_margin: Walls: room above the top wall in units of the initial height [-].
+            so it must stay below the typical overlap kappa d) [kappa].
+        top_margin: Walls: room above the top wall in units of the initial height [H0].
     """
 
-    kappa: float = 1.0e-3
-    tangential_stiffness_ratio: float = 0.5
-    tangential_damping_ratio: float = 0.5
-    dt_tc: float = 0.02
-    barostat_steps: int = 20
-    barostat_max_step: float = 0.2
-    skin_d: float = 0.2
-    top_margin: float = 0.5
+    kappa: float = field(default=1.0e-3, metadata={"unit": "-"})
+    tangential_stiffness_ratio: float = field(default=0.5, metadata={"unit": "-"})
+    tangential_damping_ratio: float = field(default=0.5, metadata={"unit": "-"})
+    dt_tc: float = field(default=0.02, metadata={"unit": "t_c"})
+    barostat_steps: int = field(default=20, metadata={"unit": "steps"})
+    barostat_max_step: float = field(default=0.2, metadata={"unit": "kappa"})
+    skin_d: float = field(default=0.2, metadata={"unit": "d"})
+    top_margin: float = field(default=0.5, metadata={"unit": "H0"})
 
     def __post_init__(self) -> None:
         _in_range("LammpsOptions.kappa", self.kappa, 0.0, 0.1, lo_open=True)
@@ -215,6 +220,7 @@ class LammpsEngine:
         numerics: :class:`~dem_reference.params.Numerics` (kept for the interface; the
             barostat time and the wall mass and damping come through ``system``).
         options: :class:`LammpsOptions` (stiffness, time step, ...); default values if None.
+            (A run gives them through ``RunSpec.engine_options``.)
         comm: mpi4py communicator (default ``MPI.COMM_WORLD`` when mpi4py is importable).
 
     Raises:
@@ -736,11 +742,25 @@ fix pyy_mean all ave/time 1 {kb} {kb} c_pdef[2]
             out["opt_" + k] = v
         return out
 
+    @property
+    def time_step(self) -> float:
+        """The time step LAMMPS integrates with [s] (``dt_tc`` contact times; not ``System.dt``)."""
+        return self.dt
+
     @classmethod
-    def restore(cls, state: dict, numerics=None, *, comm=None) -> "LammpsEngine":
-        """Rebuild an engine from :meth:`state` output (or its ``np.load``); collective."""
+    def restore(cls, state: dict, numerics=None, options: LammpsOptions | None = None, *,
+                comm=None) -> "LammpsEngine":
+        """Rebuild an engine from :meth:`state` output (or its ``np.load``); collective.
+
+        The engine continues with the options saved in ``state``; ``options``, if given,
+        must be equal to them (a ``ValueError`` names the differences otherwise).
+        """
         sys_ = System.from_arrays({k[4:]: state[k] for k in state if k.startswith("sys_")})
-        opts = LammpsOptions(**{k[4:]: np.asarray(state[k]).item() for k in state if k.startswith("opt_")})
+        opts = options_from_state(state)
+        if options is not None and options != opts:
+            diff = [f"{k}: saved {v.item()!r}, asked {getattr(options, k)!r}"
+                    for k, v in _options_arrays(opts).items() if v.item() != getattr(options, k)]
+            raise ValueError("the saved LAMMPS engine state was made with other options: " + "; ".join(diff))
         dyn = {k[4:]: state[k] for k in state if k.startswith("dyn_")}
         return cls(sys_, numerics, opts, comm=comm, _restart=dyn)
 
@@ -771,6 +791,11 @@ fix pyy_mean all ave/time 1 {kb} {kb} c_pdef[2]
             self.close()
         except Exception:  # noqa: BLE001
             pass
+
+
+def options_from_state(state: dict) -> LammpsOptions:
+    """The :class:`LammpsOptions` saved in the output of :meth:`LammpsEngine.state` (``opt_*``)."""
+    return LammpsOptions(**{k[4:]: np.asarray(state[k]).item() for k in state if k.startswith("opt_")})
 
 
 def _options_arrays(o: LammpsOptions) -> dict[str, np.ndarray]:
