@@ -7,6 +7,7 @@ are not passed, so the dataclass default applies)::
     dem-reference run plane-shear --grains 1000 --inertial-number 0.05 --strain 10 --seed 1 --out RUN
     dem-reference run plane-shear --lees-edwards --grains 1000 --inertial-number 0.01 --out RUN
     dem-reference run poiseuille --grains 1000 --body-force 12 --strain 5 --out RUN
+    dem-reference run plane-shear --lees-edwards --engine lammps --engine-option kappa=1e-4 --out RUN
     dem-reference run ... --out RUN --resume
     dem-reference analyze RUN [--json]
 """
@@ -18,6 +19,7 @@ import dataclasses
 import json
 import sys
 
+from dem_reference.engines import ENGINE_OPTIONS, option_fields, parse_engine_options
 from dem_reference.params import Grain, Numerics, PlaneShear, Poiseuille, RunSpec
 
 __all__ = ["main", "build_parser", "spec_from_args"]
@@ -70,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--engine", choices=["pymunk", "lammps"], default=None,
                    help=f"DEM engine (default {_default(RunSpec, 'engine')}); lammps: soft contacts, "
                         "pip install -e '.[lammps]'")
+    allowed = "; ".join(f"{eng}: " + ", ".join(f"{k} (default {d!r} [{u}])" for k, (_, d, u)
+                                               in option_fields(eng).items())
+                        for eng in ENGINE_OPTIONS)
+    r.add_argument("--engine-option", dest="engine_option", action="append", default=None,
+                   metavar="KEY=VALUE",
+                   help="a numerical option of the engine, repeatable (RunSpec.engine_options; recorded "
+                        f"in the metadata, a resume must give the same values); {allowed}")
     r.add_argument("--seed", type=int, default=None, help=f"seed (default {_default(RunSpec, 'seed')})")
     r.add_argument("--out", required=True, help="run directory (new or empty, or an existing run with --resume)")
     r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -96,6 +105,12 @@ def spec_from_args(args) -> RunSpec:
         flow = Poiseuille(grain=grain, **given)
     num = Numerics(**{k: getattr(args, "num_" + k) for k in _NUM_OPTS if getattr(args, "num_" + k) is not None})
     kw = {k: getattr(args, k) for k in ("seed", "engine") if getattr(args, k) is not None}
+    if args.engine_option:
+        engine = kw.get("engine", _default(RunSpec, "engine"))
+        try:
+            kw["engine_options"] = parse_engine_options(engine, args.engine_option)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"--engine-option: {exc}") from None
     return RunSpec(flow=flow, numerics=num, **kw)
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from collections.abc import Mapping
 from typing import Any, Union
 
 __all__ = ["Grain", "PlaneShear", "Poiseuille", "Numerics", "RunSpec", "Flow",
@@ -301,12 +302,21 @@ class RunSpec:
         numerics: Numerical options.
         seed: Seed of the packing and of every random choice [-].
         engine: Engine adapter name (``"pymunk"``, or ``"lammps"`` for soft contacts).
+        engine_options: Overrides of the engine's own numerical options, option name ->
+            value (``"lammps"``: the fields of
+            :class:`~dem_reference.engines.lammps_engine.LammpsOptions`, e.g.
+            ``{"kappa": 1e-4}``; ``"pymunk"`` has none). The defaults stay in the engine's
+            options class; an option left out takes its default. Checked here (unknown key,
+            type, range); stored as a new dict with sorted keys, floats as ``float``; treat it
+            as read-only. :meth:`to_dict` leaves it out when empty (as in runs made before it
+            existed); :meth:`effective_engine_options` gives every option's value.
     """
 
     flow: Flow = field(default_factory=PlaneShear)
     numerics: Numerics = field(default_factory=Numerics)
     seed: int = 0
     engine: str = "pymunk"
+    engine_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.flow, (PlaneShear, Poiseuille)):
@@ -314,14 +324,31 @@ class RunSpec:
         if not isinstance(self.numerics, Numerics):
             raise TypeError(f"RunSpec.numerics must be Numerics, got {type(self.numerics).__name__}")
         _integer("RunSpec.seed", self.seed, 0)
-        from dem_reference.engines import ENGINES
+        from dem_reference.engines import ENGINES, check_engine_options
         if self.engine not in ENGINES:
             raise ValueError(f"RunSpec.engine must be one of {sorted(ENGINES)}, got {self.engine!r}")
+        try:
+            opts = check_engine_options(self.engine, self.engine_options)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"RunSpec.engine_options: {exc}") from None
+        object.__setattr__(self, "engine_options", opts)
+
+    def __hash__(self) -> int:                # engine_options is a dict
+        return hash((self.flow, self.numerics, self.seed, self.engine,
+                     tuple(sorted(self.engine_options.items()))))
+
+    def effective_engine_options(self) -> dict[str, Any]:
+        """Every option of the engine with the value this run uses (defaults plus
+        :attr:`engine_options`); {} for an engine without options."""
+        from dem_reference.engines import effective_engine_options
+        return effective_engine_options(self.engine, self.engine_options)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict (inverse: :func:`spec_from_dict`)."""
+        """JSON-able dict (inverse: :func:`spec_from_dict`); ``engine_options`` only if not empty."""
         d = dataclasses.asdict(self)
         d["flow"] = {"kind": self.flow.kind, **d["flow"]}
+        if not d["engine_options"]:
+            del d["engine_options"]
         return d
 
 
@@ -334,13 +361,18 @@ _UNITS = {
 
 
 def units_of(spec: RunSpec) -> dict[str, str]:
-    """Unit of every parameter field, by dotted name (``flow.pressure`` -> ``N/m``)."""
+    """Unit of every parameter field, by dotted name (``flow.pressure`` -> ``N/m``), and of
+    every option of the engine (``engine_options.dt_tc`` -> ``t_c``; none for pymunk)."""
+    from dem_reference.engines import option_fields
     out: dict[str, str] = {}
 
     def walk(prefix, obj):
         for f in dataclasses.fields(obj):
             v = getattr(obj, f.name)
-            if dataclasses.is_dataclass(v):
+            if f.name == "engine_options" and not prefix:
+                for k, (_, _, unit) in option_fields(spec.engine).items():
+                    out["engine_options." + k] = unit
+            elif dataclasses.is_dataclass(v):
                 walk(prefix + f.name + ".", v)
             elif prefix.startswith("numerics"):
                 out[prefix + f.name] = "t0" if f.name.endswith("_t0") else (
@@ -359,6 +391,7 @@ def spec_from_dict(d: dict[str, Any]) -> RunSpec:
         grain = Grain(**flow.pop("grain"))
         cls = {"plane-shear": PlaneShear, "poiseuille": Poiseuille}[kind]
         return RunSpec(flow=cls(grain=grain, **flow), numerics=Numerics(**d["numerics"]),
-                       seed=d["seed"], engine=d["engine"])
+                       seed=d["seed"], engine=d["engine"],
+                       engine_options=d.get("engine_options", {}))   # older runs: none
     except (KeyError, TypeError) as exc:
         raise ValueError(f"not a valid run specification ({exc!s}): {d!r}") from exc

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from dem_reference.engines import create_engine, restore_engine
+from dem_reference.engines import create_engine, effective_engine_options, restore_engine
 from dem_reference.flows import System, build_system, strain_rate
 from dem_reference.params import Poiseuille, RunSpec, spec_from_dict, units_of
 from dem_reference.snapshot import Snapshot
@@ -142,6 +142,32 @@ def _diff(a, b, prefix="") -> list[str]:
     return out
 
 
+def _spec_diff(meta: dict, spec: RunSpec, checkpoint: Path) -> list[str]:
+    """Differences between a run (its metadata and checkpoint) and the spec asked for.
+
+    Engine options are compared by their values in use, not as written: an option given
+    at its default equals one left out. The run's values are the ones its metadata records
+    (older runs: their overrides plus today's defaults) and the ones saved in its
+    checkpoint, with which the engine continues.
+    """
+    run_params, asked = dict(meta["parameters"]), spec.to_dict()
+    run_overrides = run_params.pop("engine_options", {})
+    asked.pop("engine_options", None)
+    diff = _diff(run_params, asked)
+    if diff or not spec.effective_engine_options():
+        return diff
+    want = spec.effective_engine_options()
+    recorded = meta.get("engine_options") or effective_engine_options(spec.engine, run_overrides)
+    diff = [d.replace("run has", "run's metadata has") for d in _diff(recorded, want, "engine_options.")]
+    saved = {}
+    if checkpoint.is_file():
+        with np.load(checkpoint) as z:
+            saved = {k[4:]: z[k].item() for k in z.files if k.startswith("opt_")}
+    if saved and saved != recorded:              # an inconsistent run: say both
+        diff += [d.replace("run has", "run's checkpoint has") for d in _diff(saved, want, "engine_options.")]
+    return diff
+
+
 def _git_commit() -> str | None:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
@@ -151,15 +177,19 @@ def _git_commit() -> str | None:
 
 
 # ----------------------------------------------------------------------------- running
-def _metadata(spec: RunSpec, system: System, versions: dict, status: str, extra: dict) -> dict:
+def _metadata(spec: RunSpec, system: System, versions: dict, status: str, extra: dict,
+              dt: float | None = None) -> dict:
+    """``dt``: the engine's own time step [s] if it is not ``System.dt`` (LAMMPS)."""
     flow = spec.flow
-    derived = {"t0": flow.t0, "dt": system.dt, "lx": system.lx, "n_walls": len(system.walls),
+    derived = {"t0": flow.t0, "dt": system.dt if dt is None else float(dt), "lx": system.lx,
+               "n_walls": len(system.walls),
                "wall_velocity_bottom": system.walls[0].velocity_x if system.walls else None,
                "wall_velocity_top": system.walls[1].velocity_x if system.walls else None,
                "shear_rate_imposed": system.shear_rate if system.periodic_y else None}
+    opts = spec.effective_engine_options()   # every engine option's value ({} for pymunk)
     return {"schema_version": SCHEMA_VERSION, "format": "dem-reference run",
             "parameters": spec.to_dict(), "units": units_of(spec), "seed": spec.seed,
-            "engine": versions, "derived": derived,
+            "engine": versions, **({"engine_options": opts} if opts else {}), "derived": derived,
             "derived_units": {"t0": "s", "dt": "s", "lx": "m", "wall_velocity_bottom": "m/s",
                               "wall_velocity_top": "m/s", "shear_rate_imposed": "1/s"},
             "status": status, "created": _dt.datetime.now(_dt.timezone.utc).isoformat(),
@@ -177,7 +207,7 @@ def _prepare(spec: RunSpec, out: Path, resume: bool):
         if not resume:
             raise RunError(f"--out {out!s} already holds a run (status {meta.get('status')!r}); "
                            "pass --resume to continue it or choose another directory")
-        diff = _diff(meta["parameters"], spec.to_dict())
+        diff = _spec_diff(meta, spec, out / CHECKPOINT)
         if diff:
             raise RunError(f"cannot resume {out!s} with other parameters: " + "; ".join(diff))
         if not (out / CHECKPOINT).is_file():
@@ -222,9 +252,10 @@ def run(spec: RunSpec, out, *, resume: bool = False,
         return out
     if meta is None:
         system = build_system(spec)
-        engine = create_engine(spec.engine, system, num)
+        engine = create_engine(spec.engine, system, num, spec.engine_options)
         (out / SNAPDIR).mkdir(parents=True, exist_ok=True)
-        meta = _metadata(spec, system, engine.versions(), "running", {})
+        meta = _metadata(spec, system, engine.versions(), "running", {},
+                         dt=getattr(engine, "time_step", None))
         atomic_write_json(out / METADATA, meta)
         rstate = {"strain": 0.0, "n_snap": 0, "next_snap": 0.0, "n_ckpt": 0,
                   "next_ckpt": num.checkpoint_strain}
@@ -235,7 +266,7 @@ def run(spec: RunSpec, out, *, resume: bool = False,
             state = {k: z[k] for k in z.files}
         rstate = json.loads(str(state.pop("runner")))
         rows = {k[3:]: list(state.pop(k)) for k in list(state) if k.startswith("ts_")}
-        engine = restore_engine(spec.engine, state, num)
+        engine = restore_engine(spec.engine, state, num, spec.engine_options)
         system = engine.system
         meta["status"] = "running"
         atomic_write_json(out / METADATA, meta)
@@ -322,4 +353,4 @@ def _checkpoint(out: Path, engine, rstate: dict, rows: dict, spec: RunSpec):
     # rebuild from exactly what was saved (as a resumed run does), so both continue alike
     with np.load(out / CHECKPOINT) as z:
         saved = {k: z[k] for k in z.files if k != "runner" and not k.startswith("ts_")}
-    return restore_engine(spec.engine, saved, spec.numerics)
+    return restore_engine(spec.engine, saved, spec.numerics, spec.engine_options)
