@@ -16,7 +16,9 @@ Definitions used in the summary:
   criterion; per-layer for Poiseuille), number mean and grain-weighted mean
   ``sum n^2 / sum n`` of the cluster size n [grains], and ``ell = sqrt(n) d``;
 * the steady state starts where MSER-5 (:func:`~dem_reference.measure.steady_state_start`)
-  cuts the per-snapshot mu series; means and standard errors are block averages over
+  cuts the per-snapshot series of the quantity that develops: mu in plane shear, the
+  mean flowing-grain velocity in Poiseuille flow (whose central mu is ~0 in the plug
+  from the start while the plug accelerates over hundreds of t0); means and standard errors are block averages over
   the snapshots after it (:func:`~dem_reference.measure.block_average`).
 """
 
@@ -96,7 +98,7 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     le = isinstance(flow, PlaneShear) and flow.lees_edwards
     poiseuille = isinstance(flow, Poiseuille)
     d, rho = flow.grain.diameter, flow.grain.density
-    snaps, strains, mu, P, gdot, stats, clus = [], [], [], [], [], [], []
+    snaps, strains, mu, P, gdot, vx, stats, clus = [], [], [], [], [], [], [], []
     for p in paths:
         snap, strain = load_snapshot(p)
         band = band_of(snap, le)
@@ -107,13 +109,14 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
         snaps.append(snap)
         strains.append(strain)
         mu.append(abs(sig[0, 1]) / sig[1, 1])
+        vx.append(float(np.mean(snap.velocities[snap.kind == FLOWING, 0])))
         P.append(sig[1, 1])
         gdot.append(gd)
         stats.append(cluster_stats(c))
         clus.append(c)
-    mu, P, gdot, strains = map(np.asarray, (mu, P, gdot, strains))
+    mu, P, gdot, strains, vx = map(np.asarray, (mu, P, gdot, strains, vx))
     try:
-        ss = steady_state_start(mu)
+        ss = steady_state_start(vx if poiseuille else mu)
         start, detected = ss.start, bool(ss.reached)
     except ValueError:
         start, detected = len(mu) // 2, False
@@ -127,7 +130,8 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
         "run": str(run_dir), "flow": flow.kind, "lees_edwards": bool(le), "n_grains": flow.n_grains,
         "seed": spec.seed, "status": meta.get("status"),
         "n_snapshots": len(paths), "n_snapshots_used": len(mu) - start,
-        "steady_state": {"start_strain": float(strains[start]), "detected": detected},
+        "steady_state": {"start_strain": float(strains[start]), "detected": detected,
+                         "signal": "mean flowing-grain v_x" if poiseuille else "mu"},
         "band": "whole cell" if le else "central half of the gap",
         "mu": _stat(mu[sel]), "inertial_number": _stat(inertial[sel]), "pressure": _stat(P[sel]),
         "shear_rate": _stat(np.abs(gdot[sel])),

@@ -75,7 +75,8 @@ def _le(name, n, I, strain, seed, purpose="mu(I), cluster law", dt_t0=0.01):
 def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity profile)"):
     return DatasetRun(name, RunSpec(Poiseuille(n_grains=n, body_force=g, strain=strain,
                                                max_time_t0=max_time_t0),
-                                    Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25), seed),
+                                    Numerics(snapshot_strain=0.1 if strain <= 5
+                                             else max(0.25, strain / 200)), seed),
                       purpose)
 
 
@@ -85,7 +86,10 @@ def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity prof
 # A packing compacted from rest at H = 20 d and mu_w = 0.36 froze (kinetic energy 1e-36,
 # wall mu 0.34: static friction of a jammed packing exceeds mu_0), so the flows are driven at
 # mu_w ~ 0.5 (flow across most of the channel) and, for H = 40 and 60 d, at mu_w ~ 0.4 (a
-# plug a third to a half of the width wide, where the non-local creep shows).
+# plug a third to a half of the width wide, where the non-local creep shows). The mean
+# velocity approaches its steady value as 1 - exp(-t/tau) with tau = 116 t0 at H = 40 d and
+# 256 t0 at H = 60 d (mu_w 0.5; fits to the first runs), so the strains give ~4 tau of
+# transient and as long again of steady flow (strain rate 2 <v_x>/H ~ 0.04/t0 at mu_w 0.5).
 DATASET: tuple[DatasetRun, ...] = (
     _le("ps_I0.002_N10000", 10000, 0.002, 8.0, 101, "mu(I), cluster law; lowest I", dt_t0=0.02),
     _le("ps_I0.002_N2500", 2500, 0.002, 12.0, 102, "system-size dependence at the lowest I",
@@ -98,10 +102,10 @@ DATASET: tuple[DatasetRun, ...] = (
     _le("ps_I0.15_N2500", 2500, 0.15, 20.0, 108),
     _le("ps_I0.3_N2500", 2500, 0.3, 20.0, 109),
     _pois("pois_H20_g25", 400, 25.0, 20.0, 201, purpose="A; H = 20 d, flow (mu_w ~ 0.5)"),
-    _pois("pois_H40_g12.5", 1600, 12.5, 20.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
-    _pois("pois_H40_g10", 1600, 10.0, 10.0, 203, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),
-    _pois("pois_H60_g8.33", 3600, 8.33, 15.0, 204, purpose="A; H = 60 d, flow (mu_w ~ 0.5)"),
-    _pois("pois_H60_g6.67", 3600, 6.67, 10.0, 205, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
+    _pois("pois_H40_g12.5", 1600, 12.5, 50.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H40_g10", 1600, 10.0, 25.0, 203, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),
+    _pois("pois_H60_g8.33", 3600, 8.33, 90.0, 204, purpose="A; H = 60 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H60_g6.67", 3600, 6.67, 40.0, 205, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
 )
 
 TINY: tuple[DatasetRun, ...] = (

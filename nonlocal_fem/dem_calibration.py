@@ -131,6 +131,13 @@ def model_of(grain: dict, law: Fit, closure=None):
                          ClusterLength(0.55) if closure is None else closure)
 
 
+def steady_state_detected(run_dir) -> bool:
+    """Whether the analysis of a run (``summary.json``) detected its steady state."""
+    import json
+    p = Path(run_dir) / "summary.json"
+    return p.is_file() and bool(json.loads(p.read_text()).get("steady_state", {}).get("detected"))
+
+
 def choose_law(linear: Fit, jop: Fit | None) -> tuple[str, str]:
     """The local law the chain uses: the one with the lower reduced chi^2 on the
     plane-shear points (the linear law when the Jop law was not fitted); (name, why)."""
@@ -212,6 +219,10 @@ def calibrate_runs(runs: Sequence) -> Calibration:
         raise ValueError(f"calibrate needs at least 1 Poiseuille run (A), got none among "
                          f"{[r.name for r in runs]}")
     lin, jop, notes = fit_local_laws(plane)
+    unsteady = [r.name for r in runs if not steady_state_detected(r.path)]
+    if unsteady:
+        notes.append(f"no steady state detected in runs {unsteady}: their averages are over the "
+                     f"second half of the run and may carry the transient (run them longer)")
     cl = fit_cluster_law(plane)
     if cl.get("note"):
         notes.append(cl["note"])

@@ -20,6 +20,14 @@ def metrics(tmp_path_factory):
     return validate(tmp_path_factory.mktemp("validation"), DATA, progress=lambda s: None)
 
 
+def test_every_bundled_run_reached_its_steady_state():
+    from nonlocal_fem.dem_calibration import steady_state_detected
+    runs = sorted(p.parent for p in DATA.glob("*/metadata.json"))
+    assert len(runs) >= 10
+    assert all(steady_state_detected(r) for r in runs), [r.name for r in runs
+                                                           if not steady_state_detected(r)]
+
+
 def test_mu0_close_to_the_paper(metrics):
     assert abs(metrics["mu0"] - 0.266) < 0.03, metrics["mu0"]
 
