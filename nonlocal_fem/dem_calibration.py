@@ -33,7 +33,7 @@ from nonlocal_fem.calibrate import (Fit, VelocityProfile, cluster_fit_mask, fit_
 from nonlocal_fem.dem_data import check_same_grains, load_runs, plane_shear_arrays
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
-           "velocity_profiles", "fit_A", "model_of", "write_params"]
+           "velocity_profiles", "fit_A", "model_of", "law_of", "write_params"]
 
 
 @dataclass
@@ -121,13 +121,18 @@ def fit_cluster_law(runs: Sequence) -> dict:
     return out
 
 
+def law_of(fit: Fit):
+    """The local law of a fit: Jop (mu_s, mu_2, I0) or linear (mu0, b)."""
+    from nonlocal_fem.rheology import JopLaw, LinearLaw
+    return (JopLaw(fit["mu_s"], fit["mu_2"], fit["I0"]) if "mu_s" in fit.params
+            else LinearLaw(fit["mu0"], fit["b"]))
+
+
 def model_of(grain: dict, law: Fit, closure=None):
     """The :class:`~nonlocal_fem.rheology.NonlocalModel` of fitted parameters (``law``: a
     fit of the linear law, mu0 and b, or of the Jop law, mu_s, mu_2 and I0)."""
-    from nonlocal_fem.rheology import ClusterLength, Grain, JopLaw, LinearLaw, NonlocalModel
-    local = (JopLaw(law["mu_s"], law["mu_2"], law["I0"]) if "mu_s" in law.params
-             else LinearLaw(law["mu0"], law["b"]))
-    return NonlocalModel(Grain(grain["diameter"], grain["density"]), local,
+    from nonlocal_fem.rheology import ClusterLength, Grain, NonlocalModel
+    return NonlocalModel(Grain(grain["diameter"], grain["density"]), law_of(law),
                          ClusterLength(0.55) if closure is None else closure)
 
 

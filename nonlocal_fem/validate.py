@@ -169,13 +169,63 @@ def validate(out, data=None, progress=print) -> dict:
         "widths": widths, "closures": closures, "best_closure": best,
         "paper": {"mu0": 0.266, "b": 1.54, "alpha": 0.5, "A": 0.55},
         "notes": cal.notes, "versions": versions(),
-        "figures": ["fig1b_cluster_size.png", "fig3_poiseuille.png"],
+        "figures": ["fig1b_cluster_size.png", "fig3_poiseuille.png", "mu_of_I.png"],
+        "poiseuille_local_rheology": {name: _layers_mu_I(p, r) for name, (p, r, _, _) in curves.items()},
     }
     progress("figures")
+    _fig_mu_I(cal, metrics["poiseuille_local_rheology"], out / "mu_of_I.png")
     _fig1b(cl, out / "fig1b_cluster_size.png")
     _fig3(curves, cal, model, out / "fig3_poiseuille.png")
     write_json(out / "metrics.json", metrics)
     return metrics
+
+
+def _layers_mu_I(p, r) -> dict:
+    """Per layer of a Poiseuille run: distance to the nearer wall [d], the stress ratio of
+    the momentum balance ``mu = rho phi g |y - y_c| / P`` (wall pressure P) and the
+    inertial number of the measured shear rate at that P. (The Love-Weber layer stress is
+    not used: near the walls it exceeds the momentum balance, see the README.)"""
+    d, rho = r.d, r.rho
+    y = np.asarray(p.y, float)
+    mu = np.asarray(p.flow.stress(np.vstack([y, 0 * y, 0 * y]), 1)[0], float)
+    gdot = np.abs(r.I_profile) / (d * np.sqrt(rho / np.abs(r.P_profile)))   # the measured rate
+    I = gdot * d * np.sqrt(rho / r.P)
+    wall = np.minimum(y - p.flow.y0, p.flow.y0 + p.flow.H - y) / d
+    ok = np.isfinite(I) & np.isfinite(mu)
+    return {"wall_distance_over_d": wall[ok].tolist(), "mu": mu[ok].tolist(), "I": I[ok].tolist()}
+
+
+def _fig_mu_I(cal, layers, path):
+    from nonlocal_fem.plot import _plt
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4.6))
+    a = cal.plane
+    I = np.array([r.I for r in a])
+    mu = np.array([r.mu for r in a])
+    err = np.array([r.mu_err for r in a])
+    Ig = np.geomspace(min(1e-3, I.min()), 0.5, 100)
+    for name, L in layers.items():
+        sc = ax.scatter(L["I"], L["mu"], c=L["wall_distance_over_d"], s=12, cmap="viridis",
+                        vmin=0, vmax=15, marker="s", alpha=0.8)
+    ax.errorbar(I, mu, np.nan_to_num(err), fmt="o", color="C3", ms=6, label="plane shear (Lees-Edwards)")
+    from nonlocal_fem.dem_calibration import law_of
+    ax.plot(Ig, law_of(cal.linear).mu(Ig), "k--", lw=1, label=f"linear law (chi2_red {cal.linear.chi2_red:.2g})")
+    if cal.jop is not None:
+        ax.plot(Ig, law_of(cal.jop).mu(Ig), "k-", lw=1, label=f"Jop law (chi2_red {cal.jop.chi2_red:.2g})")
+    if layers:
+        fig.colorbar(sc, ax=ax, label="Poiseuille layers: distance to the wall / d")
+    ax.set_xscale("log")
+    ax.set_xlim(1e-3, 0.6)
+    ax.set_ylim(0.0, 0.7)
+    ax.set_xlabel("I")
+    ax.set_ylabel(r"$\mu$")
+    ax.set_title(r"local rheology: plane shear vs Poiseuille layers ($\mu$ from the momentum balance)",
+                 fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _fig1b(cl, path):
