@@ -143,14 +143,25 @@ def steady_state_detected(run_dir) -> bool:
     return p.is_file() and bool(json.loads(p.read_text()).get("steady_state", {}).get("detected"))
 
 
-def choose_law(linear: Fit, jop: Fit | None) -> tuple[str, str]:
-    """The local law the chain uses: the one with the lower reduced chi^2 on the
-    plane-shear points (the linear law when the Jop law was not fitted); (name, why)."""
+def choose_law(linear: Fit, jop: Fit | None, p_value: float = 0.01) -> tuple[str, str]:
+    """The local law the chain uses: the Jop law when it fits the plane-shear points
+    significantly better than the linear law (F-test for one extra parameter, the linear
+    law being the Jop law's limit I0 -> inf at fixed (mu_2 - mu_s)/I0; Jop when the
+    probability of so large an improvement by chance is below ``p_value``), otherwise
+    the linear law (also when the Jop law was not fitted); (name, why)."""
     if jop is None:
         return "linear", "the Jop law was not fitted"
-    name = "jop" if jop.chi2_red < linear.chi2_red else "linear"
-    return name, (f"reduced chi^2 on the plane-shear points: linear {linear.chi2_red:.3g}, "
-                  f"Jop {jop.chi2_red:.3g}")
+    from scipy.stats import f as f_dist
+    dof = jop.n - 3
+    chi_lin, chi_jop = linear.chi2_red * (linear.n - 2), jop.chi2_red * dof
+    if dof < 1 or chi_jop <= 0:
+        return "linear", f"too few points ({jop.n}) to test the Jop law against the linear law"
+    F = (chi_lin - chi_jop) / (chi_jop / dof)
+    p = float(f_dist.sf(F, 1, dof)) if F > 0 else 1.0
+    name = "jop" if p < p_value else "linear"
+    return name, (f"F-test of the Jop law against the linear law on {jop.n} plane-shear points: "
+                  f"chi^2 {chi_lin:.3g} -> {chi_jop:.3g}, p = {p:.2g} "
+                  f"({'<' if p < p_value else '>='} {p_value:g})")
 
 
 def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile]:

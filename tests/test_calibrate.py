@@ -41,16 +41,19 @@ def test_the_chain_picks_the_law_the_plane_shear_points_support():
     from nonlocal_fem.dem_calibration import choose_law, model_of
     I = np.geomspace(0.002, 0.3, 9)
     err = np.full_like(I, 0.003)
-    noise = RNG.normal(0, 0.003, I.size)
-    curved = JopLaw(0.27, 0.78, 0.33).mu(I) + noise  # the saturation our LE data show
-    straight = 0.266 + 1.0 * I + noise
-    picks = {}
-    for name, mu in (("curved", curved), ("straight", straight)):
-        lin, jop = fit_linear_law(I, mu, err), fit_jop_law(I, mu, err)
-        picks[name] = choose_law(lin, jop)[0]
-    assert picks == {"curved": "jop", "straight": "linear"}, picks
+    picks = {"curved": [], "straight": []}
+    rng = np.random.default_rng(2024)
+    for _ in range(20):           # 20 noise draws: the F-test at p < 0.01 errs in ~1 % of them
+        noise = rng.normal(0, 0.003, I.size)
+        for name, mu in (("curved", JopLaw(0.27, 0.78, 0.33).mu(I) + noise),  # our LE data
+                         ("straight", 0.266 + 1.0 * I + noise)):
+            lin, jop = fit_linear_law(I, mu, err), fit_jop_law(I, mu, err)
+            picks[name].append(choose_law(lin, jop)[0])
+    assert picks["curved"].count("jop") == 20, picks
+    assert picks["straight"].count("linear") >= 19, picks
     assert choose_law(lin, None)[0] == "linear"
     # the model of a Jop fit is a Jop law with the fitted parameters
+    curved = JopLaw(0.27, 0.78, 0.33).mu(I) + noise
     m = model_of({"diameter": 1e-3, "density": 2500.0}, fit_jop_law(I, curved, err))
     assert isinstance(m.law, JopLaw) and abs(m.law.mu_s - 0.27) < 0.02
 
