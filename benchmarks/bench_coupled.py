@@ -1,6 +1,7 @@
 """Coupled anti-plane solver benchmark: prints figures (not a test).
 
-Square duct (no-slip walls with a small wall shear rate, non-local closure), P2 x P1 x P1
+Square duct (no-slip walls with a small wall shear rate, non-local closure; crossed
+triangles, so that no cell has two wall edges), P2 x P1 x P1
 mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
 ratio to a decoupled solve (``nonlocal_fem.solve``, stress given: the duct's Newtonian
 stress field) on the same mesh, measured in the same run. The mixed Jacobian is solved
@@ -40,7 +41,7 @@ def worker(dofs_list: list[int]) -> list[dict]:
     sides = ("left", "right", "bottom", "top")
 
     def coupled(n):
-        dom = rectangle(SIDE, SIDE, n, n)
+        dom = rectangle(SIDE, SIDE, n, n, diagonal="crossed")  # no corner-locked cells
         return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
                                 bcs=[ShearRate(s, 20.0) for s in sides]), dom
 
@@ -55,8 +56,8 @@ def worker(dofs_list: list[int]) -> list[dict]:
     solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu"))
     rows = []
     for target in dofs_list:
-        # P2 + 2 P1 on n x n triangles: about 6 n^2 DOFs
-        n = max(4, int(round(np.sqrt(target / 6.0))))
+        # P2 + 2 P1 on n x n crossed squares (4 triangles each): about 12.3 n^2 DOFs
+        n = max(4, int(round(np.sqrt(target / 12.3))))
         prob, dom = coupled(n)
         comm.Barrier()
         t = time.perf_counter()

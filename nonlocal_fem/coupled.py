@@ -364,6 +364,65 @@ def _pressure(problem, mesh, V):
     return _function_of(p.P, V, "pressure")
 
 
+def _corner_locked_cells(dom, walls) -> int:
+    """Cells (all ranks) with two or more facets on walls with a given velocity, with a
+    warning when there are any: w is fixed on all their boundary nodes but the interior
+    ones (P2: 5 of 6), so the velocity is locked there and mu, the multiplier of
+    ``|grad w| = gdot``, goes strongly negative (-0.5 at the two locked corners of a
+    duct meshed with ``diagonal="right"``, -0.02 with "crossed"). Mesh corners with
+    two cells (``rectangle(..., diagonal="crossed")``; gmsh meshes usually have them)."""
+    tdim = dom.tdim
+    mesh = dom.mesh
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    f2c = mesh.topology.connectivity(tdim - 1, tdim)
+    facets = np.unique(np.concatenate([dom.facets(w) for w in walls] or [np.zeros(0, np.int32)]))
+    cells = np.concatenate([f2c.links(f) for f in facets]) if len(facets) else np.zeros(0, np.int32)
+    ids, counts = np.unique(cells, return_counts=True)
+    n_local = mesh.topology.index_map(tdim).size_local
+    n = int(np.sum((counts >= 2) & (ids < n_local)))
+    n = mesh.comm.allreduce(n, op=MPI.SUM)
+    if n:
+        import warnings
+        warnings.warn(f"{n} cell(s) have two or more edges on walls with a given velocity: the "
+                      f"velocity is locked in them and the stress ratio goes negative there; "
+                      f"mesh such corners with two cells (rectangle(..., diagonal='crossed'))",
+                      RuntimeWarning, stacklevel=3)
+    return n
+
+
+def _free_corners(rate_dofs, Vg):
+    """Leave the shear rate free at the DOFs shared by two shear-rate conditions.
+
+    Where two no-slip walls meet at an angle, w vanishes along both, so grad w = 0 at
+    the corner and ``|grad w| = gdot`` forces gdot = 0 there: a wall shear rate cannot
+    be imposed at that point. Imposing it anyway (a point set, invisible to the
+    continuous problem in H1) made the discrete problem incompatible at the corner
+    nodes: mu, the multiplier of the kinematics, went negative there (-2 on a
+    9.9k-DOF duct), Newton found several roots and stalled between them, and some
+    meshes did not converge at all. The corner DOFs keep eq. 4 and the kinematics.
+    Shared DOFs are counted across MPI ranks (a corner may be seen by one wall's
+    facets on one rank and by the other's on another).
+
+    Args:
+        rate_dofs: [(ShearRate, [W dofs, Vg dofs])] per condition.
+        Vg: The (collapsed) shear-rate space.
+    """
+    if len(rate_dofs) < 2:
+        return rate_dofs
+    add = dolfinx.la.InsertMode.add
+    count = dolfinx.fem.Function(Vg)
+    n_own = Vg.dofmap.index_map.size_local * Vg.dofmap.index_map_bs
+    for _, (_, dv) in rate_dofs:         # 0/1 per condition on every rank, summed
+        mark = dolfinx.fem.Function(Vg)
+        mark.x.array[dv] = 1.0
+        mark.x.scatter_reverse(add)
+        mark.x.array[:n_own] = np.minimum(mark.x.array[:n_own], 1.0)
+        count.x.array[:n_own] += mark.x.array[:n_own]
+    count.x.scatter_forward()
+    shared = count.x.array > 1.5
+    return [(bc, [dw[~shared[dv]], dv[~shared[dv]]]) for bc, (dw, dv) in rate_dofs]
+
+
 def _petsc_options(opts: CoupledOptions) -> dict:
     base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": opts.rtol,
             "snes_max_it": opts.max_it, "snes_stol": 0.0, "snes_divergence_tolerance": -1}
@@ -455,6 +514,7 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         raise ValueError(f"pressure must be > 0 on the whole section, got min {pmin:.4g} Pa")
     t0 = model.grain.inertial_time(P)
     f = _body_force(problem, mesh, subs[0][0])
+    locked = _corner_locked_cells(dom, [w.where for w in problem.walls])
 
     # Dirichlet data: the wall velocities on W.sub(0), shear rates on W.sub(1).
     w_bcs, g_bcs, w_bcs_collapsed = [], [], []
@@ -466,14 +526,19 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         w_bcs_collapsed.append(dolfinx.fem.dirichletbc(wf, dofs[1]))
     ds = ufl.Measure("ds", domain=mesh, subdomain_data=dom.facet_tags)
     boundary_terms = []
+    rate_dofs = []
     for bc in problem.bcs:
         if isinstance(bc, ShearRate):
             Vg, _ = subs[1]
-            gf = _function_of(bc.value, Vg, "wall_shear_rate")
             dofs = dolfinx.fem.locate_dofs_topological((W.sub(1), Vg), fdim, dom.facets(bc.where))
-            g_bcs.append(dolfinx.fem.dirichletbc(gf, dofs, W.sub(1)))
+            rate_dofs.append((bc, dofs))
         else:
             boundary_terms.append((ds(dom.tag(bc.where)), bc))
+    rate_dofs = _free_corners(rate_dofs, subs[1][0])
+    for bc, dofs in rate_dofs:
+        Vg, _ = subs[1]
+        gf = _function_of(bc.value, Vg, "wall_shear_rate")
+        g_bcs.append(dolfinx.fem.dirichletbc(gf, dofs, W.sub(1)))
 
     closure = model.closure
     if isinstance(closure, ProfileLength):

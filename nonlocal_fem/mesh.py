@@ -100,17 +100,29 @@ def interval(H: float, n: int, y0: float = 0.0, comm=MPI.COMM_WORLD) -> Domain:
     })
 
 
+DIAGONALS = ("right", "left", "crossed", "left/right", "right/left")
+
+
 def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
-              comm=MPI.COMM_WORLD) -> Domain:
-    """[0, Lx] x [0, H]; boundaries "left" (1), "right" (2), "bottom" (3), "top" (4)."""
+              comm=MPI.COMM_WORLD, diagonal: str = "right") -> Domain:
+    """[0, Lx] x [0, H]; boundaries "left" (1), "right" (2), "bottom" (3), "top" (4).
+
+    ``diagonal`` (triangles): how each square is cut (DOLFINx's options). With "right"
+    or "left", two corners of the rectangle lie in a single triangle with two edges on
+    the boundary; "crossed" (four triangles per square) has none, which matters when
+    both sides are no-slip walls (:mod:`nonlocal_fem.coupled`)."""
     if not (Lx > 0 and H > 0):
         raise ValueError(f"rectangle sizes must be > 0, got Lx={Lx!r}, H={H!r}")
     cells = {"triangle": dolfinx.mesh.CellType.triangle,
              "quadrilateral": dolfinx.mesh.CellType.quadrilateral}
     if cell not in cells:
         raise ValueError(f"cell must be one of {sorted(cells)}, got {cell!r}")
+    if diagonal not in DIAGONALS:
+        raise ValueError(f"diagonal must be one of {DIAGONALS}, got {diagonal!r}")
+    extra = {} if cell != "triangle" else {
+        "diagonal": getattr(dolfinx.mesh.DiagonalType, diagonal.replace("/", "_"))}
     mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [Lx, H]],
-                                         [_count("nx", nx), _count("ny", ny)], cells[cell])
+                                         [_count("nx", nx), _count("ny", ny)], cells[cell], **extra)
     tx, ty = 1e-12 * Lx, 1e-12 * H
     return _tag_sides(mesh, {
         "left": (1, lambda x: np.isclose(x[0], 0.0, atol=tx)),

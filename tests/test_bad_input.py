@@ -37,6 +37,7 @@ from nonlocal_fem.solve import Problem, SolverOptions, solve
     (lambda: interval(0.0, 10), r"H must be > 0, got 0.0"),
     (lambda: interval(1.0, 0), r"integer >= 1, got 0"),
     (lambda: rectangle(1.0, 1.0, 4, 4, cell="hex"), r"cell must be one of .* got 'hex'"),
+    (lambda: rectangle(1.0, 1.0, 4, 4, diagonal="cross"), r"diagonal must be one of .* got .cross."),
 ])
 def test_parameters_are_validated(make, match):
     with pytest.raises(ValueError, match=match):

@@ -376,3 +376,38 @@ def test_moving_wall_without_body_force_is_plane_shear():
     mu = LAW.mu(V / h * T0)
     # the regularised law at I_reg = 1e-4 shifts mu by b I_reg^2/(mu - mu0) ~ 3e-6 here
     assert np.allclose(sol.stress_ratio.x.array, mu, rtol=3e-5)
+
+
+def _duct_corners(diagonal, n):
+    import warnings
+    sides = ("left", "right", "bottom", "top")
+    dom = rectangle(20e-3, 20e-3, n, n, diagonal=diagonal)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sol = solve(AntiPlaneProblem(dom, CLUSTER, 70000.0, P, walls=[Wall(s) for s in sides],
+                                     bcs=[ShearRate(s, 20.0) for s in sides]))
+    g, m = sol.fields()["shear_rate"], sol.fields()["stress_ratio"]
+    X = g.function_space.tabulate_dof_coordinates()[:, :2]
+    at_corner = np.all(np.isclose(X, 0.0) | np.isclose(X, 20e-3), axis=1)
+    return sol, g.x.array[at_corner], m.x.array, [str(w.message) for w in caught]
+
+
+def test_duct_corners_keep_eq4_instead_of_the_wall_rate():
+    """At a corner of two no-slip walls grad w = 0, so |grad w| = gdot cannot meet an
+    imposed wall rate there: the corner DOFs are left free (eq. 4 and the kinematics).
+    Imposing 20 1/s at the corners made mu, the multiplier, negative there and some
+    meshes fail; here the corners relax far below the wall rate, mu stays >= -0.01 and
+    a mesh whose corners are split between two cells raises no warning."""
+    sol, g_corner, mu, warned = _duct_corners("crossed", 12)
+    assert len(g_corner) == 4 and np.all(g_corner < 0.5 * 20.0), g_corner
+    assert np.ptp(g_corner) < 1e-8 * 20.0                      # the duct's symmetry
+    assert mu.min() > -0.01, mu.min()
+    assert not [w for w in warned if "locked" in w], warned
+
+
+def test_corner_locked_cells_are_reported():
+    """With diagonal="right" two duct corners lie in one cell with two wall edges each:
+    the velocity is locked there (w fixed on 5 of 6 P2 nodes) and mu goes negative."""
+    sol, _, mu, warned = _duct_corners("right", 16)
+    assert [w for w in warned if w.startswith("2 cell(s) have two or more edges on walls")], warned
+    assert mu.min() < -0.1        # what the warning is about
