@@ -100,7 +100,7 @@ DATASET: tuple[DatasetRun, ...] = (
     _le("ps_I0.035_N2500", 2500, 0.035, 20.0, 106),
     _le("ps_I0.07_N2500", 2500, 0.07, 20.0, 107),
     _le("ps_I0.15_N2500", 2500, 0.15, 20.0, 108),
-    _le("ps_I0.3_N2500", 2500, 0.3, 20.0, 109),
+    _le("ps_I0.3_N2500", 2500, 0.3, 40.0, 109),  # phi oscillates 0.70-0.76: a longer average
     _pois("pois_H20_g25", 400, 25.0, 20.0, 201, purpose="A; H = 20 d, flow (mu_w ~ 0.5)"),
     _pois("pois_H40_g12.5", 1600, 12.5, 50.0, 202, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
     _pois("pois_H40_g10", 1600, 10.0, 25.0, 203, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),

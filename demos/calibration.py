@@ -74,11 +74,16 @@ for r in pois:
 # ## Step 1: the local law
 
 # %%
-from nonlocal_fem.dem_calibration import fit_cluster_law, fit_local_laws
+from nonlocal_fem.dem_calibration import choose_law, fit_cluster_law, fit_local_laws, law_of
 
 lin, jop, notes = fit_local_laws(plane)
 print(f"mu0 = {lin['mu0']:.4f} +- {lin.errors['mu0']:.4f}, b = {lin['b']:.3f} +- {lin.errors['b']:.3f} "
       f"(paper: 0.266, 1.54)")
+if jop is not None:
+    print("Jop law: " + ", ".join(f"{k} = {jop[k]:.3f} +- {jop.errors[k]:.3f}" for k in ("mu_s", "mu_2", "I0")))
+law_name, why = choose_law(lin, jop)     # the Jop law only when it fits significantly better
+law_fit = jop if law_name == "jop" else lin
+print(f"local law used below: {law_name} ({why})")
 print(*notes, sep="\n")
 I = np.array([r.I for r in plane])
 fig, ax = plt.subplots(1, 2, figsize=(10, 4))
@@ -86,6 +91,8 @@ ax[0].errorbar(I, [r.mu for r in plane], [r.mu_err for r in plane], xerr=[r.I_er
                fmt="o", label="DEM (plane shear)")
 Ig = np.linspace(0, I.max() * 1.1, 50)
 ax[0].plot(Ig, lin["mu0"] + lin["b"] * Ig, label="fit $\\mu_0 + bI$")
+if jop is not None:
+    ax[0].plot(Ig, law_of(jop).mu(Ig), label="fit, Jop law")
 ax[0].set_xlabel("I")
 ax[0].set_ylabel(r"$\mu$")
 ax[0].legend()
@@ -104,6 +111,8 @@ for n, k, why in zip(cl["names"], cl["keep"], cl["reasons"]):
     print(f"{n:18s} {'fitted' if k else 'excluded: ' + why}")
 f = cl["fit"]
 print(cl.get("note") or f"alpha = {f['alpha']:.3f} +- {f.errors['alpha']:.3f}, c = {f['c']:.3f}")
+for e in cl["local_exponents"]:  # how the exponent runs with I, whatever the fitted range
+    print(f"  local exponent over I = {e['I_low']:.3g}-{e['I_high']:.3g}: {e['alpha']:.2f} +- {e['alpha_err']:.2f}")
 keep = cl["keep"]
 ax[1].errorbar(I[keep], cl["ell_w_over_d"][keep], cl["ell_w_err_over_d"][keep], fmt="o", label="grain-weighted (fitted)")
 ax[1].errorbar(I[~keep], cl["ell_w_over_d"][~keep], cl["ell_w_err_over_d"][~keep], fmt="o", mfc="none",
@@ -134,9 +143,9 @@ from nonlocal_fem.rheology import ClusterLength
 from nonlocal_fem.validate import local_velocity
 
 profiles = velocity_profiles(pois)
-A = fit_A(profiles, model_of(runs[0].grain, lin), "cluster")
-print(f"A = {A['A']:.3f} +- {A.errors['A']:.3f} (paper: 0.55); chi2_red = {A.chi2_red:.3g}")
-model = model_of(runs[0].grain, lin, ClusterLength(A["A"]))
+A = fit_A(profiles, model_of(runs[0].grain, law_fit), "cluster")
+print(f"A = {A['A']:.3f} +- {A.errors['A']:.3f} (paper: 0.55, with its linear law); chi2_red = {A.chi2_red:.3g}")
+model = model_of(runs[0].grain, law_fit, ClusterLength(A["A"]))
 fig, ax = plt.subplots(1, len(profiles), figsize=(5 * len(profiles), 4), squeeze=False)
 for a, p in zip(ax[0], profiles):
     v_nl = predict_velocity(p, model)

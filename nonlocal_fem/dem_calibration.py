@@ -33,7 +33,7 @@ from nonlocal_fem.calibrate import (Fit, VelocityProfile, cluster_fit_mask, fit_
 from nonlocal_fem.dem_data import check_same_grains, load_runs, plane_shear_arrays
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
-           "velocity_profiles", "fit_A", "model_of", "law_of", "write_params"]
+           "velocity_profiles", "fit_A", "model_of", "law_of", "local_exponents", "write_params"]
 
 
 @dataclass
@@ -118,6 +118,27 @@ def fit_cluster_law(runs: Sequence) -> dict:
         out["number_mean_fit"] = fit_power_law(a["I"], a["ell_n"] / d)
     except ValueError:
         pass
+    out["local_exponents"] = local_exponents(a["I"], a["ell_w"], a["ell_w_err"], a["n_grains"])
+    return out
+
+
+def local_exponents(I, ell, ell_err, n_grains) -> list[dict]:
+    """``alpha = -d ln(ell)/d ln(I)`` between neighbouring inertial numbers (at an I run
+    with several sizes, the largest system), with one-sigma errors from the two points:
+    how the exponent runs with I, whatever range a power-law fit takes."""
+    I, ell, ee, N = (np.asarray(x, float) for x in (I, ell, ell_err, n_grains))
+    best = {}
+    for i in range(len(I)):
+        k = round(float(np.log(I[i])), 2)        # the same nominal I
+        if k not in best or N[i] > N[best[k]]:
+            best[k] = i
+    idx = sorted(best.values(), key=lambda i: I[i])
+    out = []
+    for i, j in zip(idx, idx[1:]):
+        span = np.log(I[j] / I[i])
+        rel = np.sqrt((np.nan_to_num(ee[i]) / ell[i]) ** 2 + (np.nan_to_num(ee[j]) / ell[j]) ** 2)
+        out.append({"I_low": float(I[i]), "I_high": float(I[j]),
+                    "alpha": float(-np.log(ell[j] / ell[i]) / span), "alpha_err": float(rel / span)})
     return out
 
 

@@ -156,7 +156,7 @@ def validate(out, data=None, progress=print) -> dict:
         "b": cal.linear["b"], "b_err": cal.linear.errors["b"],
         "alpha": None if f is None else f["alpha"], "alpha_err": None if f is None else f.errors["alpha"],
         "c": None if f is None else f["c"], "cluster_fit_range_I": None if f is None else f.info["I_range"],
-        "cluster_average": cl["average"],
+        "cluster_average": cl["average"], "cluster_local_exponents": cl["local_exponents"],
         "cluster_points": {n: {"I": float(i), "ell_w_over_d": float(e), "floor_over_d": float(fl),
                                "largest_n": float(b), "kept": bool(k), "excluded_because": rr}
                            for n, i, e, fl, b, k, rr in zip(cl["names"], cl["I"], cl["ell_w_over_d"],

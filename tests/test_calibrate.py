@@ -172,3 +172,16 @@ def test_cluster_fit_mask_rule():
     assert "largest cluster 900 > 0.1 N" in why[0] and "shuffled floor" in why[2] and why[1] == ""
     with pytest.raises(ValueError, match="all arrays must have the shape"):
         cluster_fit_mask([1, 2], [1], [1, 2], [1, 2], [1, 2], [1, 2])
+
+
+def test_local_exponents_follow_a_running_power_law():
+    from nonlocal_fem.dem_calibration import local_exponents
+    I = np.array([0.002, 0.002, 0.008, 0.032])
+    ell = np.array([5.0, 3.0, 2.5, 2.0])     # the second 0.002 point: a smaller system
+    err = 0.01 * ell
+    N = np.array([10000, 2500, 2500, 2500])
+    le = local_exponents(I, ell, err, N)
+    assert [round(x["I_low"], 4) for x in le] == [0.002, 0.008]   # the larger system at 0.002
+    assert le[0]["alpha"] == pytest.approx(np.log(2.0) / np.log(4.0))
+    assert le[1]["alpha"] == pytest.approx(np.log(1.25) / np.log(4.0))
+    assert le[0]["alpha_err"] == pytest.approx(np.sqrt(2) * 0.01 / np.log(4.0))
