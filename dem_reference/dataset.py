@@ -221,8 +221,12 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
     ``provenance.json`` and the last ``n_snapshots`` snapshots; ``out/dataset.json``:
     the list of runs with their provenance and the package versions.
 
+    With ``table``, exactly the runs of that table are bundled, and each must be
+    completed.
+
     Raises:
-        ValueError: ``runs`` holds no extracted run, or a run lacks its files.
+        ValueError: ``runs`` holds no extracted run, a run lacks its files, or (with
+            ``table``) a table run is missing or not completed.
     """
     from dem_reference.runs import atomic_write_json, snapshot_paths
     from nonlocal_fem.io import versions
@@ -231,6 +235,18 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
     dirs = sorted(p.parent for p in runs.glob("*/metadata.json"))
     if not dirs:
         raise ValueError(f"{runs!s} holds no run directories (*/metadata.json)")
+    if table is not None:
+        if table not in TABLES:
+            raise ValueError(f"table must be one of {sorted(TABLES)}, got {table!r}")
+        names = {r.name for r in TABLES[table]}
+        have = {d.name for d in dirs}
+        if names - have:
+            raise ValueError(f"{runs!s} lacks runs of the {table!r} table: {sorted(names - have)}")
+        dirs = [d for d in dirs if d.name in names]
+        unfinished = [d.name for d in dirs
+                      if json.loads((d / "metadata.json").read_text()).get("status") != "completed"]
+        if unfinished:
+            raise ValueError(f"runs not completed (resume them first): {unfinished}")
     out.mkdir(parents=True, exist_ok=True)
     index = []
     for d in dirs:

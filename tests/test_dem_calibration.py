@@ -131,7 +131,9 @@ def test_cli_calibrate_and_validate_end_to_end(dem_runs, tmp_path):
 
 def test_dataset_pack_round_trip(dem_runs, tmp_path):
     from dem_reference.dataset import DATASET, TINY, pack
-    bundle = pack(dem_runs, tmp_path / "bundle", table="tiny", n_snapshots=1)
+    with pytest.raises(ValueError, match="lacks runs of the 'full' table"):
+        pack(dem_runs, tmp_path / "full", table="full")     # a bundle named after a table is that table
+    bundle = pack(dem_runs, tmp_path / "bundle", n_snapshots=1)
     index = json.loads((bundle / "dataset.json").read_text())
     assert {r["name"] for r in index["runs"]} == set(SPECS) and "versions" in index
     assert len(list((bundle / "ps_a" / "snapshots").glob("*.npz"))) == 1
