@@ -124,15 +124,17 @@ def fit_cluster_law(runs: Sequence) -> dict:
 
 def local_exponents(I, ell, ell_err, n_grains) -> list[dict]:
     """``alpha = -d ln(ell)/d ln(I)`` between neighbouring inertial numbers (at an I run
-    with several sizes, the largest system), with one-sigma errors from the two points:
+    with several sizes, i.e. measured I within 10 % of each other, the largest system),
+    with one-sigma errors from the two points:
     how the exponent runs with I, whatever range a power-law fit takes."""
     I, ell, ee, N = (np.asarray(x, float) for x in (I, ell, ell_err, n_grains))
-    best = {}
-    for i in range(len(I)):
-        k = round(float(np.log(I[i])), 2)        # the same nominal I
-        if k not in best or N[i] > N[best[k]]:
-            best[k] = i
-    idx = sorted(best.values(), key=lambda i: I[i])
+    idx = []
+    for i in np.argsort(I):          # runs within 10 % of each other's I: the same nominal I
+        if idx and I[i] < 1.1 * I[idx[-1]]:
+            if N[i] > N[idx[-1]]:
+                idx[-1] = i
+        else:
+            idx.append(i)
     out = []
     for i, j in zip(idx, idx[1:]):
         span = np.log(I[j] / I[i])

@@ -176,12 +176,12 @@ def test_cluster_fit_mask_rule():
 
 def test_local_exponents_follow_a_running_power_law():
     from nonlocal_fem.dem_calibration import local_exponents
-    I = np.array([0.002, 0.002, 0.008, 0.032])
+    I = np.array([0.002, 0.00194, 0.008, 0.032])   # measured I of two sizes differ a little
     ell = np.array([5.0, 3.0, 2.5, 2.0])     # the second 0.002 point: a smaller system
     err = 0.01 * ell
     N = np.array([10000, 2500, 2500, 2500])
     le = local_exponents(I, ell, err, N)
-    assert [round(x["I_low"], 4) for x in le] == [0.002, 0.008]   # the larger system at 0.002
-    assert le[0]["alpha"] == pytest.approx(np.log(2.0) / np.log(4.0))
+    assert [x["I_low"] for x in le] == [0.002, 0.008]   # the larger system at 0.002
+    assert len(le) == 2 and le[0]["alpha"] == pytest.approx(np.log(2.0) / np.log(4.0))
     assert le[1]["alpha"] == pytest.approx(np.log(1.25) / np.log(4.0))
     assert le[0]["alpha_err"] == pytest.approx(np.sqrt(2) * 0.01 / np.log(4.0))
