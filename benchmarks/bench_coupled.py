@@ -12,14 +12,12 @@ with MUMPS (the saddle-point structure defeats CG + GAMG).
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
-from _mpi import run_worker
+from _mpi import parser, run_worker, worker_mode
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
@@ -80,18 +78,11 @@ def run(ranks: int, dofs_list: list[int]) -> list[dict]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--min-dofs", type=float, default=1e4)
-    p.add_argument("--max-dofs", type=float, default=1e6)
     p.add_argument("--points", type=int, default=5)
-    p.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--worker", type=int, nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args()
-    if args.worker:
-        rows = worker(args.worker)
-        from nonlocal_fem._dolfinx import MPI
-        if MPI.COMM_WORLD.rank == 0:
-            print(json.dumps(rows))
+    if worker_mode(args, worker):
         return
     dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
     print("Square duct, non-local closure, P2 x P1 x P1 (coupled, MUMPS) vs the decoupled "

@@ -10,14 +10,12 @@ same Krylov solver and preconditioner (CG + GAMG), measured in the same run.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
-from _mpi import run_worker
+from _mpi import parser, run_worker, worker_mode
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
@@ -109,16 +107,8 @@ def run_2d(ranks: int, dofs_list: list[int]) -> list[dict]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--max-dofs", type=float, default=1e6)
-    p.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--worker", type=int, nargs="+", help=argparse.SUPPRESS)
-    args = p.parse_args()
-    if args.worker:
-        rows = worker_2d(args.worker)
-        from nonlocal_fem._dolfinx import MPI
-        if MPI.COMM_WORLD.rank == 0:
-            print(json.dumps(rows))
+    args = parser(__doc__).parse_args()
+    if worker_mode(args, worker_2d):
         return
 
     r = bench_1d()
