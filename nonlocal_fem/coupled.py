@@ -30,6 +30,7 @@ flux. A free surface may not carry a Dirichlet shear rate.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -382,7 +383,6 @@ def _corner_locked_cells(dom, walls) -> int:
     n = int(np.sum((counts >= 2) & (ids < n_local)))
     n = mesh.comm.allreduce(n, op=MPI.SUM)
     if n:
-        import warnings
         warnings.warn(f"{n} cell(s) have two or more edges on walls with a given velocity: the "
                       f"velocity is locked in them and the stress ratio goes negative there; "
                       f"mesh such corners with two cells (rectangle(..., diagonal='crossed'))",
@@ -514,7 +514,7 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         raise ValueError(f"pressure must be > 0 on the whole section, got min {pmin:.4g} Pa")
     t0 = model.grain.inertial_time(P)
     f = _body_force(problem, mesh, subs[0][0])
-    locked = _corner_locked_cells(dom, [w.where for w in problem.walls])
+    _corner_locked_cells(dom, [w.where for w in problem.walls])
 
     # Dirichlet data: the wall velocities on W.sub(0), shear rates on W.sub(1).
     w_bcs, g_bcs, w_bcs_collapsed = [], [], []
@@ -527,16 +527,14 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     ds = ufl.Measure("ds", domain=mesh, subdomain_data=dom.facet_tags)
     boundary_terms = []
     rate_dofs = []
+    Vg, _ = subs[1]
     for bc in problem.bcs:
         if isinstance(bc, ShearRate):
-            Vg, _ = subs[1]
             dofs = dolfinx.fem.locate_dofs_topological((W.sub(1), Vg), fdim, dom.facets(bc.where))
             rate_dofs.append((bc, dofs))
         else:
             boundary_terms.append((ds(dom.tag(bc.where)), bc))
-    rate_dofs = _free_corners(rate_dofs, subs[1][0])
-    for bc, dofs in rate_dofs:
-        Vg, _ = subs[1]
+    for bc, dofs in _free_corners(rate_dofs, Vg):
         gf = _function_of(bc.value, Vg, "wall_shear_rate")
         g_bcs.append(dolfinx.fem.dirichletbc(gf, dofs, W.sub(1)))
 

@@ -33,7 +33,7 @@ from nonlocal_fem.calibrate import (Fit, VelocityProfile, cluster_fit_mask, fit_
 from nonlocal_fem.dem_data import check_same_grains, load_runs, plane_shear_arrays
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
-           "velocity_profiles", "fit_A", "model_of", "law_of", "local_exponents", "write_params"]
+           "velocity_profiles", "fit_A", "model_of", "law_of", "nominal_groups", "local_exponents", "write_params"]
 
 
 @dataclass
@@ -122,19 +122,27 @@ def fit_cluster_law(runs: Sequence) -> dict:
     return out
 
 
+def nominal_groups(I, rtol: float = 0.1) -> list[list[int]]:
+    """Indices of runs grouped by nominal inertial number, in increasing I: a run whose
+    measured I is within ``rtol`` of the group's first joins it (runs of several system
+    sizes at one I measure slightly different I)."""
+    I = np.asarray(I, float)
+    groups: list[list[int]] = []
+    for i in np.argsort(I):
+        if groups and I[i] < (1 + rtol) * I[groups[-1][0]]:
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+    return groups
+
+
 def local_exponents(I, ell, ell_err, n_grains) -> list[dict]:
     """``alpha = -d ln(ell)/d ln(I)`` between neighbouring inertial numbers (at an I run
-    with several sizes, i.e. measured I within 10 % of each other, the largest system),
+    with several sizes, :func:`nominal_groups`, the largest system),
     with one-sigma errors from the two points:
     how the exponent runs with I, whatever range a power-law fit takes."""
     I, ell, ee, N = (np.asarray(x, float) for x in (I, ell, ell_err, n_grains))
-    idx = []
-    for i in np.argsort(I):          # runs within 10 % of each other's I: the same nominal I
-        if idx and I[i] < 1.1 * I[idx[-1]]:
-            if N[i] > N[idx[-1]]:
-                idx[-1] = i
-        else:
-            idx.append(i)
+    idx = [max(g, key=lambda i: N[i]) for g in nominal_groups(I)]
     out = []
     for i, j in zip(idx, idx[1:]):
         span = np.log(I[j] / I[i])
@@ -308,7 +316,8 @@ def as_dict(cal: Calibration) -> dict:
                 meta[name] = {}
     return {"format": "nonlocal-fem calibration", "created": _dt.datetime.now(_dt.timezone.utc).isoformat(),
             "grain": cal.grain, "linear_law": _fit_dict(cal.linear), "jop_law": _fit_dict(cal.jop),
-            "local_law_used": cal.law, "cluster_law": cl, "closure_A": _fit_dict(cal.A), "runs": cal.runs, "run_metadata": meta,
+            "local_law_used": cal.law, "cluster_law": cl, "closure_A": _fit_dict(cal.A),
+            "runs": cal.runs, "run_metadata": meta,
             "notes": cal.notes, "versions": versions()}
 
 

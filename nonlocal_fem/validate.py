@@ -103,18 +103,14 @@ def validate(out, data=None, progress=print) -> dict:
     closures = {}
     for kind in ("constant", "profile", "cluster"):
         try:
-            f = cal.A if kind == "cluster" else fit_A(profiles, model, kind)
-            closures[kind] = {"params": f.params, "errors": f.errors, "chi2_red": f.chi2_red,
-                              "rms": f.rms, "rms_by_width": f.info["rms_by_profile"]}
+            closures[kind] = _closure_entry(cal.A if kind == "cluster" else fit_A(profiles, model, kind))
         except ValueError as exc:
             closures[kind] = {"error": str(exc)}
     if cal.law != "linear":
         # the paper's chain (linear law) for comparison with the chosen law
         try:
-            f = fit_A(profiles, model_of(cal.grain, cal.linear), "cluster")
-            closures["cluster_linear_law"] = {"params": f.params, "errors": f.errors,
-                                              "chi2_red": f.chi2_red, "rms": f.rms,
-                                              "rms_by_width": f.info["rms_by_profile"]}
+            closures["cluster_linear_law"] = _closure_entry(
+                fit_A(profiles, model_of(cal.grain, cal.linear), "cluster"))
         except ValueError as exc:
             closures["cluster_linear_law"] = {"error": str(exc)}
     ok = {k: v for k, v in closures.items() if "rms" in v and k != "cluster_linear_law"}
@@ -180,23 +176,26 @@ def validate(out, data=None, progress=print) -> dict:
     return metrics
 
 
+def _closure_entry(f) -> dict:
+    return {"params": f.params, "errors": f.errors, "chi2_red": f.chi2_red, "rms": f.rms,
+            "rms_by_width": f.info["rms_by_profile"]}
+
+
 def _layers_mu_I(p, r) -> dict:
     """Per layer of a Poiseuille run: distance to the nearer wall [d], the stress ratio of
     the momentum balance ``mu = rho phi g |y - y_c| / P`` (wall pressure P) and the
     inertial number of the measured shear rate at that P. (The Love-Weber layer stress is
     not used: near the walls it exceeds the momentum balance, see the README.)"""
-    d, rho = r.d, r.rho
     y = np.asarray(p.y, float)
     mu = np.asarray(p.flow.stress(np.vstack([y, 0 * y, 0 * y]), 1)[0], float)
-    gdot = np.abs(r.I_profile) / (d * np.sqrt(rho / np.abs(r.P_profile)))   # the measured rate
-    I = gdot * d * np.sqrt(rho / r.P)
-    wall = np.minimum(y - p.flow.y0, p.flow.y0 + p.flow.H - y) / d
+    I = np.abs(r.I_profile) * np.sqrt(np.abs(r.P_profile) / r.P)   # I ~ 1/sqrt(P) at a given rate
+    wall = np.minimum(y - p.flow.y0, p.flow.y0 + p.flow.H - y) / r.d
     ok = np.isfinite(I) & np.isfinite(mu)
     return {"wall_distance_over_d": wall[ok].tolist(), "mu": mu[ok].tolist(), "I": I[ok].tolist()}
 
 
 def _fig_mu_I(cal, layers, path):
-    from nonlocal_fem.plot import _plt
+    from nonlocal_fem.plot import _plt, save_figure
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 4.6))
     a = cal.plane
@@ -222,10 +221,7 @@ def _fig_mu_I(cal, layers, path):
     ax.set_title(r"local rheology: plane shear vs Poiseuille layers ($\mu$ from the momentum balance)",
                  fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, ax, path)
 
 
 def _fig1b(cl, path):

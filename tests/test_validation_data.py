@@ -40,12 +40,8 @@ FAR_FROM_FLOOR = 1.5
 def test_cluster_size_falls_with_I_where_it_is_well_above_the_floor(metrics):
     pts = sorted(metrics["cluster_points"].values(), key=lambda p: p["I"])
     far = [p for p in pts if p["ell_w_over_d"] > FAR_FROM_FLOOR * p["floor_over_d"]]
-    groups = []              # runs within 10 % of each other's I: one nominal I (two sizes)
-    for p in far:
-        if groups and p["I"] < 1.1 * groups[-1][0]["I"]:
-            groups[-1].append(p)
-        else:
-            groups.append([p])
+    from nonlocal_fem.dem_calibration import nominal_groups
+    groups = [[far[i] for i in g] for g in nominal_groups([p["I"] for p in far])]  # two sizes: one I
     ell = [max(q["ell_w_over_d"] for q in g) for g in groups]   # the larger system
     assert len(groups) >= 3 and all(a > b for a, b in zip(ell, ell[1:])), groups
 
