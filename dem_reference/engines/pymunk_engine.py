@@ -87,6 +87,7 @@ _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # velocity offsets along x and y (Lees-Edwards images above)
 _HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
 _NH = 7
+_YSH, _YTAB = np.uint64(4), np.uint64(0xFFFF)   # hash of a body id (its address): (id >> 4) & 0xFFFF
 _KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
 _AFJ = pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
 _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
@@ -174,6 +175,12 @@ class PymunkEngine:
                                f"({lay.fields}, {vlay.fields}); update the adapter")
         alay = pb.get_arbiter_layout(_AF)
         self._alay = alay
+        jlay = pb.get_arbiter_layout(_AFJ)
+        AFl = pb.ArbiterFields
+        if (jlay.int_stride, jlay.float_stride, jlay[AFl.BODY_A_ID][0], jlay[AFl.BODY_B_ID][0],
+                jlay[AFl.TOTAL_IMPULSE][0], np.dtype(np.uintp).itemsize) != (2, 2, 0, 1, 0, 8):
+            raise RuntimeError(f"pymunk.batch arbiter layout changed ({jlay.fields}); update the adapter")
+        self._track = self.periodic_y and self.Mb > 0     # carriers follow hdot at every step
         self._buf = pb.Buffer()
         self._m_dt = self.m / self.dt
         self._msum = float(self.m.sum())
@@ -477,6 +484,18 @@ class PymunkEngine:
         self._a_wv = 1.0 / (1 + nimg + self._ny[self._ag])      # velocity weight of a body
         self._a_ws = 1.0 / (1 + nimg)                           # spin weight of an image
         self._yids = np.sort(self._g_bid[self._ai_y])
+        # a cheap exact pre-filter of the arbiters' body ids (see _barostat)
+        self._ytab = np.zeros(_YTAB + 1, bool)
+        self._ytab[(self._yids >> _YSH) & _YTAB] = True
+        # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
+        # one go: the distinct grains with active images, the ghosts, the y images' carriers
+        o = self._nw
+        ug, inv = np.unique(self._ag, return_inverse=True)
+        self._nu = len(ug)
+        self._inv_y = inv[self._a_y]
+        self._r_h = o + self.N + self._gs * self._ai
+        self._r_c = self._r_h[self._a_y] + 1
+        self._r_all = np.concatenate([o + ug, self._r_h, self._r_c])
         # split the active ghosts into groups whose grains are distinct (a grain in a corner
         # of a Lees-Edwards cell has several images), so each group folds with a plain +=
         groups, rest = [], np.arange(len(self._ag))
@@ -484,12 +503,32 @@ class PymunkEngine:
             _, first = np.unique(self._ag[rest], return_index=True)
             groups.append(rest[np.sort(first)])
             rest = np.delete(rest, first)
-        self._groups = [(k, self._ag[k]) for k in groups] if len(groups) > 1 else None
+        # (ghosts, their grains' rows in the fold's gather, their grains)
+        self._groups = [(k, inv[k], self._ag[k]) for k in groups] if len(groups) > 1 else None
+        if self._groups is None:                          # ghost k's grain is row k
+            self._r_all[:self._nu] = o + self._ag
+            inv = np.arange(len(self._ag))
+        # the fold works on the ghosts and the carriers together (rows G.. of these tables are
+        # the carriers of the y images a_y): their grains among the gathered rows, the weights
+        # of their velocities and spins (a carrier has no spin) and their velocity offsets
+        G, y = len(self._ag), self._a_y
+        self._inv_x = np.concatenate([inv, inv[y]])
+        self._inv_y = inv[y]
+        self._w_x = np.zeros((G + len(y), 3))
+        self._w_x[:G] = np.column_stack([self._a_wv, self._a_wv, self._a_ws])
+        self._w_x[G:, :2] = self._a_wv[y, None]
+        self._y_x = np.concatenate([y, G + np.arange(len(y))])
         # dense copy of the active rows for the per-step fold (written back at each sync)
         self._Ha = self._H[self._ai].copy()
-        self._off = np.zeros((len(self._ai), 3))
+        self._off_x = np.zeros((G + len(y), 3))
+        self._off = self._off_x[:G]               # view: the ghosts' offsets
         self._off[:, 0] = self._Ha[:, _HO]
         self._off[:, 1] = self._Ha[:, _HOY]
+        self._off_x[G:] = self._off[y]
+
+    def _set_y_offset(self) -> None:
+        """The y images' (and their carriers') velocity offset is ``_vo``."""
+        self._off_x[self._y_x, :2] = self._vo
 
     def _write_back(self) -> None:
         if len(self._ai):
@@ -599,69 +638,82 @@ class PymunkEngine:
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
 
-    def _fold_velocities(self, Bg, Bh, Bc, cv: int) -> None:
+    def _fold_velocities(self, B, cv: int, dvo=None, carrier_pos: bool = False) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
-        ``Bg``, ``Bh``, ``Bc``: grain, ghost and carrier records (views into the batch
-        buffer; ``Bc`` None without Lees-Edwards); columns ``cv, cv + 1, cv + 2`` hold
-        (vx, vy, w). The joints keep the bodies together to the solver's tolerance; the
-        mean (equal masses) conserves the momentum exactly. Parked ghosts are left alone.
+        ``B``: the bulk buffer (one record per body, native order); columns ``cv, cv + 1,
+        cv + 2`` hold (vx, vy, w). The joints keep the bodies together to the solver's
+        tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
+        left alone. ``dvo``: change of the y images' velocity offset at this step (their
+        ghosts and carriers get it on top of the re-synced velocity); ``carrier_pos``: put
+        the carriers ``_vo dt / _KC`` behind their grains (columns ``_cx, _cx + 1``). The rows
+        involved are read in one gather and written in one scatter; ghosts and carriers are
+        handled as one table (``_inv_x``, ``_w_x``, ``_off_x``).
         """
-        ai, gg = self._ai, self._ag
+        U, G = self._nu, len(self._r_h)
+        R = B[self._r_all]
+        Rg = R[:U]
         blk = slice(cv, cv + 3)
-        vg = Bg[gg, blk]
-        d = Bh[ai, blk] - vg
-        d[:, :2] -= self._off[:, :2]
-        d[:, :2] *= self._a_wv[:, None]
-        d[:, 2] *= self._a_ws
-        if Bc is not None and len(self._a_y):
-            y = self._a_y
-            d[y, :2] += (Bc[self._ai_y, cv:cv + 2] - vg[y, :2] - self._off[y, :2]) * self._a_wv[y, None]
-        if self._groups is None:                # at most one image per grain
-            Bg[gg, blk] += d
+        inv = self._inv_x
+        D = R[U:, blk] - Rg[inv, blk]           # ghost (carrier) minus grain
+        D -= self._off_x
+        D *= self._w_x
+        d = D[:G]
+        ny = len(D) - G
+        if ny:
+            d[self._a_y, :2] += D[G:, :2]
+        if self._groups is None:                # at most one image per grain (row k: ghost k)
+            Rg[:, blk] += d
         else:                                   # some grains have several images
-            for k, g in self._groups:
-                Bg[g, blk] += d[k]
-        hn = Bg[gg, blk]
-        hn[:, :2] += self._off[:, :2]
-        Bh[ai, blk] = hn
-        if Bc is not None and len(self._a_y):
-            Bc[self._ai_y, cv:cv + 2] = hn[self._a_y, :2]
-            Bc[self._ai_y, cv + 2] = 0.0
+            for k, u, _ in self._groups:
+                Rg[u, blk] += d[k]
+        hx = Rg[inv, blk]
+        hx += self._off_x
+        if ny:
+            if dvo is not None:
+                hx[self._y_x, :2] += dvo
+            hx[G:, 2] = 0.0
+            if carrier_pos:
+                cx = self._cx
+                R[U + G:, cx:cx + 2] = Rg[self._inv_y, cx:cx + 2] - self._vo * (self.dt / _KC)
+        R[U:, blk] = hx
+        B[self._r_all] = R
 
     def _arbiter_impulses(self):
-        """Body ids (a, b) and impulse on a of every contact of the last step."""
+        """Body ids (a, b) and impulse on a of every contact of the last step.
+
+        Views into a reused buffer: valid until the next call.
+        """
         ab = self._ajb
         ab.clear()
         pb.get_space_arbiters(self.space, _AFJ, ab)
-        lay = pb.get_arbiter_layout(_AFJ) if not hasattr(self, "_ajlay") else self._ajlay
-        self._ajlay = lay
-        fi = np.frombuffer(ab.float_buf(), np.float64)
-        ii = np.frombuffer(ab.int_buf(), np.uintp)
-        AF = pb.ArbiterFields
-        ia = np.asarray(lay.component(ii, AF.BODY_A_ID, 0), np.uint64)
-        ib = np.asarray(lay.component(ii, AF.BODY_B_ID, 0), np.uint64)
-        J = np.column_stack([lay.component(fi, AF.TOTAL_IMPULSE, 0), lay.component(fi, AF.TOTAL_IMPULSE, 1)])
-        return ia, ib, J
+        ii = np.frombuffer(ab.int_buf(), np.uint64).reshape(-1, 2)      # (a, b) per contact
+        J = np.frombuffer(ab.float_buf(), np.float64).reshape(-1, 2)
+        return ii[:, 0], ii[:, 1], J, ii
 
     def _barostat(self, arb) -> None:
         """Lees-Edwards barostat: the images above are a virtual wall (their contact force)."""
-        if not (self.periodic_y and self.Mb > 0):
+        if not self._track:
             return
-        ia, ib, J = arb
         y = self._yids
-        if len(y):
-            ka = np.minimum(np.searchsorted(y, ia), len(y) - 1)
-            kb = np.minimum(np.searchsorted(y, ib), len(y) - 1)
+        if len(y) and len(arb[0]):
+            J, ii = arb[2], arb[3]
+            ids = ii.reshape(-1)                 # a0, b0, a1, b1, ...
+            c = np.flatnonzero(self._ytab[(ids >> _YSH) & _YTAB])     # candidates (hash)
+            k = np.searchsorted(y, ids[c])
+            np.minimum(k, len(y) - 1, out=k)
+            c = c[y[k] == ids[c]]                # the ids that are y images
             # impulse on the images (J acts on body a); order-free sums
-            f_seam = (math.fsum(J[y[ka] == ia, 1]) - math.fsum(J[y[kb] == ib, 1])) / self.dt
+            jy = J[:, 1]
+            on_a = (c & 1) == 0
+            f_seam = (math.fsum(jy[c[on_a] >> 1]) - math.fsum(jy[c[~on_a] >> 1])) / self.dt
         else:
             f_seam = 0.0
         self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
 
     def _contact_virial(self, arb, pos) -> np.ndarray:
         """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
-        ia, ib, J = arb
+        ia, ib, J = arb[:3]
         if len(ia) == 0:
             return np.zeros((2, 2))
         n = len(self._rbody)
@@ -674,7 +726,7 @@ class PymunkEngine:
             self._ids_cache = (ids[order], order)
         sid, order = self._ids_cache
         ra, rb = order[np.searchsorted(sid, ia)], order[np.searchsorted(sid, ib)]
-        k = np.lexsort((np.maximum(ra, rb), np.minimum(ra, rb)))     # canonical contact order
+        k = np.argsort(np.minimum(ra, rb) * n + np.maximum(ra, rb), kind="stable")   # canonical order
         f = -J[k] / self.dt
         r = pos[rb[k]] - pos[ra[k]]
         return f.T @ r
@@ -692,27 +744,21 @@ class PymunkEngine:
         """
         buf = self._buf
         buf.clear()
-        track = self.periodic_y and self.Mb > 0
+        track = self._track
         fields, stride, fv = (_BF, self._stride, self._cvx) if track else (_VF, self._vstride, self._fv)
         pb.get_space_bodies(self.space, fields, buf)
         B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, stride)
-        o, gs = self._nw, self._gs
+        o = self._nw
         self._wall_contact_force(B, fv + 1)
-        if len(self._ai):
-            self._fold_velocities(B[o:o + self.N], B[o + self.N::gs],
-                                  B[o + self.N + 1::gs] if gs == 2 else None, fv)
+        dvo = None
         if track:
             self._barostat(self._arbiter_impulses())
             dvo = np.array([self.gdot * self.ly, self.hdot]) - self._vo
             self._vo += dvo
-            if len(self._a_y):
-                y, g = self._ai_y, self._ag_y
-                self._off[self._a_y, :2] = self._vo
-                Bh, Bc, Bg = B[o + self.N::gs], B[o + self.N + 1::gs], B[o:o + self.N]
-                Bh[y, fv:fv + 2] += dvo
-                Bc[y, fv:fv + 2] += dvo
-                cx = self._cx
-                Bc[y, cx:cx + 2] = Bg[g, cx:cx + 2] - self._vo * (self.dt / _KC)
+        if len(self._ai):
+            self._fold_velocities(B, fv, dvo, carrier_pos=track)
+            if track and len(self._r_c):
+                self._set_y_offset()
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
             self._vset = B[o:o + self.N, fv:fv + 2].copy()
         pb.set_space_bodies(self.space, fields, buf)
@@ -755,12 +801,12 @@ class PymunkEngine:
             if len(self._a_y):
                 dp[self._a_y] += self._mis
             dp *= self._a_ws[:, None]
-            self._fold_velocities(Ag, Ah, Ac, cvx)
+            self._fold_velocities(A, cvx)
             self._write_back()
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
             else:
-                for k, g in self._groups:
+                for k, _, g in self._groups:
                     Ag[g, cx:cx + 2] += dp[k]
         if self.periodic_y:
             yr = Ag[:, cy] / self.ly - 0.5
@@ -850,7 +896,7 @@ class PymunkEngine:
         if self.periodic_y:
             self._vo[:] = (self.gdot * self.ly, self.hdot)
             self._mis[:] = 0.0
-            self._off[self._a_y, :2] = self._vo
+            self._set_y_offset()
             if len(self._a_y):
                 y, g = self._ai_y, self._ag_y
                 Ac[y, P] = Ag[g, P] - self._vo * (dt / _KC)
