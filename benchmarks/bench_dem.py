@@ -3,7 +3,10 @@
 The overhead is the time the adapter spends outside ``pymunk.Space.step`` (bulk batch
 reads and writes, folding the periodic images back, wraps, barostat, ghost bands)
 relative to the time inside it, both measured in the same run on the same system.
-Target: <= 25 %.
+Target: <= 25 %. The part of it spent in the bulk ``pymunk.batch`` calls themselves (reading
+and writing every body, and with the Lees-Edwards barostat reading every contact at every
+step) is shown separately ("batch I/O", also relative to the time inside the step): that
+part is C inside pymunk, and it sets a floor under the overhead.
 
     .venv/bin/python benchmarks/bench_dem.py [--grains 1000 10000] [--steps 400] [--json]
 """
@@ -31,9 +34,11 @@ def bench(n: int, lees_edwards: bool, steps: int, warmup: int, I: float = 0.05) 
     t1 = e.timing()
     space = t1["space_step"] - t0["space_step"]
     total = t1["total"] - t0["total"]
+    io = t1.get("batch_io", 0.0) - t0.get("batch_io", 0.0)
     return {"grains": n, "flow": "lees-edwards" if lees_edwards else "walls", "steps": steps,
             "build_s": t_build, "grain_steps_per_s": n * steps / total,
             "bare_grain_steps_per_s": n * steps / space, "overhead": (total - space) / space,
+            "batch_io": io / space,
             "ghosts": int(e.sample()["n_ghosts"])}
 
 
@@ -52,10 +57,10 @@ def main(argv=None) -> int:
     if a.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'grains':>7} {'flow':>13} {'M grain-steps/s':>16} {'bare pymunk':>12} {'overhead':>9} {'ghosts':>7}")
+    print(f"{'grains':>7} {'flow':>13} {'M grain-steps/s':>16} {'bare pymunk':>12} {'overhead':>9} {'batch I/O':>10} {'ghosts':>7}")
     for r in rows:
         print(f"{r['grains']:>7} {r['flow']:>13} {r['grain_steps_per_s'] / 1e6:>16.3f} "
-              f"{r['bare_grain_steps_per_s'] / 1e6:>12.3f} {100 * r['overhead']:>8.1f}% {r['ghosts']:>7}")
+              f"{r['bare_grain_steps_per_s'] / 1e6:>12.3f} {100 * r['overhead']:>8.1f}% {100 * r['batch_io']:>9.1f}% {r['ghosts']:>7}")
     return 0
 
 

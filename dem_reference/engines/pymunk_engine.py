@@ -190,6 +190,7 @@ class PymunkEngine:
         self._abuf = pb.Buffer()
         self._idbuf = pb.Buffer()
         self._t_space = 0.0
+        self._t_io = 0.0              # in the bulk pymunk.batch reads and writes of the step
         self._t_total = 0.0
         self._steps_timed = 0
         self._build(_dyn)
@@ -686,7 +687,9 @@ class PymunkEngine:
         """
         ab = self._ajb
         ab.clear()
+        tb = _time.perf_counter()
         pb.get_space_arbiters(self.space, _AFJ, ab)
+        self._t_io += _time.perf_counter() - tb
         ii = np.frombuffer(ab.int_buf(), np.uint64).reshape(-1, 2)      # (a, b) per contact
         J = np.frombuffer(ab.float_buf(), np.float64).reshape(-1, 2)
         return ii[:, 0], ii[:, 1], J, ii
@@ -746,7 +749,9 @@ class PymunkEngine:
         buf.clear()
         track = self._track
         fields, stride, fv = (_BF, self._stride, self._cvx) if track else (_VF, self._vstride, self._fv)
+        tb = _time.perf_counter()
         pb.get_space_bodies(self.space, fields, buf)
+        self._t_io += _time.perf_counter() - tb
         B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, stride)
         o = self._nw
         self._wall_contact_force(B, fv + 1)
@@ -761,7 +766,9 @@ class PymunkEngine:
                 self._set_y_offset()
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
             self._vset = B[o:o + self.N, fv:fv + 2].copy()
+        tb = _time.perf_counter()
         pb.set_space_bodies(self.space, fields, buf)
+        self._t_io += _time.perf_counter() - tb
         for w in self._pressed:
             v = B[w.row, fv + 1]
             w.f_applied = w.sign * self.P * self.lx - w.damping * v
@@ -775,7 +782,9 @@ class PymunkEngine:
         self._write_back()
         buf = self._buf
         buf.clear()
+        tb = _time.perf_counter()
         pb.get_space_bodies(sp, _BF, buf)
+        self._t_io += _time.perf_counter() - tb
         A = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._stride)   # writable view
         self._p_solve = A[:, self._cx:self._cx + 2].copy()
         cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
@@ -914,7 +923,9 @@ class PymunkEngine:
             if self._until_sync == 1:
                 self._vset = Ag[:, V].copy()
         wall_vy = A[[w.row for w in self.walls], cvx + 1] if self.walls else None
+        tb = _time.perf_counter()
         pb.set_space_bodies(sp, _BF, buf)
+        self._t_io += _time.perf_counter() - tb
         if len(new_g):
             self._add_ghosts(new_g, new_c, Ag)
         if self._pressed:
@@ -1122,8 +1133,11 @@ class PymunkEngine:
         return cls(sys_, numerics, _dyn=dyn)
 
     def timing(self) -> dict[str, float]:
-        """Seconds inside ``pymunk.Space.step`` and in total, and the step count timed."""
-        return {"space_step": self._t_space, "total": self._t_total, "steps": self._steps_timed}
+        """Seconds inside ``pymunk.Space.step``, in the step's bulk ``pymunk.batch`` reads and
+        writes (bodies, arbiters; part of the wrapper's time) and in total, and the step count
+        timed."""
+        return {"space_step": self._t_space, "batch_io": self._t_io, "total": self._t_total,
+                "steps": self._steps_timed}
 
     def versions(self) -> dict[str, str]:
         return {"engine": "pymunk", "pymunk": pymunk.version,
