@@ -488,6 +488,7 @@ class PymunkEngine:
         # a cheap exact pre-filter of the arbiters' body ids (see _barostat)
         self._ytab = np.zeros(_YTAB + 1, bool)
         self._ytab[(self._yids >> _YSH) & _YTAB] = True
+        self._yset = set(self._yids.tolist())
         # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
         # one go: the distinct grains with active images, the ghosts, the y images' carriers
         o = self._nw
@@ -702,14 +703,14 @@ class PymunkEngine:
         if len(y) and len(arb[0]):
             J, ii = arb[2], arb[3]
             ids = ii.reshape(-1)                 # a0, b0, a1, b1, ...
-            c = np.flatnonzero(self._ytab[(ids >> _YSH) & _YTAB])     # candidates (hash)
-            k = np.searchsorted(y, ids[c])
-            np.minimum(k, len(y) - 1, out=k)
-            c = c[y[k] == ids[c]]                # the ids that are y images
+            c = np.flatnonzero(self._ytab[(ids >> _YSH) & _YTAB])     # candidates (hash): a few
+            ja, jb = [], []
+            ys = self._yset
+            for ci, idc, jc in zip(c.tolist(), ids[c].tolist(), J[c >> 1, 1].tolist()):
+                if idc in ys:                    # a y image, on side a (even) or b (odd)
+                    (jb if ci & 1 else ja).append(jc)
             # impulse on the images (J acts on body a); order-free sums
-            jy = J[:, 1]
-            on_a = (c & 1) == 0
-            f_seam = (math.fsum(jy[c[on_a] >> 1]) - math.fsum(jy[c[~on_a] >> 1])) / self.dt
+            f_seam = (math.fsum(ja) - math.fsum(jb)) / self.dt
         else:
             f_seam = 0.0
         self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
