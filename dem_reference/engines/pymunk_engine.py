@@ -527,6 +527,7 @@ class PymunkEngine:
         self._off[:, 0] = self._Ha[:, _HO]
         self._off[:, 1] = self._Ha[:, _HOY]
         self._off_x[G:] = self._off[y]
+        self._fold_ix = {}                        # flat indices of the fold, per buffer layout
 
     def _set_y_offset(self) -> None:
         """The y images' (and their carriers') velocity offset is ``_vo``."""
@@ -640,6 +641,31 @@ class PymunkEngine:
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
 
+    def _fold_index(self, stride: int, cv: int):
+        """Flat indices of the fold in a buffer of records ``stride`` long, (vx, vy, w) at ``cv``."""
+        key = (stride, cv)
+        ix = self._fold_ix.get(key)
+        if ix is None:
+            U, G = self._nu, len(self._r_h)
+            c3 = np.arange(3)
+            rec = (self._r_all[:, None] * stride + cv + c3).ravel()          # what is read
+            inv3 = (self._inv_x[:, None] * 3 + c3).ravel()                   # their grains
+            y2 = (self._a_y[:, None] * 3 + c3[:2]).ravel()                  # y ghosts' (vx, vy)
+            car2 = (3 * G + np.arange(len(self._a_y))[:, None] * 3 + c3[:2]).ravel()
+            if self._groups is None:
+                gadd = None
+            else:                                # ghost order of the groups; their grains
+                k = np.concatenate([g[0] for g in self._groups])
+                gadd = ((k[:, None] * 3 + c3).ravel(), (self._inv_x[k][:, None] * 3 + c3).ravel())
+            ny = len(self._a_y)
+            yx = (self._y_x[:, None] * 3 + c3[:2]).ravel()
+            cpos = (self._r_c[:, None] * stride + self._cx + c3[:2]).ravel()
+            gpos = ((self._r_all[:U][self._inv_y])[:, None] * stride + self._cx + c3[:2]).ravel()
+            ix = (rec, inv3, y2, car2, gadd, yx, (3 * G + 3 * np.arange(ny) + 2), cpos, gpos,
+                  self._off_x.ravel(), self._w_x.ravel())
+            self._fold_ix[key] = ix
+        return ix
+
     def _fold_velocities(self, B, cv: int, dvo=None, carrier_pos: bool = False) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
@@ -648,38 +674,41 @@ class PymunkEngine:
         tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
         left alone. ``dvo``: change of the y images' velocity offset at this step (their
         ghosts and carriers get it on top of the re-synced velocity); ``carrier_pos``: put
-        the carriers ``_vo dt / _KC`` behind their grains (columns ``_cx, _cx + 1``). The rows
-        involved are read in one gather and written in one scatter; ghosts and carriers are
-        handled as one table (``_inv_x``, ``_w_x``, ``_off_x``).
+        the carriers ``_vo dt / _KC`` behind their grains (columns ``_cx, _cx + 1``).
+
+        The rows involved (the distinct grains with images, the ghosts, the carriers) are read
+        in one gather and written in one scatter of the flat buffer; ghosts and carriers are
+        one table (``_inv_x``, ``_w_x``, ``_off_x``); few NumPy calls, all on flat arrays.
         """
-        U, G = self._nu, len(self._r_h)
-        R = B[self._r_all]
-        Rg = R[:U]
-        blk = slice(cv, cv + 3)
-        inv = self._inv_x
-        D = R[U:, blk] - Rg[inv, blk]           # ghost (carrier) minus grain
-        D -= self._off_x
-        D *= self._w_x
-        d = D[:G]
-        ny = len(D) - G
-        if ny:
-            d[self._a_y, :2] += D[G:, :2]
-        if self._groups is None:                # at most one image per grain (row k: ghost k)
-            Rg[:, blk] += d
-        else:                                   # some grains have several images
-            for k, u, _ in self._groups:
-                Rg[u, blk] += d[k]
-        hx = Rg[inv, blk]
-        hx += self._off_x
-        if ny:
+        U3 = 3 * self._nu
+        Bf = B.reshape(-1)
+        rec, inv3, y2, car2, gadd, yx, cspin, cpos, gpos, off, w = self._fold_index(B.shape[1], cv)
+        X = Bf.take(rec)
+        V = X[:U3]                               # the grains (a view: updated in place)
+        D = X[U3:] - V.take(inv3)                # ghost (carrier) minus its grain
+        D -= off
+        D *= w
+        G3 = len(inv3) - len(cspin) * 3
+        d = D[:G3]
+        if len(cspin):
+            d[y2] += D.take(car2)
+        if gadd is None:                         # at most one image per grain (ghost k: grain k)
+            V += d
+        else:                                    # some grains have several images: in order
+            np.add.at(V, gadd[1], d.take(gadd[0]))
+        h = V.take(inv3)
+        h += off
+        if len(cspin):
             if dvo is not None:
-                hx[self._y_x, :2] += dvo
-            hx[G:, 2] = 0.0
-            if carrier_pos:
-                cx = self._cx
-                R[U + G:, cx:cx + 2] = Rg[self._inv_y, cx:cx + 2] - self._vo * (self.dt / _KC)
-        R[U:, blk] = hx
-        B[self._r_all] = R
+                h[yx[0::2]] += dvo[0]            # vx, then vy, of the y images and carriers
+                h[yx[1::2]] += dvo[1]
+            h[cspin] = 0.0
+        X[U3:] = h
+        Bf.put(rec, X)
+        if carrier_pos and len(cspin):
+            p = Bf.take(gpos).reshape(-1, 2)
+            p -= self._vo * (self.dt / _KC)
+            Bf.put(cpos, p)
 
     def _arbiter_impulses(self):
         """Body ids (a, b) and impulse on a of every contact of the last step.
