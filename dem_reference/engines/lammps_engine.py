@@ -556,7 +556,10 @@ fix pyy_mean all ave/time 1 {kb} {kb} c_pdef[2]
 
     def _run(self, n: int) -> None:
         t = _time.perf_counter()
-        self._lmp.command(f"run {int(n)}" + ("" if self._pre else " pre no post no"))
+        # post no always: the end-of-run statistics (timing breakdown, neighbour histograms)
+        # cost collective reductions and go to no screen or log; after a barostat update
+        # (change_box) the run needs its set-up (pre yes), else none
+        self._lmp.command(f"run {int(n)} post no" if self._pre else f"run {int(n)} pre no post no")
         self._t_lammps += _time.perf_counter() - t
         self._pre = False
 
