@@ -24,7 +24,8 @@
 # `nonlocal_fem.coupled` solves for $(w, \dot\gamma, \mu)$ in one mixed space
 # ($P_2\times P_1\times P_1$), with $\mu$ the multiplier of $|\nabla w| = \dot\gamma$ below
 # yield, a regularised inverse law (parameter `I_reg`, an inertial number) and Newton from
-# the local solution. This notebook solves a rectangular duct and a half-pipe chute from
+# the local solution. The local problem (`local=True`) is solved with $\mu$ eliminated,
+# $\mu = \mu_r(t_0|\nabla w|)$: one convex problem in $w$. This notebook solves a rectangular duct and a half-pipe chute from
 # gmsh meshes, local against non-local, and the flow rate against the driving force for
 # several duct sizes.
 
@@ -49,11 +50,6 @@ MESHES = Path("examples/meshes")
 OUT = Path("results/demos/coupled")
 OUT.mkdir(parents=True, exist_ok=True)
 SIDES = ("bottom", "right", "top", "left")
-# The local mu(I) law, approached as the A -> 0 limit of eq. 4 with zero-flux walls (no
-# wall layer): tests/test_coupled.py measures 2.5 % from the local closed form at
-# A = 0.2 in a channel, falling as A^1.27. (Smaller A, and the solver's own local mode,
-# local=True, at I_reg < 1e-2, do not converge on these meshes: see the README.)
-local_model = NonlocalModel(grain, law, ClusterLength(A=0.2))
 
 
 def duct(side_d):
@@ -99,7 +95,7 @@ f = 4 * P * mu_w / L  # f L^2 = mu_w P 4 L
 walls = [Wall(s) for s in SIDES]
 wall_rates = [ShearRate(s, 1e-3 / t0) for s in SIDES]
 nl = solve(AntiPlaneProblem(duct(20), model, f, P, walls=walls, bcs=wall_rates))
-loc = solve(AntiPlaneProblem(duct(20), local_model, f, P, walls=walls))
+loc = solve(AntiPlaneProblem(duct(20), model, f, P, walls=walls, local=True))
 for name, s in (("non-local", nl), ("local", loc)):
     forces = sum(v["force_per_length"] for v in s.wall_forces().values())
     print(f"{name:>9}: {s.info['newton_iterations']:3d} Newton iterations, {s.info['ndofs']} DOFs; "
@@ -111,14 +107,14 @@ for name, s in (("nonlocal", nl), ("local", loc)):
                             "velocity w [m/s]"))
     paths.append(map_figure(s.shear_rate, OUT / f"duct_{name}_shear_rate.png",
                             f"duct, {name}", "shear rate [1/s]"))
-show(paths, ["non-local: velocity", "non-local: shear rate", "near-local: velocity",
-             "near-local: shear rate"], "duct_maps")
+show(paths, ["non-local: velocity", "non-local: shear rate", "local: velocity",
+             "local: shear rate"], "duct_maps")
 
 # %%
 cut_nl = nl.cut((L / 2, 0.0), (L / 2, L), 161)
 cut_loc = loc.cut((L / 2, 0.0), (L / 2, L), 161)
 fig, ax = plt.subplots(1, 3, figsize=(13, 3.8), sharey=True)
-for c, lab, st in ((cut_nl, "non-local", "C0"), (cut_loc, "near-local (A = 0.2)", "k--")):
+for c, lab, st in ((cut_nl, "non-local", "C0"), (cut_loc, "local mu(I)", "k--")):
     y = c["y"] / grain.d
     ax[0].plot(c["velocity"], y, st, lw=2, label=lab)
     ax[1].semilogx(np.maximum(c["shear_rate"] * t0, 1e-7), y, st, lw=2)
@@ -177,7 +173,8 @@ show(paths, ["non-local: velocity", "non-local: shear rate", "local law at that 
 # constant). The non-local relation shifts the threshold up, the more the smaller the
 # duct: clusters of size $\ell$ jam a duct only a few $\ell$ wide. We call threshold the
 # $\mu_w$ where $Q t_0/L^3$ reaches $10^{-3}$, five times the creep that the wall shear
-# rate alone sustains.
+# rate alone sustains; the local law, solved by the same code (`local=True`), is held to
+# the same criterion.
 
 # %%
 mus = np.array([0.25, 0.275, 0.3, 0.325, 0.35, 0.375, 0.4, 0.45])
@@ -197,17 +194,34 @@ def threshold(q, level=1e-3):
     return mus[i - 1] + (np.log(level) - a) / (b - a) * (mus[i] - mus[i - 1])
 
 
+# the local law's own flow rate (the solver's local mode), side 16 d; in these units it
+# is the same for every size: checked at mu_w = 0.35 on sides 8 and 32 d
+def local_Q(n, m):
+    Ld = n * grain.d
+    return solve(AntiPlaneProblem(duct(n), model, 4 * P * m / Ld, P, walls=walls,
+                                  local=True)).flow_rate() / (Ld**3 / t0)
+
+
+Q_local = np.array([local_Q(16, m) for m in mus])
+for n in (8, 32):
+    assert abs(local_Q(n, 0.35) / Q_local[mus == 0.35][0] - 1) < 1e-6  # no length scale
+
 thresholds = {n: threshold(Q[n]) for n in sizes}
+threshold_local = threshold(Q_local)
 for n in sizes:
     print(f"side {n:2d} d: non-local threshold mu_w = {thresholds[n]:.3f}")
-print("local law: threshold mu_w = 0.943 mu0 = 0.251 for every size (no length scale)")
-assert thresholds[8] > thresholds[16] > thresholds[32] > 0.943 * law.mu0
+print(f"local law: threshold mu_w = {threshold_local:.3f} for every size (no length scale; "
+      f"it yields at 0.943 mu0 = {0.943 * law.mu0:.3f}, creeping below Q t0/L^3 = 1e-3 up to "
+      "the threshold)")
+assert thresholds[8] > thresholds[16] > thresholds[32] > threshold_local > 0.943 * law.mu0
 
 fig, ax = plt.subplots(figsize=(6.5, 4.5))
 for i, n in enumerate(sizes):
     ax.semilogy(mus, Q[n], "o-", color=f"C{i}", label=f"non-local, side {n} d")
     ax.axvline(thresholds[n], color=f"C{i}", lw=0.8, ls=":")
-ax.axvline(0.943 * law.mu0, color="k", lw=1.5, ls="--", label="local law: yield, any size")
+ax.semilogy(mus, Q_local, "ks--", lw=1.5, label="local law, any size")
+ax.axvline(threshold_local, color="k", lw=0.8, ls=":")
+ax.axvline(0.943 * law.mu0, color="gray", lw=1.0, ls="-.", label="local law: yield (Cheeger)")
 ax.axhline(1e-3, color="gray", lw=0.8)
 ax.set(xlabel=r"mean wall stress ratio $\mu_w = fL/(4P)$", ylabel=r"flow rate $Q\,t_0/L^3$",
        title="flow threshold depends on the duct size (non-local only)")

@@ -11,10 +11,12 @@ together with the non-local relation; the residuals and the regularisation are i
 
 1. a Newtonian flow with the static stress it implies (a linear solve);
 2. the local mu(I) (viscoplastic) problem from there, by Newton, with the soft
-   regularisation ``I_reg = 0.1`` (or the target, if larger), continued down to the
-   target ``I_reg`` for a local solve;
-3. the non-local problem from that local solution (the "local-rheology start"), by
-   Newton at the target ``I_reg``; when that fails within 15 iterations, from the local
+   regularisation ``I_reg = 0.1`` (or the target, if larger). A local solve
+   (``local=True``) eliminates mu (``coupled_forms.local_flow_energy``: one convex
+   problem in w, critical-point line search) and continues down to the target
+   ``I_reg``, a step that took more than 10 iterations not being enlarged;
+3. the non-local problem from the mixed local solution at ``I_reg = 0.1`` (the
+   "local-rheology start"), by Newton at the target ``I_reg``; when that stalls, from the local
    start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
    i.e. the cluster size by sqrt(s)) from s = 1/64 at ``I_reg = 0.1``, then by
    continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
@@ -39,7 +41,7 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.coupled_forms import anti_plane_residual, gradient_floor, \
-    regularised_inertial_number
+    local_flow_energy, regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
@@ -423,9 +425,18 @@ def _free_corners(rate_dofs, Vg):
     return [(bc, [dw[~shared[dv]], dv[~shared[dv]]]) for bc, (dw, dv) in rate_dofs]
 
 
-def _petsc_options(opts: CoupledOptions) -> dict:
+def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
+    """SNES options; ``spd``: the one-field local problem (symmetric positive definite
+    Jacobian: MUMPS, or CG + GAMG for the iterative choice)."""
     base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": opts.rtol,
             "snes_max_it": opts.max_it, "snes_stol": 0.0, "snes_divergence_tolerance": -1}
+    if spd:
+        linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"} \
+            if opts.linear_solver == "lu" else \
+            {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-10, "ksp_max_it": 1000}
+        # F is the gradient of a convex energy: the critical-point line search (a
+        # backtracking one on |F| fails there at I_reg <= 1e-4, measured)
+        return base | linear | {"snes_linesearch_type": "cp"} | dict(opts.petsc_options)
     if opts.linear_solver == "lu":
         # the saddle-point Jacobian defeats MUMPS's workspace estimate: allow 4x more
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
@@ -445,7 +456,7 @@ class _Newton:
         self._count = 0
 
     def __call__(self, F, kind: str, bcs=None, max_it: int | None = None,
-                 stall: bool = False) -> bool:
+                 stall: int = 0) -> bool:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         prob = dolfinx.fem.petsc.NonlinearProblem(
@@ -458,7 +469,7 @@ class _Newton:
         if max_it is not None:
             snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
         if stall:  # a continuation step: give up early, a smaller step is cheaper
-            snes.setConvergenceTest(_stall_test(snes, STALL_IT))
+            snes.setConvergenceTest(_stall_test(snes, stall))
         t = time.perf_counter()
         prob.solve()
         reason = int(snes.getConvergedReason())
@@ -587,30 +598,35 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
             bc.set(u.x.array)
         u.x.scatter_forward()
 
-    if initial is not None:
+    if problem.local:
+        # the local mu(I) flow with mu eliminated (one field, a convex problem), from the
+        # Newtonian + Picard start at I_reg = 0.1 (or the target, if larger), continued
+        # down to the target; (g, mu) are then derived from w
+        I_start = options.I_reg if initial is not None else max(options.I_reg, START_REG)
+        if initial is not None:
+            u.x.array[:] = initial._mixed.x.array
+        else:
+            _newtonian_start(u, subs, w_bcs_collapsed, P, t0, f, model, g_ref, dx, I_start)
+        _local_flow(u, subs, newton, w_bcs_collapsed, options, P, t0, f, model, f_ref, dx,
+                    I_reg_c, I_start)
+    elif initial is not None:
         u.x.array[:] = initial._mixed.x.array
         set_bcs(w_bcs + g_bcs)
     else:
-        # 1-2. Newtonian + Picard start, then the local problem by Newton at I_reg = 1e-2
-        # (or the target, if larger), continued down to the target for a local solve
+        # 1-2. Newtonian + Picard start, then the local problem by Newton at I_reg = 0.1
+        # (or the target, if larger): the "local-rheology start" of the non-local stage
         I_start = max(options.I_reg, START_REG)
         _newtonian_start(u, subs, w_bcs_collapsed, P, t0, f, model, g_ref, dx, I_start)
         I_reg_c.value = I_start
-        F_loc = residual(True)
-        ok = newton(F_loc, "local", bcs=w_bcs)
-        if ok and problem.local and options.I_reg < I_start:
-            ok = _continuation(newton, F_loc, I_reg_c, I_start, options.I_reg, "local_reg",
-                               options.continuation_steps, bcs=w_bcs)
-        if not ok:
-            newton.fail("local mu(I) problem")
+        if not newton(residual(True), "local", bcs=w_bcs):
+            newton.fail("local mu(I) problem (the start of the non-local one)")
         I_reg_c.value = options.I_reg
-        if not problem.local:
-            set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
+        set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
 
     if not problem.local:
         saved = u.x.array.copy()
         F_nl = residual(False, with_s=True)
-        ok = newton(F_nl, "nonlocal", max_it=DIRECT_MAX_IT)
+        ok = newton(F_nl, "nonlocal", max_it=DIRECT_MAX_IT, stall=STALL_IT)
         if not ok and options.continuation_steps > 0:
             # from the start again, at the start's regularisation, by continuation in s
             # (the non-local term x s, cluster size x sqrt(s)); then continuation down in
@@ -671,7 +687,8 @@ def _stall_test(snes, window: int):
     return test
 
 
-def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, bcs=None) -> bool:
+def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, bcs=None,
+                  stall: int = STALL_IT, grow_it: int | None = None) -> bool:
     """Move the Constant ``const`` from a (solved) to b geometrically, ``steps`` steps at
     first; a step doubles after a success and halves (from the last converged field)
     after a failure, down to 1/32 of the first step."""
@@ -688,8 +705,9 @@ def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, b
             step = x_end - x  # the last step: a failure halves what is left
         trial = x + step
         const.value = np.exp(trial)
-        if newton(F, f"{kind}{k}", bcs=bcs, stall=True):
-            x, step = trial, 2 * step
+        if newton(F, f"{kind}{k}", bcs=bcs, stall=stall):
+            grow = grow_it is None or newton.attempts[-1]["iterations"] <= grow_it
+            x, step = trial, (2 * step if grow else step)
         else:
             u.x.array[:] = saved
             step /= 2
@@ -698,6 +716,67 @@ def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, b
                 return False
     const.value = b
     return True
+
+
+def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg_c, I_start):
+    """The local problem as one field (``coupled_forms.local_flow_energy``): Newton from
+    the w in ``u`` at ``I_start``, continued down in I_reg to the target; then
+    ``g = |grad w|_d`` and ``mu = mu_r(t0 g)`` in ``u``. Raises ConvergenceError."""
+    (Vw, map_w), (Vg, map_g), (Vm, map_m) = subs
+    wl = dolfinx.fem.Function(Vw, name="velocity")
+    wl.x.array[:] = u.x.array[map_w]
+    for bc in bcs:
+        bc.set(wl.x.array)
+    wl.x.scatter_forward()
+    E = (1.0 / f_ref) * local_flow_energy(wl, law=model.law, P=P, t0=t0, f=f, I_reg=I_reg_c,
+                                          dx=dx)
+    F = ufl.derivative(E, wl, ufl.TestFunction(Vw))
+    ref = {}
+
+    def atol_of(F_, bcs_):
+        # relative to the larger of the first residual and the residual at rest (w = 0
+        # but on the walls: the size of the load), so that a start that is already
+        # close, as Picard's, does not make the tolerance unreachable
+        if "F0" not in ref:
+            saved = wl.x.array.copy()
+            wl.x.array[:] = 0.0
+            for bc in bcs_:
+                bc.set(wl.x.array)
+            wl.x.scatter_forward()
+            at_rest = residual_norm(F_, wl, bcs_)
+            wl.x.array[:] = saved
+            wl.x.scatter_forward()
+            ref["F0"] = max(residual_norm(F_, wl, bcs_), at_rest)
+        return max(options.rtol * ref["F0"], 1e-300)
+
+    newton_w = _Newton(wl, bcs, _petsc_options(options, spd=True), atol_of)
+    newton_w.attempts = newton.attempts  # one history
+    I_reg_c.value = I_start
+    ok = newton_w(F, "local")
+    if ok and options.I_reg < I_start:
+        # a longer stall window: on this convex problem Newton's damped phase is slow but
+        # ends in quadratic convergence; a step that took long is not enlarged
+        ok = _continuation(newton_w, F, I_reg_c, I_start, options.I_reg, "local_reg",
+                           options.continuation_steps, stall=3 * STALL_IT, grow_it=10)
+    if not ok:
+        newton_w.fail("local mu(I) problem")
+    I_reg_c.value = options.I_reg
+    floor = gradient_floor(model.law, options.I_reg) / t0
+    gn = ufl.sqrt(ufl.inner(ufl.grad(wl), ufl.grad(wl)) + floor**2)
+    mu = regularised_stress_ratio(model.law, gn * t0, options.I_reg)
+    dv = ufl.dx(domain=Vw.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
+    for V_, map_, expr in ((Vg, map_g, gn), (Vm, map_m, mu)):
+        # at each node, the area-weighted mean of the cells' values there (grad w jumps
+        # between cells): lumped projection with vertex quadrature; positive, exact for
+        # what the cells agree on, also on the boundary
+        te = ufl.TestFunction(V_)
+        num, den = (dolfinx.fem.assemble_vector(dolfinx.fem.form(e * te * dv)) for e in (expr, 1.0))
+        for vec in (num, den):
+            vec.scatter_reverse(dolfinx.la.InsertMode.add)
+            vec.scatter_forward()
+        u.x.array[map_] = num.array / den.array
+    u.x.array[map_w] = wl.x.array
+    u.x.scatter_forward()
 
 
 def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations=8):
@@ -794,7 +873,12 @@ def _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_
         indicators.append(ind.x.array.copy())
     count = np.maximum(np.sum(indicators, axis=0), 1.0)
     vi = dolfinx.fem.Function(Vw)
-    tau = P * mh * ufl.grad(wh) / ufl.sqrt(gh * gh + (gradient_floor(model.law, options.I_reg) / t0) ** 2)
+    floor = gradient_floor(model.law, options.I_reg) / t0
+    if problem.local:  # the flux of the one-field problem that was solved
+        gn = ufl.sqrt(ufl.inner(ufl.grad(wh), ufl.grad(wh)) + floor**2)
+        tau = P * regularised_stress_ratio(model.law, gn * t0, options.I_reg) * ufl.grad(wh) / gn
+    else:
+        tau = P * mh * ufl.grad(wh) / ufl.sqrt(gh * gh + floor**2)
     forms_ = {}
     forces = {}
     for wl, ind in zip(problem.walls, indicators):

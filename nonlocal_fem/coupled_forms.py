@@ -21,7 +21,11 @@ and not an expression of the kinematics. Three residuals, tested with (v, s, q):
 
 (N) is eq. 4 divided by ``c ell^2`` as in :mod:`nonlocal_fem.forms` (regular where
 ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
-``Int (g - I_e(m)/t0) s dx = 0``.
+``Int (g - I_e(m)/t0) s dx = 0`` (the start of the non-local solve). Solved on its own,
+the local problem eliminates m: ``m = mu_r(t0 |grad w|_d)`` with ``mu_r`` the inverse of
+``I_e`` (:func:`regularised_stress_ratio`), one convex energy in w
+(:func:`local_flow_energy`); the mixed local form stalls in plugs and corner dead zones
+below ``I_reg ~ 1e-2``, the one-field form converges down to 1e-5 (measured).
 
 Regularisation (one parameter ``I_reg`` [-], an inertial number):
 
@@ -46,8 +50,8 @@ from nonlocal_fem.forms import Flux, Robin
 from nonlocal_fem.rheology import JopLaw, LinearLaw
 
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
-           "gradient_floor", "momentum_residual", "kinematic_residual", "nonlocal_rate_residual",
-           "anti_plane_residual"]
+           "gradient_floor", "local_flow_potential", "local_flow_energy", "momentum_residual",
+           "kinematic_residual", "nonlocal_rate_residual", "anti_plane_residual"]
 
 
 def smooth_max(x, eps, mod=ufl):
@@ -90,15 +94,21 @@ def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
 
 
 def regularised_stress_ratio(law, I, I_reg: float, mod=ufl):
-    """Exact inverse of :func:`regularised_inertial_number` for the linear law (I > 0),
-    used by manufactured solutions: with ``J = I + I_e0`` (``I_e0`` the shifted value at
-    mu = 0), ``mu = mu0 + b (J - I_reg^2/J)``."""
-    if not isinstance(law, LinearLaw):
-        raise TypeError("regularised_stress_ratio has a closed form for LinearLaw only")
-    eps = 2.0 * law.b * I_reg
-    I0 = (-law.mu0 + (law.mu0**2 + eps**2) ** 0.5) / (2 * law.b)
-    J = I + I0
-    return law.mu0 + law.b * (J - I_reg**2 / J)
+    """Exact inverse of :func:`regularised_inertial_number` (I >= 0, linear or Jop law).
+
+    With ``J = I + I_e0`` (``I_e0`` the shift, the unshifted value at mu = 0), the excess
+    ``x = max_e(mu - mu_y)`` is ``b J`` (linear) or ``(mu_2 - mu_s) J/(I0 + J)`` (Jop),
+    and the smooth maximum inverts as ``mu = mu_y + x - e^2/(4 x)``. Increasing in I,
+    ``mu(0) = 0``, below mu_2 for the Jop law. Used by the local problem with mu
+    eliminated (:func:`local_flow_residual`) and by manufactured solutions.
+    """
+    eps = 2.0 * _yield_slope(law) * I_reg
+    J = I + _hyperbolic(law, 0.0, eps, mod)
+    if isinstance(law, LinearLaw):
+        x = law.b * J
+    else:
+        x = (law.mu_2 - law.mu_s) * J / (law.I0 + J)
+    return law.yield_ratio + x - eps**2 / (4.0 * x)
 
 
 def gradient_floor(law, I_reg: float) -> float:
@@ -131,6 +141,42 @@ def nonlocal_rate_residual(g, gdot_b, s, inv_ell2, c, boundary_terms=(), dx=ufl.
         qn = bc.value if isinstance(bc, Flux) else bc.alpha * (bc.value - g)
         F = F - qn * s * ds
     return F
+
+
+def local_flow_potential(law, I, I_reg, mod=ufl):
+    """``Phi(I) = Int_0^I mu_r(s) ds`` [-] (``mu_r`` = :func:`regularised_stress_ratio`,
+    UFL): with ``J = s + I_e0`` and the excess ``x`` of that function,
+    ``Int x dJ = b (J^2 - I_e0^2)/2`` (linear) or ``D (J - I_e0) - D I0 ln((I0 + J)/(I0 +
+    I_e0))`` (Jop, D = mu_2 - mu_s), and ``Int e^2/(4 x) dJ = e^2/(4 b) ln(J/I_e0)`` or
+    ``e^2/(4 D) ((J - I_e0) + I0 ln(J/I_e0))``. UFL, or NumPy with ``mod=np``."""
+    ln = ufl.ln if mod is ufl else mod.log
+    eps = 2.0 * _yield_slope(law) * I_reg
+    c0 = _hyperbolic(law, 0.0, eps, mod)
+    J = I + c0
+    if isinstance(law, LinearLaw):
+        excess = law.b * (J * J - c0 * c0) / 2
+        corner = eps**2 / (4 * law.b) * ln(J / c0)
+    else:
+        D = law.mu_2 - law.mu_s
+        excess = D * (J - c0) - D * law.I0 * ln((law.I0 + J) / (law.I0 + c0))
+        corner = eps**2 / (4 * D) * ((J - c0) + law.I0 * ln(J / c0))
+    return law.yield_ratio * I + excess - corner
+
+
+def local_flow_energy(w, *, law, P, t0, f, I_reg, dx=ufl.dx):
+    """The local mu(I) problem with mu eliminated, as a convex energy of one field, w:
+
+    ``E(w) = Int (P/t0) Phi(t0 |grad w|_d) - f w dx`` (:func:`local_flow_potential`).
+    Its derivative is the momentum balance ``Int P mu_r(I_w) grad(w).grad(v)/|grad w|_d
+    - f v dx`` with ``I_w = t0 |grad w|_d`` and ``mu_r`` the pointwise inverse of the
+    mixed form's ``g = I_e(m)/t0``. mu_r increases, so E is convex: Newton's Jacobian is
+    symmetric positive definite and a line search on E converges also in plugs and in
+    the dead zones of corners, where the mixed form (mu the multiplier of |grad w| = g)
+    stalls.
+    """
+    d = gradient_floor(law, I_reg) / t0
+    I_w = t0 * _norm_d(ufl.grad(w), d)
+    return (P / t0) * local_flow_potential(law, I_w, I_reg) * dx - f * w * dx
 
 
 def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg,

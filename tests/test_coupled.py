@@ -12,12 +12,12 @@ import pytest
 from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
 from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
     solve
-from nonlocal_fem.coupled_forms import gradient_floor, regularised_inertial_number, \
-    regularised_stress_ratio
+from nonlocal_fem.coupled_forms import gradient_floor, local_flow_potential, \
+    regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.flows import Poiseuille
 from nonlocal_fem.forms import Flux, ShearRate
 from nonlocal_fem.mesh import Domain, _tag_sides, interval, rectangle
-from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+from nonlocal_fem.rheology import ClusterLength, Grain, JopLaw, LinearLaw, NonlocalModel
 from nonlocal_fem.solve import ConvergenceError, Problem
 from nonlocal_fem.solve import solve as solve_decoupled
 
@@ -234,28 +234,32 @@ def test_small_cluster_size_tends_to_the_local_viscoplastic_solution():
 
 
 def test_local_mode_is_the_viscoplastic_solution():
-    """``local=True`` solves the regularised mu(I) flow. In the channel its stress is the
-    static one except within the gradient floor's reach of the zero-stress centre line
-    (mu there is at most ~ mu0/100: measured 0.0019, and 3.1e-4, 1.3e-4, 4.4e-5, 7.5e-6
-    beyond 1, 2, 4, 8 mm from it); its velocity tends to the closed form of the exact
-    local law as I_reg falls (max error 11.9 % at 1e-2, 1.6 % at 3e-3: the regularised
+    """``local=True`` solves the regularised mu(I) flow (mu eliminated: one convex problem
+    in w). In the channel its stress ratio, derived from grad w, is the static one except
+    within the gradient floor's reach of the zero-stress centre line (mu there is at most
+    ~ mu0/100: measured 0.0027), and converges to it at second order elsewhere (measured
+    1.4e-3, 3.5e-4, 8.7e-5 beyond 8 mm from the centre on 40, 80, 160 cells); its velocity
+    tends to the closed form of the exact local law as I_reg falls (the regularised
     law's viscous creep in the plug)."""
     f = 2500.0 * 0.8 * 10.0
     y0 = LAW.mu0 * P / f
-    errs = []
-    for I_reg in (1e-2, 3e-3):
-        sol = solve(AntiPlaneProblem(channel(80), CLUSTER, f, P,
+    errs, gaps = [], []
+    for I_reg, ny in ((1e-2, 80), (1e-2, 160), (3e-3, 80)):
+        sol = solve(AntiPlaneProblem(channel(ny), CLUSTER, f, P,
                                      walls=(Wall("bottom"), Wall("top")), local=True),
                     CoupledOptions(I_reg=I_reg))
-        yw = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
-        s = np.minimum(np.clip(H / 2 - np.abs(yw - H / 2), 0, None), H / 2 - y0)
-        ex = f / (P * LAW.b * T0) * ((H / 2 - y0) * s - s**2 / 2)
-        errs.append(np.abs(sol.velocity.x.array - ex).max() / ex.max())
+        if ny == 80:
+            yw = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
+            s = np.minimum(np.clip(H / 2 - np.abs(yw - H / 2), 0, None), H / 2 - y0)
+            ex = f / (P * LAW.b * T0) * ((H / 2 - y0) * s - s**2 / 2)
+            errs.append(np.abs(sol.velocity.x.array - ex).max() / ex.max())
         if I_reg == 1e-2:
             y = sol.stress_ratio.function_space.tabulate_dof_coordinates()[:, 1]
             gap = np.abs(sol.stress_ratio.x.array - f * np.abs(y - H / 2) / P)
-            assert gap.max() < 0.011 * LAW.mu0 and gap[np.abs(y - H / 2) > 8e-3].max() < 2e-5
+            assert gap.max() < 0.011 * LAW.mu0
+            gaps.append(gap[np.abs(y - H / 2) > 8e-3].max())
             assert np.all(sol.cluster_size.x.array == 0.0)  # no cluster size when local
+    assert gaps[0] < 1e-3 and gaps[1] < gaps[0] / 3, gaps
     assert errs[1] < errs[0] / 5 and errs[1] < 0.025, errs
 
 
@@ -312,6 +316,26 @@ def test_regularised_law_limits():
         assert I_reg * 0.9 < gap <= I_reg * 1.01 and Ie[0] == 0.0 and np.all(np.diff(Ie) > 0)
         I = Ie[1:]
         assert np.allclose(regularised_stress_ratio(LAW, I, I_reg, mod=np), mu[1:], atol=1e-10)
+
+
+@pytest.mark.parametrize("law", [LAW, JopLaw()], ids=["linear", "jop"])
+@pytest.mark.parametrize("I_reg", [1e-2, 1e-4])
+def test_local_flow_potential_is_the_integral_of_the_inverse_law(law, I_reg):
+    """The one-field local problem's energy: Phi(0) = 0 and dPhi/dI = mu_r(I) (central
+    differences with h = 1e-4 I, for I >= 1e-4: below, the values of Phi cancel to
+    round-off; the solver differentiates Phi symbolically), mu_r inverts I_e and stays
+    below mu_2 for the Jop law, and Phi is convex (mu_r increasing)."""
+    I = np.geomspace(1e-7, 0.5, 300)
+    h = 1e-4 * I
+    Phi = lambda x: local_flow_potential(law, x, I_reg, mod=np)  # noqa: E731
+    mu_r = regularised_stress_ratio(law, I, I_reg, mod=np)
+    assert abs(Phi(0.0)) < 1e-15
+    fd = (Phi(I + h) - Phi(I - h)) / (2 * h)
+    assert np.allclose(fd[I >= 1e-4], mu_r[I >= 1e-4], rtol=1e-6)
+    assert np.all(np.diff(mu_r) > 0) and mu_r[0] > 0
+    assert np.allclose(regularised_inertial_number(law, mu_r, I_reg, mod=np), I, rtol=1e-6)
+    if isinstance(law, JopLaw):
+        assert mu_r.max() < law.mu_2
 
 
 # --- bad input ------------------------------------------------------------------------
