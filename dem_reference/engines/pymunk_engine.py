@@ -87,7 +87,7 @@ _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # velocity offsets along x and y (Lees-Edwards images above)
 _HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
 _NH = 7
-_YSH, _YTAB = np.uint64(4), np.uint64(0xFFFF)   # hash of a body id (its address): (id >> 4) & 0xFFFF
+_YSH, _YTAB = 4, 0xFFFF    # hash of a body id (its address): (id >> 4) & 0xFFFF
 _KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
 _AFJ = pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
 _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
@@ -487,7 +487,7 @@ class PymunkEngine:
         self._yids = np.sort(self._g_bid[self._ai_y])
         # a cheap exact pre-filter of the arbiters' body ids (see _barostat)
         self._ytab = np.zeros(_YTAB + 1, bool)
-        self._ytab[(self._yids >> _YSH) & _YTAB] = True
+        self._ytab[(self._yids.view(np.int64) >> _YSH) & _YTAB] = True
         self._yset = set(self._yids.tolist())
         # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
         # one go: the distinct grains with active images, the ghosts, the y images' carriers
@@ -732,7 +732,7 @@ class PymunkEngine:
         if len(y) and len(arb[0]):
             J, ii = arb[2], arb[3]
             ids = ii.reshape(-1)                 # a0, b0, a1, b1, ...
-            c = np.flatnonzero(self._ytab[(ids >> _YSH) & _YTAB])     # candidates (hash): a few
+            c = np.flatnonzero(self._ytab[(ids.view(np.int64) >> _YSH) & _YTAB])   # candidates (hash)
             ja, jb = [], []
             ys = self._yset
             for ci, idc, jc in zip(c.tolist(), ids[c].tolist(), J[c >> 1, 1].tolist()):
