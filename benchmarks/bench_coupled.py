@@ -5,7 +5,8 @@ triangles, so that no cell has two wall edges), P2 x P1 x P1
 mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
 ratio to a decoupled solve (``nonlocal_fem.solve``, stress given: the duct's Newtonian
 stress field) on the same mesh, measured in the same run. The mixed Jacobian is solved
-with MUMPS (the saddle-point structure defeats CG + GAMG).
+with MUMPS (the saddle-point structure defeats CG + GAMG). Last columns: the local
+problem (``local=True``, mu eliminated, one P2 field) on the same mesh.
 
     .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e6] [--ranks 1 2]
 """
@@ -38,10 +39,11 @@ def worker(dofs_list: list[int]) -> list[dict]:
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
     sides = ("left", "right", "bottom", "top")
 
-    def coupled(n):
+    def coupled(n, local=False):
         dom = rectangle(SIDE, SIDE, n, n, diagonal="crossed")  # no corner-locked cells
         return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
-                                bcs=[ShearRate(s, 20.0) for s in sides]), dom
+                                bcs=[] if local else [ShearRate(s, 20.0) for s in sides],
+                                local=local), dom
 
     def decoupled(dom):
         # the statically admissible stress of the duct's first stage, given to solve.py
@@ -51,6 +53,7 @@ def worker(dofs_list: list[int]) -> list[dict]:
 
     prob, dom = coupled(24)
     solve(prob)  # JIT (a mesh that resolves the wall layers)
+    solve(coupled(24, local=True)[0])
     solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu"))
     rows = []
     for target in dofs_list:
@@ -63,11 +66,16 @@ def worker(dofs_list: list[int]) -> list[dict]:
         tc = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
         comm.Barrier()
         t = time.perf_counter()
+        loc = solve(coupled(n, local=True)[0], CoupledOptions())
+        tl = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+        comm.Barrier()
+        t = time.perf_counter()
         ref = solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu", lu_max_dofs=10**9))
         td = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
         rows.append({"n": n, "dofs": sol.info["ndofs"], "ranks": comm.size, "coupled_s": tc,
                      "newton": sol.info["newton_iterations"],
                      "attempts": [a["kind"] for a in sol.info["attempts"]],
+                     "local_s": tl, "local_newton": loc.info["newton_iterations"],
                      "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
                      "decoupled_newton": ref.info["newton_iterations"]})
     return rows
@@ -88,7 +96,7 @@ def main() -> None:
     print("Square duct, non-local closure, P2 x P1 x P1 (coupled, MUMPS) vs the decoupled "
           "solve (P1, MUMPS) on the same mesh")
     print(f"{'ranks':>5} {'DOFs':>9} {'Newton':>6} {'coupled [s]':>11} {'us/DOF':>7} "
-          f"{'decoupled [s]':>13} {'ratio':>6}")
+          f"{'decoupled [s]':>13} {'ratio':>6} {'local: Newton':>13} {'[s]':>7}")
     for ranks in args.ranks:
         per = []
         for d in dofs:  # one mpiexec per size: a failure costs one row
@@ -101,7 +109,8 @@ def main() -> None:
             us = 1e6 * r["coupled_s"] / r["dofs"]
             per.append(us)
             print(f"{ranks:>5} {r['dofs']:>9} {r['newton']:>6} {r['coupled_s']:>11.3f} {us:>7.2f} "
-                  f"{r['decoupled_s']:>13.3f} {r['coupled_s'] / r['decoupled_s']:>6.2f}", flush=True)
+                  f"{r['decoupled_s']:>13.3f} {r['coupled_s'] / r['decoupled_s']:>6.1f} "
+                  f"{r['local_newton']:>13} {r['local_s']:>7.2f}", flush=True)
         if per:
             print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
                   "(target <= 1.5)")

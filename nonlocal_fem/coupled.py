@@ -438,9 +438,12 @@ def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
         # backtracking one on |F| fails there at I_reg <= 1e-4, measured)
         return base | linear | {"snes_linesearch_type": "cp"} | dict(opts.petsc_options)
     if opts.linear_solver == "lu":
-        # the saddle-point Jacobian defeats MUMPS's workspace estimate: allow 4x more
+        # the saddle-point Jacobian defeats MUMPS's workspace estimate: allow 4x more; a
+        # relative pivot threshold of 1e-3 (MUMPS: 1e-2) delays fewer pivots: 2.5x faster
+        # factorisations on the benchmark duct (19.5k DOFs: 31.8 -> 12.9 s) with the same
+        # Newton history (86 iterations; 33k DOFs: the same residuals to 3 digits)
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                  "mat_mumps_icntl_14": 300}
+                  "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3}
     else:
         linear = {"ksp_type": "gmres", "ksp_rtol": 1e-8, "ksp_gmres_restart": 200,
                   "ksp_max_it": 2000, "snes_ksp_ew": True}
