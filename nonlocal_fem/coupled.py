@@ -218,7 +218,10 @@ class CoupledOptions:
         rtol: Newton tolerance on the residual norm, relative to the first iterate's.
         max_it: Newton iterations per attempt.
         continuation_steps: Initial number of steps of each continuation (0 disables it).
-        linear_solver: "lu" (MUMPS) or "gmres-fieldsplit" (iterative, for large meshes).
+        linear_solver: "lu" (MUMPS) or "iterative": CG + GAMG for the local problem
+            (symmetric positive definite: scalable), GMRES with PETSc's default
+            preconditioner for the mixed non-local Jacobian (a saddle point: not
+            reliable, MUMPS is the default).
         negative_tol: Largest allowed negative shear rate, relative to the scale.
         petsc_options: Extra PETSc options (override the defaults).
     """
@@ -238,8 +241,8 @@ class CoupledOptions:
         if not (isinstance(self.I_reg, (int, float)) and 0 < self.I_reg < 1):
             raise ValueError(f"I_reg must lie in (0, 1), got {self.I_reg!r}")
         check_newton_options(self)
-        if self.linear_solver not in ("lu", "gmres-fieldsplit"):
-            raise ValueError(f"linear_solver must be 'lu' or 'gmres-fieldsplit', got "
+        if self.linear_solver not in ("lu", "iterative"):
+            raise ValueError(f"linear_solver must be 'lu' or 'iterative', got "
                              f"{self.linear_solver!r}")
 
 

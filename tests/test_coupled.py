@@ -263,6 +263,21 @@ def test_local_mode_is_the_viscoplastic_solution():
     assert errs[1] < errs[0] / 5 and errs[1] < 0.025, errs
 
 
+def test_local_mode_iterative_solver_gives_the_same_flow():
+    """The local problem's Jacobian is symmetric positive definite: CG + GAMG
+    (``linear_solver="iterative"``) reaches the MUMPS solution (to the Newton tolerance;
+    measured 8e-16 relative, the same 75 iterations) in a duct with corner dead zones and
+    a plug."""
+    dom = rectangle(20e-3, 20e-3, 12, 12, diagonal="crossed")
+    prob = AntiPlaneProblem(dom, CLUSTER, 70000.0, P, walls=[Wall(s) for s in
+                                                             ("left", "right", "bottom", "top")],
+                            local=True)
+    a = solve(prob, CoupledOptions(I_reg=1e-3))
+    b = solve(prob, CoupledOptions(I_reg=1e-3, linear_solver="iterative"))
+    wa, wb = a.velocity.x.array, b.velocity.x.array
+    assert np.abs(wa - wb).max() < 1e-7 * np.abs(wa).max()
+
+
 def test_hydrostatic_pressure_and_free_surface():
     """An inclined layer (base wall, free top): the coupled solution has the incline's
     static stress (to the P1 interpolation of a ratio of linear functions, 6.5e-6) under P = weight (h - y) + P_s."""
