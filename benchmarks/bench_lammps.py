@@ -5,8 +5,11 @@ Speed (steady Lees-Edwards shear, I = 0.05, kappa = 1e-3, after compaction)::
     .venv/bin/python benchmarks/bench_lammps.py speed --grains 10000
     .venv/bin/mpiexec -n 2 .venv/bin/python -m mpi4py benchmarks/bench_lammps.py speed --grains 10000
 
-prints grain-steps/s and simulated time in t0 per wall-second (and the same for the
-pymunk engine on one rank when it is importable, ``--pymunk``).
+prints grain-steps/s, simulated time in t0 per wall-second and each rank's CPU time over
+wall time (below 1: the rank was not running all the time -- other jobs on the cores;
+MPICH busy-waits, so a rank waiting for a descheduled partner still counts as busy), and
+with ``--breakdown 2000`` LAMMPS' own Pair/Neigh/Comm/Modify timing of 2000 steps (the
+same for the pymunk engine on one rank when it is importable, ``--pymunk``).
 
 mu(I) and the grain-weighted mean cluster size (Lees-Edwards, 1000 grains)::
 
@@ -21,6 +24,7 @@ ell = sqrt(n) d).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -45,16 +49,41 @@ def speed(args):
     eng.step(int(args.compact * per))                               # compaction + start-up
     wc = time.perf_counter() - w
     steps = args.steps
-    w = time.perf_counter()
+    w, c = time.perf_counter(), time.process_time()
     eng.step(steps)
-    wall = time.perf_counter() - w
+    wall, cpu = time.perf_counter() - w, time.process_time() - c
+    cpus = [cpu] if eng.comm is None or eng.size == 1 else eng.comm.allgather(cpu)
     s = eng.sample()                                                # collective
     if eng.rank == 0:
         print(f"lammps ranks={eng.size} grains={args.grains} kappa={args.kappa} dt={eng.dt / t0:.3g} t0 "
               f"phi={s['solid_fraction']:.3f} P/P0={s['sigma_yy'] / flow.pressure:.3f} "
-              f"(start-up {args.compact} strain: {wc:.1f} s)")
+              f"(start-up {args.compact} strain: {wc:.1f} s; load average {os.getloadavg()[0]:.1f} "
+              f"on {os.cpu_count()} CPUs)")
         print(f"  {steps} steps in {wall:.2f} s: {args.grains * steps / wall / 1e6:.2f} M grain-steps/s, "
-              f"{steps * eng.dt / t0 / wall:.2f} t0 per wall-second")
+              f"{steps * eng.dt / t0 / wall:.2f} t0 per wall-second; CPU time / wall time per rank "
+              + " ".join(f"{x / wall:.2f}" for x in cpus))
+    if args.breakdown:
+        # LAMMPS' own timing of one uninterrupted run (no barostat update inside): Pair and
+        # Neigh are the work a rank does, Comm and Modify include its waits for the others
+        # (ghost exchange, the pressure reductions of the shear control)
+        import tempfile
+        with tempfile.TemporaryDirectory() as tmp:
+            path = eng.comm.bcast(os.path.join(tmp, "log.lammps"), root=0) if eng.size > 1 else \
+                os.path.join(tmp, "log.lammps")
+            eng._lmp.command(f"log {path}")
+            eng._lmp.command(f"run {args.breakdown} pre no post yes")
+            eng._lmp.command("log none")
+            if eng.rank == 0:
+                text = open(path).read()
+                keep = ("Loop time", "CPU use", "Section", "Pair ", "Neigh ", "Comm ", "Modify ",
+                        "Other ", "Neighbor list builds", "Nlocal", "Nghost")
+                print("  LAMMPS timing of", args.breakdown, "steps:")
+                for line in text.splitlines():
+                    if line.startswith(keep):
+                        print("   ", line)
+            if eng.size > 1:
+                eng.comm.Barrier()
+        eng._pre = True
     if args.pymunk and eng.size == 1:
         try:
             from dem_reference.engines.pymunk_engine import PymunkEngine
@@ -110,6 +139,8 @@ def main():
     s.add_argument("--steps", type=int, default=5000)
     s.add_argument("--compact", type=float, default=0.5, help="start-up strain before timing")
     s.add_argument("--kappa", type=float, default=1e-3)
+    s.add_argument("--breakdown", type=int, default=0, metavar="STEPS",
+                   help="also print LAMMPS' timing breakdown (Pair/Neigh/Comm/Modify) of STEPS steps")
     s.add_argument("--pymunk", action="store_true")
     s.add_argument("--pymunk-steps", type=int, default=500)
     m = sub.add_parser("mu")

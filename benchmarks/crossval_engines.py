@@ -3,10 +3,18 @@ pymunk (hard contacts) and LAMMPS (soft contacts, kappa = 1e-3) on the same Lees
 systems (same grain count, seed and protocol). Prints a table and writes a figure.
 
     .venv/bin/python benchmarks/crossval_engines.py [--grains 1000] [--inertial 0.02 0.05 0.1 0.2]
-        [--strain 8] [--out results/crossval]
+        [--strain 16] [--from-strain S] [--seeds 1 2 3 4] [--out results/crossval]
 
 Runs go through the CLI (`dem-reference run ... --engine E`), so each leaves a normal run
 directory; an existing completed run is reused, not recomputed.
+
+Both engines are compared over the same strain window (``--from-strain``, default half the
+run), not over each run's MSER steady state: MSER looks at mu, which settles within a strain
+unit or two of jamming, while the cluster size relaxes for 3-4 more strain units; LAMMPS
+(whose barostat compacts the loose start at a capped rate, 3.7 strain units at I = 0.1)
+jams later than pymunk, so the MSER windows of 8-strain runs put more of that relaxation
+into the LAMMPS figure (README, "Cross-validation of the engines"). With several seeds the
+table gives the mean over seeds and the seed-to-seed standard error.
 """
 
 from __future__ import annotations
@@ -21,46 +29,101 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def run_and_analyze(engine: str, I: float, args) -> dict:
-    out = Path(args.out) / f"{engine}_I{I:g}_N{args.grains}"
+def window_stats(run_dir: Path, from_strain: float) -> dict:
+    """mu, I, P and grain-weighted ell/d over the snapshots at strain >= from_strain
+    (the same per-snapshot quantities as `dem-reference analyze`, block errors)."""
+    import numpy as np
+    from dem_reference.analyze import _stat, band_of, shear_rate_of
+    from dem_reference.clusters import cluster_stats, snapshot_clusters
+    from dem_reference.measure import love_weber_stress
+    from dem_reference.runs import load_spec, load_snapshot, snapshot_paths
+    flow = load_spec(run_dir).flow
+    d, rho = flow.grain.diameter, flow.grain.density
+    mu, P, I, ell, jf = [], [], [], [], []
+    for p in snapshot_paths(run_dir):
+        snap, strain = load_snapshot(p)
+        if strain < from_strain:
+            continue
+        band = band_of(snap, True)
+        sig = love_weber_stress(snap, band, bin_width=d)
+        mu.append(abs(sig[0, 1]) / sig[1, 1])
+        P.append(sig[1, 1])
+        I.append(abs(shear_rate_of(snap, band)) * d * np.sqrt(rho / sig[1, 1]))
+        cs = cluster_stats(snapshot_clusters(snap))
+        ell.append(cs.ell_weighted / d)
+        jf.append(cs.jammed_fraction)
+    return {"mu": _stat(mu), "pressure": _stat(P), "inertial_number": _stat(I),
+            "cluster_ell_weighted_over_d": _stat(ell), "jammed_fraction": _stat(jf)}
+
+
+def run_and_analyze(engine: str, I: float, seed: int, args) -> dict:
+    opts = list(args.lammps_option) if engine == "lammps" else []
+    out = Path(args.out) / (f"{engine}_I{I:g}_N{args.grains}" + (f"_s{seed}" if seed != 1 else "")
+                            + (f"_S{args.strain:g}" if args.strain != 8 else "")
+                            + "".join("_" + o.replace("=", "") for o in opts))
     meta = out / "metadata.json"
     if not (meta.exists() and json.loads(meta.read_text()).get("status") == "completed"):
         subprocess.run([str(BIN / "dem-reference"), "run", "plane-shear", "--lees-edwards",
                         "--engine", engine, "--grains", str(args.grains), "--inertial-number", str(I),
-                        "--strain", str(args.strain), "--seed", str(args.seed), "--out", str(out),
-                        "--no-progress"] + (["--resume"] if out.exists() else []), check=True)
-    res = subprocess.run([str(BIN / "dem-reference"), "analyze", str(out), "--json"],
-                         check=True, capture_output=True, text=True)
-    s = json.loads(res.stdout)
+                        "--strain", str(args.strain), "--seed", str(seed), "--out", str(out),
+                        "--no-progress"] + [a for o in opts for a in ("--engine-option", o)]
+                       + (["--resume"] if out.exists() else []), check=True)
+    from_strain = args.strain / 2 if args.from_strain is None else args.from_strain
+    s = window_stats(out, from_strain)
+    s["from_strain"] = from_strain
     s["wall_seconds"] = json.loads(meta.read_text()).get("performance_last_session", {}).get("wall_time_s")
     return s
+
+
+def over_seeds(runs: list[dict], key: str) -> dict:
+    """One run: its block-averaged mean and error; several: mean and standard error over seeds."""
+    import numpy as np
+    if len(runs) == 1:
+        return runs[0][key]
+    x = np.array([r[key]["mean"] for r in runs])
+    return {"mean": float(x.mean()), "stderr": float(x.std(ddof=1) / np.sqrt(len(x))), "n": len(x)}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--grains", type=int, default=1000)
     p.add_argument("--inertial", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2])
-    p.add_argument("--strain", type=float, default=8.0)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--strain", type=float, default=16.0)
+    p.add_argument("--from-strain", type=float, default=None,
+                   help="start of the common measurement window (default: half the run)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--lammps-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="an --engine-option of the LAMMPS runs (repeatable), e.g. kappa=1e-4")
     p.add_argument("--out", default=str(ROOT / "results" / "crossval"))
     args = p.parse_args()
     rows = []
     for I in args.inertial:
         for engine in ("pymunk", "lammps"):
-            s = run_and_analyze(engine, I, args)
+            runs = []
+            for seed in args.seeds:
+                r = run_and_analyze(engine, I, seed, args)
+                runs.append(r)
+                print(f"{engine:>7} I_imposed={I:<6g} seed={seed} strain>={r['from_strain']:g}: "
+                      f"I={r['inertial_number']['mean']:.4f} "
+                      f"mu={r['mu']['mean']:.3f}+-{r['mu']['stderr']:.3f} "
+                      f"P/P0={r['pressure']['mean'] / 1000.0:.3f} "
+                      f"ell_w/d={r['cluster_ell_weighted_over_d']['mean']:.2f}"
+                      f"+-{r['cluster_ell_weighted_over_d']['stderr']:.2f} "
+                      f"jammed={r['jammed_fraction']['mean']:.3f}", flush=True)
+            s = {k: over_seeds(runs, k) for k in ("mu", "pressure", "inertial_number",
+                                                  "cluster_ell_weighted_over_d", "jammed_fraction")}
             rows.append((engine, I, s))
-            print(f"{engine:>7} I_imposed={I:<6g} I={s['inertial_number']['mean']:.4f} "
-                  f"mu={s['mu']['mean']:.3f}+-{s['mu']['stderr']:.3f} "
-                  f"P/P0={s['pressure']['mean'] / 1000.0:.3f} "
-                  f"ell_w/d={s['cluster_ell_weighted_over_d']['mean']:.2f}"
-                  f"+-{s['cluster_ell_weighted_over_d']['stderr']:.2f}", flush=True)
-    print(f"\n{'I':>6} {'mu pymunk':>16} {'mu lammps':>16} {'diff/sigma':>10}")
+    print(f"\n{'I':>6} {'mu pymunk':>16} {'mu lammps':>16} {'diff/sigma':>10} {'ell pymunk':>14} "
+          f"{'ell lammps':>14} {'diff/sigma':>10}")
     for I in args.inertial:
         a, b = (next(s for e, i, s in rows if e == eng and i == I) for eng in ("pymunk", "lammps"))
-        d = a["mu"]["mean"] - b["mu"]["mean"]
-        sig = (a["mu"]["stderr"] ** 2 + b["mu"]["stderr"] ** 2) ** 0.5
-        print(f"{I:>6g} {a['mu']['mean']:>9.3f}+-{a['mu']['stderr']:.3f} "
-              f"{b['mu']['mean']:>9.3f}+-{b['mu']['stderr']:.3f} {d / sig:>10.2f}")
+        line = f"{I:>6g}"
+        for key in ("mu", "cluster_ell_weighted_over_d"):
+            d = a[key]["mean"] - b[key]["mean"]
+            sig = (a[key]["stderr"] ** 2 + b[key]["stderr"] ** 2) ** 0.5
+            line += (f" {a[key]['mean']:>9.3f}+-{a[key]['stderr']:.3f} "
+                     f"{b[key]['mean']:>9.3f}+-{b[key]['stderr']:.3f} {d / sig:>10.2f}")
+        print(line)
 
     import matplotlib
     matplotlib.use("Agg")
