@@ -136,7 +136,8 @@ display(fig, "duct_cut")
 # hydrostatic pressure $\rho\phi g\cos\theta\,(0 - y)$ below the flat free surface (plus a
 # 5 Pa lid, so $t_0$ stays finite), zero stress and zero shear-rate flux on the surface.
 # The local law, evaluated at the stress the coupled solve finds, predicts no flow in the
-# core near the surface (below yield); eq. 4 makes it creep.
+# core near the surface (below yield); eq. 4 makes it creep. The local law solved on its
+# own (`local=True`) gives its own stress and flow.
 
 # %%
 theta = np.radians(25.0)
@@ -152,15 +153,23 @@ print(f"chute: {cnl.info['newton_iterations']} Newton iterations, flow rate {cnl
       f"m^3/s; wall force {cnl.wall_forces()['wall']['force_per_length']:.4f} N/m "
       f"(f A = {chute['body_force'] * cnl.area():.4f}); {plug.mean():.0%} of the nodes are below "
       f"yield (local law: no flow) yet creep at I up to {I_flow[plug].max():.2e}")
+cloc = solve(AntiPlaneProblem(read_gmsh(MESHES / "halfpipe.geo"), model, local=True, **chute))
+print(f"local law: {cloc.info['newton_iterations']} Newton iterations, flow rate "
+      f"{cloc.flow_rate():.3e} m^3/s ({cloc.flow_rate() / cnl.flow_rate() - 1:+.1%} against eq. 4)")
+for sol in (cnl, cloc):  # the wall holds the weight along the slope
+    weight = chute["body_force"] * sol.area()
+    assert abs(sol.wall_forces()["wall"]["force_per_length"] / weight - 1) < 1e-8
 paths = [map_figure(cnl.velocity, OUT / "chute_nonlocal_velocity.png", "chute, non-local",
                     "velocity w [m/s]"),
          map_figure(cnl.shear_rate, OUT / "chute_nonlocal_shear_rate.png", "chute, non-local",
                     "shear rate [1/s]"),
          map_figure(cnl.local_shear_rate, OUT / "chute_local_shear_rate.png",
                     "chute, local law at the same stress", "local shear rate [1/s]"),
+         map_figure(cloc.shear_rate, OUT / "chute_local_solution_shear_rate.png",
+                    "chute, local law solved", "shear rate [1/s]"),
          map_figure(cnl.stress_ratio, OUT / "chute_stress_ratio.png", "chute", "stress ratio mu")]
 show(paths, ["non-local: velocity", "non-local: shear rate", "local law at that stress",
-             "stress ratio"], "chute_maps")
+             "local law solved: shear rate", "stress ratio"], "chute_maps")
 
 # %% [markdown]
 # ## 3. Flow rate against driving force: a size-dependent threshold
