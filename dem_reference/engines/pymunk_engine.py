@@ -16,9 +16,14 @@ boundaries. This adapter adds them:
   into the grain after the step left a residual normal velocity at every seam contact,
   which Chipmunk bounced at the next step: seam contacts were 20-30x hotter than the bulk,
   mu too high at small I, falling as 1/sqrt(N).) A Lees-Edwards y image moves
-  ``(gdot ly, hdot)`` faster than its grain: a shapeless carrier body placed ``_vo dt /
+  ``(gdot ly, hdot)`` faster than its grain: a shapeless carrier body placed ``s _vo dt /
   _KC`` behind the grain is pulled to that relative velocity by a pivot of bias
-  coefficient ``_KC`` and carries the ghost (second pivot, no bias). After each step the
+  coefficient ``_KC`` and carries the ghost (second pivot, no bias); ``s`` (1 + 1e-5 for
+  20 steps) makes the offset, which decays by ``_KC`` per step, exact on average over the
+  interval to the next sync. The carrier's anchor of that pivot is ``_RA`` beside its
+  centre and the carrier cannot be turned by the joints (infinite moment): its spin,
+  written with the velocities at every step, adds ``spin _RA`` to the offset's y
+  component, so ``hdot`` changes at every step without moving the carrier. After each step the
   grain takes the mean velocity and spin of its bodies (exact momentum), the ghost's
   position drift goes back into the grain, and the ghost is put back on its grain's image.
   Ghosts are created and removed as grains enter and leave the seam bands (with
@@ -40,10 +45,13 @@ boundaries. This adapter adds them:
   handled on *sync* steps, spaced so that no grain or image moves more than
   ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
   every ``step(n)`` call. Ghost bodies are pooled: a ghost leaving its band is parked
-  far away and reused. With the Lees-Edwards barostat every step also reads and writes
-  positions (the carriers follow ``hdot``) and the contact impulses (``F_seam``); the
-  contact virial is taken from the arbiters at sync steps (a virial from the bodies'
-  momentum changes would count the joints' internal impulses).
+  far away and reused. With the Lees-Edwards barostat every step also reads the contact
+  impulses (``F_seam``, for ``hdot`` at every step; the carriers follow it through their
+  spin, positions are not touched); the contact virial is taken from the arbiters at sync
+  steps (a virial from the bodies' momentum changes would count the joints' internal
+  impulses). (Holding ``hdot`` between syncs and integrating the barostat over the
+  interval with the accumulated seam impulse, 10-20 steps, heated the flow: bulk contact
+  |dv| x3.6, seam/bulk 4.9 at I = 0.02.)
 * **Rough walls.** A wall is one rigid body carrying its grains (three periodic
   copies of the row, so the wall is periodic); the bottom wall is kinematic, the top
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
@@ -89,6 +97,7 @@ _HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
 _NH = 7
 _YSH, _YTAB = 4, 0xFFFF    # hash of a body id (its address): (id >> 4) & 0xFFFF
 _KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
+_RA = 1e5                   # lever [d] of a carrier's pivot anchor: its spin adds spin * _RA to vy
 _AFJ = pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
 _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
        | pb.ArbiterFields.NORMAL | pb.ArbiterFields.POINT_A_1 | pb.ArbiterFields.POINT_B_1
@@ -180,7 +189,11 @@ class PymunkEngine:
         if (jlay.int_stride, jlay.float_stride, jlay[AFl.BODY_A_ID][0], jlay[AFl.BODY_B_ID][0],
                 jlay[AFl.TOTAL_IMPULSE][0], np.dtype(np.uintp).itemsize) != (2, 2, 0, 1, 0, 8):
             raise RuntimeError(f"pymunk.batch arbiter layout changed ({jlay.fields}); update the adapter")
-        self._track = self.periodic_y and self.Mb > 0     # carriers follow hdot at every step
+        self._track = self.periodic_y and self.Mb > 0     # Lees-Edwards barostat
+        self._jseam = 0.0             # seam impulse on the y images accumulated since the last sync
+        self._nseam = 0               # steps it covers
+        self._cs = 1.0                # carrier distance scale of the current interval (_carrier_scale)
+        self._cspin = 0.0             # carriers' spin: (hdot at the last sync - hdot) / _RA
         self._buf = pb.Buffer()
         self._m_dt = self.m / self.dt
         self._msum = float(self.m.sum())
@@ -308,6 +321,7 @@ class PymunkEngine:
         self._gs = 2 if self.periodic_y else 1   # body rows per ghost slot (ghost, carrier)
         self._vo = np.array([self.gdot * self.ly, self.hdot])   # y-image offset in the joints
         self._mis = np.zeros(2)                  # image shift change not carried by _vo
+        self._vo_sync = self.hdot                # the carriers' bias gives (gdot ly, _vo_sync)
         self._ids_cache = None
         self._ajb = pb.Buffer()
         self._until_sync = 0
@@ -383,7 +397,7 @@ class PymunkEngine:
             self._g_joint.append(None)
             self._g_bid = np.append(self._g_bid, np.uint64(b.id))
             if self.periodic_y:
-                cb = pymunk.Body(float(self.m[i]), float(self.moment[i]))
+                cb = pymunk.Body(float(self.m[i]), float("inf"))
                 self.space.add(cb)
                 self._rbody.append(cb)
                 self._g_c.append(cb)
@@ -400,8 +414,9 @@ class PymunkEngine:
             i = int(gg[k])
             if gc[k] != _XCODE:        # carrier: far behind its grain, moving with the image
                 cb = self._g_c[slot0 + k]
-                cb.position = (float(grains_full[i, cx] - vo[k, 0] * self.dt / _KC),
-                               float(grains_full[i, cx + 1] - vo[k, 1] * self.dt / _KC))
+                cb.angle = 0.0
+                cb.position = (float(grains_full[i, cx] - vo[k, 0] * self._cs * self.dt / _KC - _RA),
+                               float(grains_full[i, cx + 1] - vo[k, 1] * self._cs * self.dt / _KC))
                 cb.velocity = (float(H[k, 2]), float(H[k, 3]))
             self._join(slot0 + k, i, int(gc[k]))
         self._H = np.concatenate([self._H, H])
@@ -418,8 +433,9 @@ class PymunkEngine:
         every seam contact, which Chipmunk bounced at the next step: seam contacts 10-30x
         hotter than the bulk.) An x image: a pivot (anchors at the centres) and a gear joint.
         A Lees-Edwards y image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless carrier
-        body sits ``_vo dt / _KC`` behind the grain, a pivot with bias coefficient ``_KC``
-        makes it move ``_vo`` faster than the grain, a second pivot (no bias) carries the
+        body sits ``s _vo dt / _KC`` behind the grain, a pivot with bias coefficient ``_KC``
+        (its anchor on the carrier ``_RA`` beside the centre, so the carrier's spin adds to
+        the y offset) makes it move ``_vo`` faster than the grain, a second pivot (no bias) carries the
         ghost with it, and a gear joint keeps the spins equal. All bodies of a grain share its
         mass equally (the moment between the grain and its images), so together they are
         the grain.
@@ -433,7 +449,7 @@ class PymunkEngine:
             jj = (pj, gj)
         else:
             cb = self._g_c[slot]
-            pc = pymunk.PivotJoint(rb, cb, (0.0, 0.0), (0.0, 0.0))
+            pc = pymunk.PivotJoint(rb, cb, (0.0, 0.0), (_RA, 0.0))
             pc.error_bias = (1.0 - _KC) ** (1.0 / self.dt)
             pj = pymunk.PivotJoint(cb, gb, (0.0, 0.0), (0.0, 0.0))
             pj.max_bias = 0.0
@@ -630,7 +646,7 @@ class PymunkEngine:
                     self.n_wrap += nw
             self._last_sync = self._until_sync <= 1
             if self._last_sync:
-                self._sync_step()
+                self._sync_step(n - 1 - k or n)     # the next call: likely as long as this one
             else:
                 self._until_sync -= 1
                 if k == n - 2:
@@ -646,7 +662,7 @@ class PymunkEngine:
         key = (stride, cv)
         ix = self._fold_ix.get(key)
         if ix is None:
-            U, G = self._nu, len(self._r_h)
+            G = len(self._r_h)
             c3 = np.arange(3)
             rec = (self._r_all[:, None] * stride + cv + c3).ravel()          # what is read
             inv3 = (self._inv_x[:, None] * 3 + c3).ravel()                   # their grains
@@ -658,23 +674,21 @@ class PymunkEngine:
                 k = np.concatenate([g[0] for g in self._groups])
                 gadd = ((k[:, None] * 3 + c3).ravel(), (self._inv_x[k][:, None] * 3 + c3).ravel())
             ny = len(self._a_y)
-            yx = (self._y_x[:, None] * 3 + c3[:2]).ravel()
-            cpos = (self._r_c[:, None] * stride + self._cx + c3[:2]).ravel()
-            gpos = ((self._r_all[:U][self._inv_y])[:, None] * stride + self._cx + c3[:2]).ravel()
-            ix = (rec, inv3, y2, car2, gadd, yx, (3 * G + 3 * np.arange(ny) + 2), cpos, gpos,
+            yvy = self._y_x * 3 + 1
+            ix = (rec, inv3, y2, car2, gadd, yvy, (3 * G + 3 * np.arange(ny) + 2),
                   self._off_x.ravel(), self._w_x.ravel())
             self._fold_ix[key] = ix
         return ix
 
-    def _fold_velocities(self, B, cv: int, dvo=None, carrier_pos: bool = False) -> None:
+    def _fold_velocities(self, B, cv: int, dvo=None) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
         ``B``: the bulk buffer (one record per body, native order); columns ``cv, cv + 1,
         cv + 2`` hold (vx, vy, w). The joints keep the bodies together to the solver's
         tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
-        left alone. ``dvo``: change of the y images' velocity offset at this step (their
-        ghosts and carriers get it on top of the re-synced velocity); ``carrier_pos``: put
-        the carriers ``_vo dt / _KC`` behind their grains (columns ``_cx, _cx + 1``).
+        left alone. ``dvo``: change of the y images' y velocity offset at this step (their
+        ghosts and carriers get it on top of the re-synced velocity; the carriers' spin
+        ``_cspin`` makes their pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
         in one gather and written in one scatter of the flat buffer; ghosts and carriers are
@@ -682,7 +696,7 @@ class PymunkEngine:
         """
         U3 = 3 * self._nu
         Bf = B.reshape(-1)
-        rec, inv3, y2, car2, gadd, yx, cspin, cpos, gpos, off, w = self._fold_index(B.shape[1], cv)
+        rec, inv3, y2, car2, gadd, yvy, cspin, off, w = self._fold_index(B.shape[1], cv)
         X = Bf.take(rec)
         V = X[:U3]                               # the grains (a view: updated in place)
         D = X[U3:] - V.take(inv3)                # ghost (carrier) minus its grain
@@ -700,15 +714,10 @@ class PymunkEngine:
         h += off
         if len(cspin):
             if dvo is not None:
-                h[yx[0::2]] += dvo[0]            # vx, then vy, of the y images and carriers
-                h[yx[1::2]] += dvo[1]
-            h[cspin] = 0.0
+                h[yvy] += dvo                    # vy of the y images and carriers
+            h[cspin] = self._cspin
         X[U3:] = h
         Bf.put(rec, X)
-        if carrier_pos and len(cspin):
-            p = Bf.take(gpos).reshape(-1, 2)
-            p -= self._vo * (self.dt / _KC)
-            Bf.put(cpos, p)
 
     def _arbiter_impulses(self):
         """Body ids (a, b) and impulse on a of every contact of the last step.
@@ -724,25 +733,40 @@ class PymunkEngine:
         J = np.frombuffer(ab.float_buf(), np.float64).reshape(-1, 2)
         return ii[:, 0], ii[:, 1], J, ii
 
-    def _barostat(self, arb) -> None:
-        """Lees-Edwards barostat: the images above are a virtual wall (their contact force)."""
-        if not self._track:
-            return
+    def _seam_impulse(self, arb) -> None:
+        """Add the impulse of the last step on the y images (the seam force times dt) to ``_jseam``."""
+        self._nseam += 1
         y = self._yids
-        if len(y) and len(arb[0]):
-            J, ii = arb[2], arb[3]
-            ids = ii.reshape(-1)                 # a0, b0, a1, b1, ...
-            c = np.flatnonzero(self._ytab[(ids.view(np.int64) >> _YSH) & _YTAB])   # candidates (hash)
-            ja, jb = [], []
-            ys = self._yset
-            for ci, idc, jc in zip(c.tolist(), ids[c].tolist(), J[c >> 1, 1].tolist()):
-                if idc in ys:                    # a y image, on side a (even) or b (odd)
-                    (jb if ci & 1 else ja).append(jc)
-            # impulse on the images (J acts on body a); order-free sums
-            f_seam = (math.fsum(ja) - math.fsum(jb)) / self.dt
-        else:
-            f_seam = 0.0
-        self.hdot += self.dt * (f_seam + (self._kin_yy - self.P) * self.lx - self.cb * self.hdot) / self.Mb
+        if not (len(y) and len(arb[0])):
+            return
+        J, ii = arb[2], arb[3]
+        ids = ii.reshape(-1)                     # a0, b0, a1, b1, ...
+        c = np.flatnonzero(self._ytab[(ids.view(np.int64) >> _YSH) & _YTAB])   # candidates (hash)
+        if len(c) == 0:
+            return
+        idc = ids[c]
+        k = np.searchsorted(y, idc)
+        k[k == len(y)] = 0
+        c = c[y[k] == idc]                       # a y image, on side a (even) or b (odd)
+        jc = J[c >> 1, 1]
+        b = (c & 1).astype(bool)
+        # impulse on the images (J acts on body a); order-free sums
+        self._jseam += math.fsum(jc[~b]) - math.fsum(jc[b])
+
+    def _barostat(self) -> None:
+        """Lees-Edwards barostat: the images above are a virtual wall (their contact force).
+
+        Integrates ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` over the ``_nseam`` steps
+        since the last sync, during which ``hdot`` (the images' y velocity offset) was held:
+        ``int F_seam dt`` is the seam impulse accumulated at every step, ``K_yy`` that of the
+        last sync.
+        """
+        if not self._track or self._nseam == 0:
+            return
+        tau = self._nseam * self.dt
+        self.hdot += (self._jseam + tau * ((self._kin_yy - self.P) * self.lx - self.cb * self.hdot)) / self.Mb
+        self._jseam = 0.0
+        self._nseam = 0
 
     def _contact_virial(self, arb, pos) -> np.ndarray:
         """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
@@ -772,32 +796,34 @@ class PymunkEngine:
     def _fast_step(self, capture: bool) -> None:
         """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY).
 
-        With the Lees-Edwards barostat, positions too: the y images' offset follows ``hdot``
-        at every step, through their carriers' positions.
+        With the Lees-Edwards barostat, the contact impulses too (the seam impulse is
+        accumulated for the barostat at the next sync; ``hdot`` and the images' velocity
+        offset are held until then).
         """
         buf = self._buf
         buf.clear()
-        track = self._track
-        fields, stride, fv = (_BF, self._stride, self._cvx) if track else (_VF, self._vstride, self._fv)
+        fv = self._fv
         tb = _time.perf_counter()
-        pb.get_space_bodies(self.space, fields, buf)
+        pb.get_space_bodies(self.space, _VF, buf)
         self._t_io += _time.perf_counter() - tb
-        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, stride)
+        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._vstride)
         o = self._nw
         self._wall_contact_force(B, fv + 1)
         dvo = None
-        if track:
-            self._barostat(self._arbiter_impulses())
-            dvo = np.array([self.gdot * self.ly, self.hdot]) - self._vo
-            self._vo += dvo
+        if self._track:
+            self._seam_impulse(self._arbiter_impulses())
+            self._barostat()
+            dvo = self.hdot - self._vo[1]
+            self._vo[1] = self.hdot
+            self._cspin = (self._vo_sync - self.hdot) / _RA
         if len(self._ai):
-            self._fold_velocities(B, fv, dvo, carrier_pos=track)
-            if track and len(self._r_c):
+            self._fold_velocities(B, fv, dvo)
+            if dvo is not None and len(self._r_c):
                 self._set_y_offset()
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
             self._vset = B[o:o + self.N, fv:fv + 2].copy()
         tb = _time.perf_counter()
-        pb.set_space_bodies(self.space, fields, buf)
+        pb.set_space_bodies(self.space, _VF, buf)
         self._t_io += _time.perf_counter() - tb
         for w in self._pressed:
             v = B[w.row, fv + 1]
@@ -805,8 +831,24 @@ class PymunkEngine:
             w.body.force = (0.0, w.f_applied)
             w.vy_set = v
 
-    def _sync_step(self) -> None:
-        """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write)."""
+    @staticmethod
+    def _carrier_scale(n: int) -> float:
+        """Distance scale of the carriers for an interval of ``n`` steps.
+
+        The carrier-grain pivot corrects the fraction ``_KC`` of its separation per step, so a
+        carrier placed ``s _vo dt / _KC`` behind gives the velocity offset ``s _vo (1 -
+        _KC)^k`` at the k-th step after the sync; with ``s = n _KC / (1 - (1 - _KC)^n)`` the
+        images move exactly ``n _vo dt`` relative to their grains over the interval (the
+        velocity offset is ``_vo (1 +- _KC n / 2)``, 1e-5 for 20 steps, within it).
+        """
+        return 1.0 if n <= 1 else n * _KC / -math.expm1(n * math.log1p(-_KC))
+
+    def _sync_step(self, left: int = _MAX_INTERVAL) -> None:
+        """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write).
+
+        ``left``: steps to the end of this ``step(n)`` call, or ``n`` at its end (the next sync
+        comes at the latest then).
+        """
         sp, dt, lx = self.space, self.dt, self.lx
         self._g_grain_solve = self._g_grain.copy()
         self._write_back()
@@ -831,7 +873,10 @@ class PymunkEngine:
             # impulses would enter a virial taken from the bodies' momentum changes)
             arb = self._arbiter_impulses()
             wv = self._contact_virial(arb, A[:, P])
-            self._barostat(arb)
+            if self._track:
+                self._seam_impulse(arb)
+                self._hdot_solve = self.hdot
+                self._barostat()
         if G:
             # position corrections the ghosts received: their drift from the grain's image
             # (beyond the image's own motion), shared like the mass
@@ -934,11 +979,12 @@ class PymunkEngine:
         self._update_active()
         if self.periodic_y:
             self._vo[:] = (self.gdot * self.ly, self.hdot)
+            self._vo_sync = self.hdot
+            self._cspin = 0.0
             self._mis[:] = 0.0
             self._set_y_offset()
             if len(self._a_y):
                 y, g = self._ai_y, self._ag_y
-                Ac[y, P] = Ag[g, P] - self._vo * (dt / _KC)
                 Ac[y, V] = Ag[g, V] + self._vo
                 Ac[y, cw] = 0.0
         # next sync: no grain (nor an image, relative to its partners) moves more than _MAX_MOVE
@@ -952,6 +998,14 @@ class PymunkEngine:
         if self.periodic_y:
             if self._until_sync == 1:
                 self._vset = Ag[:, V].copy()
+            # carriers for the next interval (its length: the call's end may cut it short)
+            self._cs = self._carrier_scale(min(self._until_sync, left))
+            if len(self._a_y):
+                y, g = self._ai_y, self._ag_y
+                Ac[y, P] = Ag[g, P] - self._vo * (self._cs * dt / _KC)
+                Ac[y, cx] -= _RA
+                for k in y.tolist():
+                    self._g_c[k].angle = 0.0
         wall_vy = A[[w.row for w in self.walls], cvx + 1] if self.walls else None
         tb = _time.perf_counter()
         pb.set_space_bodies(sp, _BF, buf)
