@@ -17,6 +17,16 @@ Conventions fixed here once:
   a y-periodic box both wrap around, the part of a grain beyond the seam entering as
   its image (Lees-Edwards: moving ``shear_rate * ly`` faster along x for the image
   above). Layers that tile a region therefore add up to the region's stress exactly.
+* **Walls.** Between rough walls (``Box.y0`` and ``y0 + ly`` are the walls' centre lines,
+  where the wall grains' centres sit) every contact's branch segment lies between the
+  centre lines, so a layer's contact stress is the mean over the layer of the traction
+  on horizontal planes, which in a static packing equals the wall force per width on
+  every plane, the planes through the wall grains included (no part of a branch
+  is dropped and the wall grains' half of it counts). A layer is normalised by its area
+  between the centre lines: the part beyond a wall's centre line (inside the rigid wall,
+  where the contacts do not describe the stress, e.g. when fixed edges meet a top wall
+  that moves between snapshots) is left out, and a layer wholly beyond it is NaN. The
+  solid fraction keeps the whole layer area.
 * **Mean flow** for the kinetic part: the mass-weighted mean velocity of each layer,
   placed at the layer's mass centroid and interpolated linearly (extrapolated at the
   ends) to each grain centre, so a linear shear profile is removed exactly and only
@@ -94,6 +104,17 @@ def layer_edges(y_min: float, y_max: float, width: float) -> np.ndarray:
     return np.linspace(y_min, y_max, max(1, round((y_max - y_min) / width)) + 1)
 
 
+def _stress_length(box, edges) -> np.ndarray:
+    """(L,) height [m] of each layer where the contacts give the stress.
+
+    y-periodic: the whole layer. Walls: the part between the walls' centre lines
+    ``[box.y0, box.y0 + box.ly]`` (equal to ``np.diff(edges)`` for layers inside).
+    """
+    if box.periodic_y:
+        return np.diff(edges)
+    return np.clip(np.minimum(edges[1:], box.y0 + box.ly) - np.maximum(edges[:-1], box.y0), 0.0, None)
+
+
 def _images(snap: Snapshot) -> tuple[int, ...]:
     """Periodic images k that can reach the cell: y + k ly, v_x + k shear_rate ly."""
     return (-1, 0, 1) if snap.box.periodic_y else (0,)
@@ -158,7 +179,8 @@ def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls:
     """Per-layer extensive sums of one snapshot (not divided by the layer area).
 
     Returns a dict of: ``mass`` (L,) [kg], ``ymass`` (L,) [kg m], ``momentum`` (L, 2) [kg m/s], ``grain_area``
-    (L,) [m^2], ``contact`` (L, 2, 2) and ``kinetic`` (L, 2, 2) [N m].
+    (L,) [m^2], ``contact`` (L, 2, 2) and ``kinetic`` (L, 2, 2) [N m], ``stress_area`` (L,) [m^2]
+    (``lx`` times :func:`_stress_length`: what the stress sums are divided by).
     """
     _radii(snap)
     box, ks = snap.box, _images(snap)
@@ -195,7 +217,7 @@ def _layer_sums(snap: Snapshot, edges: np.ndarray, mean_velocity, include_walls:
     wc = _contact_weights(ya, br[:, 1], edges, [k * box.ly for k in ks])
     contact = np.einsum("cl,ca,cb->lab", wc, f, br)
     return dict(mass=mass, ymass=ymass, momentum=momentum, grain_area=w.T @ (np.pi * r * r),
-                contact=contact, kinetic=kinetic)
+                contact=contact, kinetic=kinetic, stress_area=box.lx * _stress_length(box, edges))
 
 
 def layer_stress(snap: Snapshot, edges, *, mean_velocity=None, include_walls: bool = False) -> np.ndarray:
@@ -207,14 +229,21 @@ def layer_stress(snap: Snapshot, edges, *, mean_velocity=None, include_walls: bo
         mean_velocity: Optional (N, 2) local mean flow [m/s] at each grain; default the
             layer-mean profile interpolated to the grain centres (module docstring).
         include_walls: Whether wall grains enter the kinetic part (contacts with wall
-            grains always count: their forces are real).
+            grains always count: their forces are real). Leave it False for the stress
+            of the momentum balance: the wall grains move with their rigid wall.
 
     Returns:
-        (L, 2, 2) stress [N/m], compression positive, ``[.., i, j] = sum f_i r_j / A + ...``.
+        (L, 2, 2) stress [N/m], compression positive, ``[.., i, j] = sum f_i r_j / A + ...``;
+        between walls ``A`` is the layer's area between the walls' centre lines (module
+        docstring) and a layer wholly beyond them is NaN.
     """
     e = _check_edges(edges, snap.box)
     s = _layer_sums(snap, e, mean_velocity, include_walls)
-    return (s["contact"] + s["kinetic"]) / (snap.box.lx * np.diff(e))[:, None, None]
+    if snap.box.periodic_y:
+        return (s["contact"] + s["kinetic"]) / (snap.box.lx * np.diff(e))[:, None, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(s["stress_area"][:, None, None] > 0,
+                        (s["contact"] + s["kinetic"]) / s["stress_area"][:, None, None], np.nan)
 
 
 def love_weber_stress(snap: Snapshot, y_range: tuple[float, float] | None = None, *,
@@ -223,7 +252,8 @@ def love_weber_stress(snap: Snapshot, y_range: tuple[float, float] | None = None
     """Love-Weber stress of a band ``y_range`` (whole width), with the kinetic part.
 
     The band is tiled by layers of about ``bin_width`` (they define the mean flow for the
-    fluctuations) and the result is their average, i.e. exactly the band's own stress.
+    fluctuations) and the result is their average, i.e. exactly the band's own stress
+    (between walls: over the band's part between the walls' centre lines).
 
     Args:
         snap: The snapshot.
@@ -238,8 +268,15 @@ def love_weber_stress(snap: Snapshot, y_range: tuple[float, float] | None = None
     box = snap.box
     lo, hi = (box.y0, box.y0 + box.ly) if y_range is None else y_range
     width = 2 * float(np.mean(_radii(snap))) if bin_width is None else bin_width
-    return layer_stress(snap, layer_edges(lo, hi, width), mean_velocity=mean_velocity,
-                        include_walls=include_walls).mean(axis=0)
+    e = layer_edges(lo, hi, width)
+    sig = layer_stress(snap, e, mean_velocity=mean_velocity, include_walls=include_walls)
+    h = _stress_length(box, e)
+    if box.periodic_y or np.array_equal(h, np.diff(e)):
+        return sig.mean(axis=0)
+    if not np.any(h > 0):
+        raise ValueError(f"y_range {float(lo)!r} to {float(hi)!r} m lies beyond the walls' centre lines "
+                         f"{float(box.y0)!r} and {float(box.y0 + box.ly)!r} m")
+    return np.average(sig[h > 0], axis=0, weights=h[h > 0])
 
 
 @dataclass(frozen=True)
@@ -255,7 +292,9 @@ class LayerProfiles:
         shear_rate: (L,) ``dv_x/dy`` [1/s] (``np.gradient`` over ``y``: central
             differences inside, one-sided at the ends).
         solid_fraction: (L,) grain area / layer area [-].
-        sigma: (L, 2, 2) Love-Weber stress with kinetic part [N/m].
+        sigma: (L, 2, 2) Love-Weber stress with kinetic part [N/m] (between walls over
+            each snapshot's part of the layer between the walls' centre lines; NaN in a
+            layer that no snapshot has between them).
         mu: (L,) ``|sigma_xy| / sigma_yy`` [-].
         pressure: (L,) ``P = sigma_yy`` [N/m].
         inertial_number: (L,) ``|gdot| d sqrt(rho / P)`` [-] (NaN where ``P <= 0``).
@@ -318,13 +357,15 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
         if not val > 0:
             raise ValueError(f"{name} must be > 0, got {val!r}")
     area = len(snaps) * s0.box.lx * np.diff(e)
+    stress_area = area if s0.box.periodic_y else tot["stress_area"]
     y = 0.5 * (e[1:] + e[:-1])
     if not np.any(tot["mass"] > 0):
         raise ValueError(f"no grain lies in the layers between {float(e[0])!r} and {float(e[-1])!r} m")
     with np.errstate(invalid="ignore", divide="ignore"):
         v_x = np.where(tot["mass"] > 0, _mean_flow(y, tot["mass"], tot["ymass"], tot["momentum"])[:, 0], np.nan)
         gdot = np.gradient(v_x, y) if len(y) > 1 else np.full(1, np.nan)
-        sigma = (tot["contact"] + tot["kinetic"]) / area[:, None, None]
+        sigma = np.where(stress_area[:, None, None] > 0,
+                         (tot["contact"] + tot["kinetic"]) / stress_area[:, None, None], np.nan)
         p = sigma[:, 1, 1]
         inertial = np.where(p > 0, np.abs(gdot) * d * np.sqrt(rho / np.where(p > 0, p, 1.0)), np.nan)
         mu = np.abs(sigma[:, 0, 1]) / p
