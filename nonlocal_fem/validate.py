@@ -185,7 +185,7 @@ def _layers_mu_I(p, r) -> dict:
     """Per layer of a Poiseuille run: distance to the nearer wall [d], the stress ratio of
     the momentum balance ``mu = rho phi g |y - y_c| / P`` (wall pressure P) and the
     inertial number of the measured shear rate at that P. (The Love-Weber layer stress is
-    not used: near the walls it exceeds the momentum balance, see the README.)"""
+    not used: with the bundled snapshot counts it is noisy near the walls, see the README.)"""
     y = np.asarray(p.y, float)
     mu = np.asarray(p.flow.stress(np.vstack([y, 0 * y, 0 * y]), 1)[0], float)
     I = np.abs(r.I_profile) * np.sqrt(np.abs(r.P_profile) / r.P)   # I ~ 1/sqrt(P) at a given rate
