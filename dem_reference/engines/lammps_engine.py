@@ -707,6 +707,11 @@ fix pyy_mean all ave/time 1 {kb} {kb} c_pdef[2]
             box = Box(lx=lx * L, ly=ly * L, periodic_x=True, periodic_y=True,
                       x_offset=float(xy % lx) * L, shear_rate=self.gdot / T, y0=0.0)
         else:
+            # a wall is a straight rigid row; fix rigid rebuilds its grains' positions from the
+            # body's, with round-off (1e-15 d) scatter in y that makes nearly flat hull triangles
+            # of enormous circumdisk in a triangulation: report each row at its mean height
+            for a, b in self._wall_ranges:
+                pos[a:b, 1] = float(np.mean(x[a:b, 1]))
             a, b = self._wall_ranges[0]
             c, d = self._wall_ranges[1]
             yb, yt = float(np.mean(x[a:b, 1])), float(np.mean(x[c:d, 1]))
