@@ -38,7 +38,7 @@ from dem_reference.runs import (atomic_write_json, load_metadata, load_snapshot,
                                 load_timeseries, snapshot_paths, RunError)
 from dem_reference.snapshot import FLOWING
 
-__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of"]
+__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of", "steady_start"]
 
 
 def band_of(snap, lees_edwards: bool) -> tuple[float, float]:
@@ -68,6 +68,21 @@ def _stat(x) -> dict:
         return {"mean": float(x.mean()), "stderr": float("nan"), "n": int(len(x))}
     b = block_average(x)
     return {"mean": b.mean, "stderr": b.stderr, "n": int(len(x))}
+
+
+def steady_start(signal) -> tuple[int, bool]:
+    """(first steady sample, detected) of a per-snapshot signal by MSER-5. Leading
+    non-finite samples (a snapshot before any contact carries stress, e.g. a soft-contact
+    engine's first one: mu = 0/0) are skipped, not a reason to give up; a signal that is
+    too short or non-finite later falls back to its second half (not detected)."""
+    x = np.asarray(signal, float)
+    finite = np.isfinite(x)
+    lead = int(np.argmax(finite)) if finite.any() else len(x)
+    try:
+        ss = steady_state_start(x[lead:])
+    except ValueError:
+        return len(x) // 2, False
+    return lead + ss.start, bool(ss.reached)
 
 
 def analyze(run_dir, *, plots: bool = True) -> dict:
@@ -115,11 +130,7 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
         stats.append(cluster_stats(c))
         clus.append(c)
     mu, P, gdot, strains, vx = map(np.asarray, (mu, P, gdot, strains, vx))
-    try:
-        ss = steady_state_start(vx if poiseuille else mu)
-        start, detected = ss.start, bool(ss.reached)
-    except ValueError:
-        start, detected = len(mu) // 2, False
+    start, detected = steady_start(vx if poiseuille else mu)
     start = min(start, len(mu) - 2)
     sel = slice(start, None)
     inertial = np.abs(gdot) * d * np.sqrt(rho / P)

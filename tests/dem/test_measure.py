@@ -173,6 +173,16 @@ def test_steady_state_finds_the_end_of_a_transient():
     assert not steady_state_start(np.linspace(0, 20, 2000) + noise).reached  # a trend: never steady
 
 
+def test_analysis_steady_start_skips_a_leading_stressless_snapshot():
+    """A soft-contact run's first snapshot has no stress (mu = 0/0): the analysis skips it
+    and still detects the steady state (it used to fall back to the second half)."""
+    from dem_reference.analyze import steady_start
+    step = np.where(np.arange(400) < 100, 2.0, 0.0) + ar1(0.5, 400, 3)
+    start, detected = steady_start(np.r_[np.nan, step])
+    assert detected and 101 <= start <= 131
+    assert steady_start(np.r_[step[:200], np.nan, step[200:]]) == (200, False)  # NaN inside
+
+
 @pytest.mark.parametrize("call, match", [
     (lambda s: layer_stress(s, [0.0, 0.0]), "edges must be >= 2 strictly increasing"),
     (lambda s: layer_stress(s, [[0.0, 1.0]]), r"edges must have shape \(n,\), got \(1, 2\)"),
