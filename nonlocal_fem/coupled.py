@@ -41,7 +41,7 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.coupled_forms import anti_plane_residual, gradient_floor, \
-    local_flow_energy, regularised_inertial_number, regularised_stress_ratio
+    local_flow_energy, local_shear_rate, regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
@@ -767,8 +767,7 @@ def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg
     if not ok:
         newton_w.fail("local mu(I) problem")
     I_reg_c.value = options.I_reg
-    floor = gradient_floor(model.law, options.I_reg) / t0
-    gn = ufl.sqrt(ufl.inner(ufl.grad(wl), ufl.grad(wl)) + floor**2)
+    gn = local_shear_rate(wl, model.law, t0, options.I_reg)
     mu = regularised_stress_ratio(model.law, gn * t0, options.I_reg)
     dv = ufl.dx(domain=Vw.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
     for V_, map_, expr in ((Vg, map_g, gn), (Vm, map_m, mu)):
@@ -879,11 +878,11 @@ def _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_
         indicators.append(ind.x.array.copy())
     count = np.maximum(np.sum(indicators, axis=0), 1.0)
     vi = dolfinx.fem.Function(Vw)
-    floor = gradient_floor(model.law, options.I_reg) / t0
     if problem.local:  # the flux of the one-field problem that was solved
-        gn = ufl.sqrt(ufl.inner(ufl.grad(wh), ufl.grad(wh)) + floor**2)
+        gn = local_shear_rate(wh, model.law, t0, options.I_reg)
         tau = P * regularised_stress_ratio(model.law, gn * t0, options.I_reg) * ufl.grad(wh) / gn
     else:
+        floor = gradient_floor(model.law, options.I_reg) / t0
         tau = P * mh * ufl.grad(wh) / ufl.sqrt(gh * gh + floor**2)
     forms_ = {}
     forces = {}

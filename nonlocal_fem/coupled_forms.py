@@ -50,7 +50,8 @@ from nonlocal_fem.forms import Flux, Robin
 from nonlocal_fem.rheology import JopLaw, LinearLaw
 
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
-           "gradient_floor", "local_flow_potential", "local_flow_energy", "momentum_residual",
+           "gradient_floor", "local_shear_rate", "local_flow_potential", "local_flow_energy",
+           "momentum_residual",
            "kinematic_residual", "nonlocal_rate_residual", "anti_plane_residual"]
 
 
@@ -100,7 +101,7 @@ def regularised_stress_ratio(law, I, I_reg: float, mod=ufl):
     ``x = max_e(mu - mu_y)`` is ``b J`` (linear) or ``(mu_2 - mu_s) J/(I0 + J)`` (Jop),
     and the smooth maximum inverts as ``mu = mu_y + x - e^2/(4 x)``. Increasing in I,
     ``mu(0) = 0``, below mu_2 for the Jop law. Used by the local problem with mu
-    eliminated (:func:`local_flow_residual`) and by manufactured solutions.
+    eliminated (:func:`local_flow_energy`) and by manufactured solutions.
     """
     eps = 2.0 * _yield_slope(law) * I_reg
     J = I + _hyperbolic(law, 0.0, eps, mod)
@@ -163,6 +164,12 @@ def local_flow_potential(law, I, I_reg, mod=ufl):
     return law.yield_ratio * I + excess - corner
 
 
+def local_shear_rate(w, law, t0, I_reg):
+    """``|grad w|_d`` [1/s], the shear rate of the local problem with mu eliminated (its
+    stress ratio is ``regularised_stress_ratio(law, t0 |grad w|_d, I_reg)``)."""
+    return _norm_d(ufl.grad(w), gradient_floor(law, I_reg) / t0)
+
+
 def local_flow_energy(w, *, law, P, t0, f, I_reg, dx=ufl.dx):
     """The local mu(I) problem with mu eliminated, as a convex energy of one field, w:
 
@@ -174,8 +181,7 @@ def local_flow_energy(w, *, law, P, t0, f, I_reg, dx=ufl.dx):
     the dead zones of corners, where the mixed form (mu the multiplier of |grad w| = g)
     stalls.
     """
-    d = gradient_floor(law, I_reg) / t0
-    I_w = t0 * _norm_d(ufl.grad(w), d)
+    I_w = t0 * local_shear_rate(w, law, t0, I_reg)
     return (P / t0) * local_flow_potential(law, I_w, I_reg) * dx - f * w * dx
 
 
