@@ -208,8 +208,14 @@ def _prepare(spec: RunSpec, out: Path, resume: bool):
             raise RunError(f"--out {out!s} already holds a run (status {meta.get('status')!r}); "
                            "pass --resume to continue it or choose another directory")
         diff = _spec_diff(meta, spec, out / CHECKPOINT)
-        if diff:
-            raise RunError(f"cannot resume {out!s} with other parameters: " + "; ".join(diff))
+        run_strain = meta["parameters"]["flow"].get("strain")
+        longer = [d for d in diff if not d.startswith("flow.strain:")] == [] and diff \
+            and run_strain is not None and spec.flow.strain > run_strain
+        if diff and not longer:
+            raise RunError(f"cannot resume {out!s} with other parameters: " + "; ".join(diff)
+                           + (f" (only a longer --strain than the run's {run_strain!r} may be "
+                              "asked, to extend it)" if any(d.startswith("flow.strain:") for d in diff)
+                              else ""))
         if not (out / CHECKPOINT).is_file():
             raise RunError(f"cannot resume {out!s}: it has no {CHECKPOINT}")
         return meta
@@ -229,7 +235,8 @@ def run(spec: RunSpec, out, *, resume: bool = False,
         spec: What to run.
         out: Run directory (created; must be new or empty unless ``resume``).
         resume: Continue the run in ``out`` from its last checkpoint; the parameters
-            must be the same as the run's.
+            must be the same as the run's, except a larger ``strain``, which extends
+            the run (also a completed one; recorded in ``metadata["extensions"]``).
         progress: Called after every sample with a dict (``strain``, ``target``,
             ``steps``, ``time`` [s], ``steps_per_s``, ``grain_steps_per_s``).
         stop_after_checkpoints: Stop (as if interrupted) after writing this many
@@ -248,7 +255,16 @@ def run(spec: RunSpec, out, *, resume: bool = False,
     meta = _prepare(spec, out, resume)
     num = spec.numerics
     flow = spec.flow
-    if meta is not None and meta.get("status") == "completed":
+    if meta is not None and flow.strain > meta["parameters"]["flow"].get("strain", flow.strain):
+        # extend the run to a larger strain: from its last checkpoint (written at the end),
+        # recorded in the metadata; the parameters become the longer run's
+        meta.setdefault("extensions", []).append(
+            {"from_strain": meta["parameters"]["flow"]["strain"], "to_strain": flow.strain,
+             "at": _dt.datetime.now(_dt.timezone.utc).isoformat(), "git_commit": _git_commit()})
+        meta["parameters"]["flow"]["strain"] = flow.strain
+        meta["status"] = "interrupted"
+        atomic_write_json(out / METADATA, meta)
+    elif meta is not None and meta.get("status") == "completed":
         return out
     if meta is None:
         system = build_system(spec)

@@ -47,6 +47,26 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, lees_edwards):
     _assert_same(_files(full), _files(part))          # bit for bit
 
 
+@pytest.mark.parametrize("lees_edwards", [False, True])
+def test_extended_run_equals_the_longer_run(tmp_path, lees_edwards):
+    """A completed run resumed with a larger strain continues from its last checkpoint:
+    the same files, bit for bit, as a run made to that strain at once (the short run ends
+    on a checkpoint of the long one's schedule); the extension is recorded. A shorter
+    strain is refused."""
+    spec = small_spec(lees_edwards)
+    longer = dataclasses.replace(spec, flow=dataclasses.replace(spec.flow, strain=1.0))
+    full = runs.run(longer, tmp_path / "full")
+    part = runs.run(spec, tmp_path / "part")
+    runs.run(longer, part, resume=True)
+    meta = runs.load_metadata(part)
+    assert meta["status"] == "completed" and runs.load_spec(part) == longer
+    assert [(e["from_strain"], e["to_strain"]) for e in meta["extensions"]] == [(0.6, 1.0)]
+    _assert_same(_files(full), _files(part))
+    shorter = dataclasses.replace(spec, flow=dataclasses.replace(spec.flow, strain=0.4))
+    with pytest.raises(runs.RunError, match="only a longer --strain than the run's 1.0"):
+        runs.run(shorter, part, resume=True)
+
+
 def test_metadata_and_files(tmp_path):
     spec = small_spec()
     out = runs.run(spec, tmp_path / "r")
