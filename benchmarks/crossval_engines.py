@@ -33,9 +33,7 @@ def window_stats(run_dir: Path, from_strain: float) -> dict:
     """mu, I, P and grain-weighted ell/d over the snapshots at strain >= from_strain
     (the same per-snapshot quantities as `dem-reference analyze`, block errors)."""
     import numpy as np
-    from dem_reference.analyze import _stat, band_of, shear_rate_of
-    from dem_reference.clusters import cluster_stats, snapshot_clusters
-    from dem_reference.measure import love_weber_stress
+    from dem_reference.analyze import _stat, snapshot_measures
     from dem_reference.runs import load_spec, load_snapshot, snapshot_paths
     flow = load_spec(run_dir).flow
     d, rho = flow.grain.diameter, flow.grain.density
@@ -44,14 +42,12 @@ def window_stats(run_dir: Path, from_strain: float) -> dict:
         snap, strain = load_snapshot(p)
         if strain < from_strain:
             continue
-        band = band_of(snap, True)
-        sig = love_weber_stress(snap, band, bin_width=d)
-        mu.append(abs(sig[0, 1]) / sig[1, 1])
-        P.append(sig[1, 1])
-        I.append(abs(shear_rate_of(snap, band)) * d * np.sqrt(rho / sig[1, 1]))
-        cs = cluster_stats(snapshot_clusters(snap))
-        ell.append(cs.ell_weighted / d)
-        jf.append(cs.jammed_fraction)
+        m = snapshot_measures(snap, flow)
+        mu.append(m["mu"])
+        P.append(m["pressure"])
+        I.append(abs(m["shear_rate"]) * d * np.sqrt(rho / m["pressure"]))
+        ell.append(m["cluster_stats"].ell_weighted / d)
+        jf.append(m["cluster_stats"].jammed_fraction)
     return {"mu": _stat(mu), "pressure": _stat(P), "inertial_number": _stat(I),
             "cluster_ell_weighted_over_d": _stat(ell), "jammed_fraction": _stat(jf)}
 

@@ -38,7 +38,8 @@ from dem_reference.runs import (atomic_write_json, load_metadata, load_snapshot,
                                 load_timeseries, snapshot_paths, RunError)
 from dem_reference.snapshot import FLOWING
 
-__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of", "steady_start"]
+__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of", "snapshot_measures",
+           "steady_start"]
 
 
 def band_of(snap, lees_edwards: bool) -> tuple[float, float]:
@@ -68,6 +69,24 @@ def _stat(x) -> dict:
         return {"mean": float(x.mean()), "stderr": float("nan"), "n": int(len(x))}
     b = block_average(x)
     return {"mean": b.mean, "stderr": b.stderr, "n": int(len(x))}
+
+
+def snapshot_measures(snap, flow) -> dict:
+    """What ``analyze`` measures on one snapshot of a run of ``flow``: the band's
+    Love-Weber ``mu`` and ``pressure`` [N/m], its ``shear_rate`` [1/s], the flowing
+    grains' mean ``v_x`` [m/s], the jammed ``clusters`` (with ell_m(y) layers of 2 d for
+    Poiseuille) and their ``cluster_stats``."""
+    le = isinstance(flow, PlaneShear) and flow.lees_edwards
+    d = flow.grain.diameter
+    band = band_of(snap, le)
+    sig = love_weber_stress(snap, band, bin_width=d)
+    edges = layer_edges(snap.box.y0, snap.box.y0 + snap.box.ly, 2 * d) \
+        if isinstance(flow, Poiseuille) else None
+    c = snapshot_clusters(snap, layer_edges=edges)
+    return {"mu": abs(sig[0, 1]) / sig[1, 1], "pressure": sig[1, 1],
+            "shear_rate": shear_rate_of(snap, band),
+            "v_x": float(np.mean(snap.velocities[snap.kind == FLOWING, 0])),
+            "clusters": c, "cluster_stats": cluster_stats(c)}
 
 
 def steady_start(signal) -> tuple[int, bool]:
@@ -116,19 +135,12 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     snaps, strains, mu, P, gdot, vx, stats, clus = [], [], [], [], [], [], [], []
     for p in paths:
         snap, strain = load_snapshot(p)
-        band = band_of(snap, le)
-        sig = love_weber_stress(snap, band, bin_width=d)
-        gd = shear_rate_of(snap, band)
-        edges = layer_edges(snap.box.y0, snap.box.y0 + snap.box.ly, 2 * d) if poiseuille else None
-        c = snapshot_clusters(snap, layer_edges=edges)
+        m = snapshot_measures(snap, flow)
         snaps.append(snap)
         strains.append(strain)
-        mu.append(abs(sig[0, 1]) / sig[1, 1])
-        vx.append(float(np.mean(snap.velocities[snap.kind == FLOWING, 0])))
-        P.append(sig[1, 1])
-        gdot.append(gd)
-        stats.append(cluster_stats(c))
-        clus.append(c)
+        for lst, key in ((mu, "mu"), (vx, "v_x"), (P, "pressure"), (gdot, "shear_rate"),
+                         (stats, "cluster_stats"), (clus, "clusters")):
+            lst.append(m[key])
     mu, P, gdot, strains, vx = map(np.asarray, (mu, P, gdot, strains, vx))
     start, detected = steady_start(vx if poiseuille else mu)
     start = min(start, len(mu) - 2)
