@@ -207,15 +207,14 @@ def _prepare(spec: RunSpec, out: Path, resume: bool):
         if not resume:
             raise RunError(f"--out {out!s} already holds a run (status {meta.get('status')!r}); "
                            "pass --resume to continue it or choose another directory")
-        diff = _spec_diff(meta, spec, out / CHECKPOINT)
         run_strain = meta["parameters"]["flow"].get("strain")
-        longer = [d for d in diff if not d.startswith("flow.strain:")] == [] and diff \
-            and run_strain is not None and spec.flow.strain > run_strain
-        if diff and not longer:
-            raise RunError(f"cannot resume {out!s} with other parameters: " + "; ".join(diff)
-                           + (f" (only a longer --strain than the run's {run_strain!r} may be "
-                              "asked, to extend it)" if any(d.startswith("flow.strain:") for d in diff)
-                              else ""))
+        extend = run_strain is not None and spec.flow.strain > run_strain
+        diff = [d for d in _spec_diff(meta, spec, out / CHECKPOINT)
+                if not (extend and d.startswith("flow.strain:"))]
+        if diff:
+            hint = (f" (only a longer --strain than the run's {run_strain!r} may be asked, to "
+                    "extend it)") if any(d.startswith("flow.strain:") for d in diff) else ""
+            raise RunError(f"cannot resume {out!s} with other parameters: " + "; ".join(diff) + hint)
         if not (out / CHECKPOINT).is_file():
             raise RunError(f"cannot resume {out!s}: it has no {CHECKPOINT}")
         return meta
