@@ -223,6 +223,9 @@ class CoupledOptions:
             preconditioner for the mixed non-local Jacobian (a saddle point: not
             reliable, MUMPS is the default).
         negative_tol: Largest allowed negative shear rate, relative to the scale.
+        flow_rule: How the non-local solve holds ``|grad w| = gdot`` (``coupled_forms``):
+            "complementarity" (mu >= 0 by bounds, |grad w| < gdot allowed where mu = 0;
+            the equality as a fallback if it fails) or "equality" (only).
         petsc_options: Extra PETSc options (override the defaults).
     """
 
@@ -233,6 +236,7 @@ class CoupledOptions:
     continuation_steps: int = 4
     linear_solver: str = "lu"
     negative_tol: float = 1e-6
+    flow_rule: str = "complementarity"
     petsc_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -241,6 +245,9 @@ class CoupledOptions:
         if not (isinstance(self.I_reg, (int, float)) and 0 < self.I_reg < 1):
             raise ValueError(f"I_reg must lie in (0, 1), got {self.I_reg!r}")
         check_newton_options(self)
+        if self.flow_rule not in ("complementarity", "equality"):
+            raise ValueError(f"flow_rule must be 'complementarity' or 'equality', got "
+                             f"{self.flow_rule!r}")
         if self.linear_solver not in ("lu", "iterative"):
             raise ValueError(f"linear_solver must be 'lu' or 'iterative', got "
                              f"{self.linear_solver!r}")
@@ -373,10 +380,11 @@ def _pressure(problem, mesh, V):
 def _corner_locked_cells(dom, walls) -> int:
     """Cells (all ranks) with two or more facets on walls with a given velocity, with a
     warning when there are any: w is fixed on all their boundary nodes but the interior
-    ones (P2: 5 of 6), so the velocity is locked there and mu, the multiplier of
-    ``|grad w| = gdot``, goes strongly negative (-0.5 at the two locked corners of a
-    duct meshed with ``diagonal="right"``, -0.02 with "crossed"). Mesh corners with
-    two cells (``rectangle(..., diagonal="crossed")``; gmsh meshes usually have them)."""
+    ones (P2: 5 of 6), so the velocity is locked there: |grad w| = 0 at the corner while
+    eq. 4 gives gdot > 0, the flow rule cannot hold and mu sits at its bound 0 (without
+    the bound it went to -0.5 at the two locked corners of a duct meshed with
+    ``diagonal="right"``). Mesh corners with two cells (``rectangle(...,
+    diagonal="crossed")``; gmsh meshes usually have them)."""
     tdim = dom.tdim
     mesh = dom.mesh
     mesh.topology.create_connectivity(tdim - 1, tdim)
@@ -389,8 +397,9 @@ def _corner_locked_cells(dom, walls) -> int:
     n = mesh.comm.allreduce(n, op=MPI.SUM)
     if n:
         warnings.warn(f"{n} cell(s) have two or more edges on walls with a given velocity: the "
-                      f"velocity is locked in them and the stress ratio goes negative there; "
-                      f"mesh such corners with two cells (rectangle(..., diagonal='crossed'))",
+                      f"velocity is locked in them, so the flow rule cannot hold there (the "
+                      f"stress ratio sits at 0); mesh such corners with two cells "
+                      f"(rectangle(..., diagonal='crossed'))",
                       RuntimeWarning, stacklevel=3)
     return n
 
@@ -428,6 +437,19 @@ def _free_corners(rate_dofs, Vg):
     return [(bc, [dw[~shared[dv]], dv[~shared[dv]]]) for bc, (dw, dv) in rate_dofs]
 
 
+def _stress_ratio_bounds(u, map_m):
+    """SNES VI bounds on the mixed unknown: mu >= 0 (a magnitude), w and gdot free. With
+    the complementarity form of (K) (``coupled_forms``), this keeps Newton's iterates out
+    of the negative-mu roots that stalled the continuations at a duct's corners."""
+    lo, hi = u.x.petsc_vec.duplicate(), u.x.petsc_vec.duplicate()
+    lo.set(PETSc.NINFINITY)
+    hi.set(PETSc.INFINITY)
+    n_own = u.function_space.dofmap.index_map.size_local * u.function_space.dofmap.index_map_bs
+    idx = np.asarray(map_m).ravel()
+    lo.array[idx[idx < n_own]] = 0.0
+    return lo, hi
+
+
 def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
     """SNES options; ``spd``: the one-field local problem (symmetric positive definite
     Jacobian: MUMPS, or CG + GAMG for the iterative choice)."""
@@ -458,6 +480,7 @@ class _Newton:
 
     def __init__(self, u, bcs, petsc_opts, atol_of):
         self.u, self.bcs, self.opts, self.atol_of = u, bcs, petsc_opts, atol_of
+        self.bounds = None  # (lower, upper) PETSc Vecs for every call while set
         self.attempts = []
         self._count = 0
 
@@ -469,6 +492,9 @@ class _Newton:
             F, self.u, bcs=bcs, petsc_options_prefix=f"ap{self._count}_{kind}_",
             petsc_options=self.opts)
         snes = prob.solver
+        if self.bounds is not None:  # Newton with bounds (reduced-space VI)
+            snes.setType("vinewtonrsls")
+            snes.setVariableBounds(*self.bounds)
         snes.setConvergenceHistory()
         atol = self.atol_of(F, bcs)
         snes.setTolerances(atol=atol)
@@ -580,10 +606,11 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     s_c = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))  # continuation in the non-local term
     scales = (1.0 / f_ref, 1.0 / g_ref, 1.0 / g_ref)
 
-    def residual(local: bool, I_reg=I_reg_c, with_s: bool = False):
+    def residual(local: bool, I_reg=I_reg_c, with_s: bool = False, complementarity=False):
         inv = (lambda gg: inv_of(gg) / s_c) if with_s else inv_of  # noqa: E731
         return anti_plane_residual((w, g, m), (v, s, q), law=model.law, closure_inv_ell2=inv,
                                    c=model.c, P=P, t0=t0, f=f, I_reg=I_reg,
+                                   rate_scale=g_ref if complementarity else None,
                                    boundary_terms=boundary_terms, local=local,
                                    scales=scales, dx=dx)
 
@@ -629,25 +656,36 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         I_reg_c.value = options.I_reg
         set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
 
-    if not problem.local:
+    def nonlocal_stage(complementarity: bool, tag: str) -> bool:
+        # a direct attempt; then, from the start again, at the start's regularisation, by
+        # continuation in s (the non-local term x s, cluster size x sqrt(s)); then
+        # continuation down in I_reg to the target
         saved = u.x.array.copy()
-        F_nl = residual(False, with_s=True)
-        ok = newton(F_nl, "nonlocal", max_it=DIRECT_MAX_IT, stall=STALL_IT)
+        newton.bounds = _stress_ratio_bounds(u, subs[2][1]) if complementarity else None
+        F_nl = residual(False, with_s=True, complementarity=complementarity)
+        I_reg_c.value, s_c.value = options.I_reg, 1.0
+        ok = newton(F_nl, f"nonlocal{tag}", max_it=DIRECT_MAX_IT, stall=STALL_IT)
         if not ok and options.continuation_steps > 0:
-            # from the start again, at the start's regularisation, by continuation in s
-            # (the non-local term x s, cluster size x sqrt(s)); then continuation down in
-            # I_reg to the target
             u.x.array[:] = saved
             I_now = I_reg_c.value = max(options.I_reg, START_REG) if initial is None \
                 else options.I_reg
             s_c.value = S_START
-            ok = newton(F_nl, "nonlocal_s_start") and _continuation(
-                newton, F_nl, s_c, S_START, 1.0, "nonlocal_s", options.continuation_steps)
+            ok = newton(F_nl, f"nonlocal{tag}_s_start") and _continuation(
+                newton, F_nl, s_c, S_START, 1.0, f"nonlocal{tag}_s", options.continuation_steps)
             if ok and options.I_reg < I_now:
-                ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg, "nonlocal_reg",
-                                   options.continuation_steps)
+                ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg,
+                                   f"nonlocal{tag}_reg", options.continuation_steps)
         if not ok:
-            newton.fail("non-local problem")
+            u.x.array[:] = saved
+        newton.bounds = None
+        return ok
+
+    # the flow rule as a complementarity with mu >= 0 first (coupled_forms; it does not
+    # stall at a duct's corners), the equality if that fails (measured: a duct with a
+    # moving wall, whose corners carry a velocity jump)
+    if not problem.local and not ((options.flow_rule == "complementarity" and nonlocal_stage(True, ""))
+                                  or nonlocal_stage(False, "_eq")):
+        newton.fail("non-local problem")
 
     return _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
                    newton, g_ref, dx, t_start)

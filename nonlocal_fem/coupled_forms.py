@@ -15,9 +15,25 @@ the kinematic constraint ``|grad w| = gdot``; this is why ``mu`` is an unknown f
 and not an expression of the kinematics. Three residuals, tested with (v, s, q):
 
     momentum   (M)  Int P m grad(w).grad(v)/g_d dx - Int f v dx                  = 0
-    kinematics (K)  Int (g - |grad w|_d) q dx                                    = 0
+    kinematics (K)  Int (g - |grad w|_d) q dx = 0, or its complementarity form
     non-local  (N)  Int grad(g).grad(s) + (1/(c ell^2)) (g - I_e(m)/t0) s dx
                     - Int_{flux, Robin} q_n s ds                                 = 0
+
+The complementarity form of (K) (:func:`flow_rule_complementarity`, the first choice of
+the non-local solve): ``Int phi(m g_ref, g - |grad w|_d) q dx = 0`` with mu >= 0: mu >= 0,
+``g >= |grad w|``, and one of them is an equality; phi is the Fischer-Burmeister function
+``phi(a, b) = a + b - sqrt(a^2 + b^2 + d^2)`` (zero iff a, b >= 0 and ab = d^2/2), g_ref
+a rate scale. Wherever the material carries stress (mu > 0) it is ``|grad w| = g``;
+where the stress vanishes, the velocity gradient may fall below the rate of eq. 4 (no
+stress, nothing to shear the material). A stress ratio is a magnitude, mu = |tau|/P,
+yet the plain weak constraint ``Int (g - |grad w|) q = 0`` let the multiplier go
+negative (the stress against the velocity gradient, an anti-diffusion in (M)). It did so
+on the bisectors of a duct's corners, where eq. 4 keeps gdot > 0 but the stress
+vanishes: -0.02 in converged fields, down to -0.1 in the Newton iterates that stalled.
+In the continuum the stress vanishes there on lines and points only (the corner
+bisector, mu = f |x - y|/P near a corner; the centre of a duct), so the complementarity
+changes nothing but the discrete problem; the solver keeps Newton's iterates in mu >= 0
+by bounds (SNES VI, :mod:`nonlocal_fem.coupled`).
 
 (N) is eq. 4 divided by ``c ell^2`` as in :mod:`nonlocal_fem.forms` (regular where
 ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
@@ -52,7 +68,7 @@ from nonlocal_fem.rheology import JopLaw, LinearLaw
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
            "gradient_floor", "local_shear_rate", "local_flow_potential", "local_flow_energy",
            "momentum_residual",
-           "kinematic_residual", "nonlocal_rate_residual", "anti_plane_residual"]
+           "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual", "anti_plane_residual"]
 
 
 def smooth_max(x, eps, mod=ufl):
@@ -131,8 +147,16 @@ def momentum_residual(w, g, m, v, P, f, d, dx=ufl.dx):
 
 
 def kinematic_residual(w, g, q, d, dx=ufl.dx):
-    """(K): ``Int (g - sqrt(|grad w|^2 + d^2)) q dx``."""
+    """(K) as an equality: ``Int (g - sqrt(|grad w|^2 + d^2)) q dx``."""
     return (g - _norm_d(ufl.grad(w), d)) * q * dx
+
+
+def flow_rule_complementarity(w, g, m, q, d, rate_scale, dx=ufl.dx):
+    """(K) as a complementarity: ``Int phi(m g_ref, g - |grad w|_d) q dx`` (module
+    docstring), ``rate_scale`` [1/s] = g_ref. Where mu > 0 its linearisation is the
+    equality's."""
+    a, b = m * rate_scale, g - _norm_d(ufl.grad(w), d)
+    return (a + b - ufl.sqrt(a * a + b * b + d * d)) * q * dx
 
 
 def nonlocal_rate_residual(g, gdot_b, s, inv_ell2, c, boundary_terms=(), dx=ufl.dx):
@@ -185,7 +209,7 @@ def local_flow_energy(w, *, law, P, t0, f, I_reg, dx=ufl.dx):
     return (P / t0) * local_flow_potential(law, I_w, I_reg) * dx - f * w * dx
 
 
-def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg,
+def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg, rate_scale=None,
                         boundary_terms=(), local=False, scales=(1.0, 1.0, 1.0), dx=ufl.dx):
     """The full residual (M) + (K) + (N) of the coupled anti-plane problem.
 
@@ -197,6 +221,7 @@ def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg,
         c: Window factor (1/24 square window, 1/32 disc).
         P: Pressure [Pa] (UFL). t0: inertial time [s] (UFL). f: body force [N/m^3].
         I_reg: Regularisation [-] (module docstring).
+        rate_scale: g_ref [1/s]: (K) as the complementarity; None: as the equality.
         boundary_terms: (ds, Flux | Robin) pairs for the shear rate.
         local: The local mu(I) problem instead of eq. 4.
         scales: Factors multiplying (M), (K), (N) (conditioning of the residual norm).
@@ -206,7 +231,8 @@ def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg,
     d = gradient_floor(law, I_reg) / t0
     gdot_b = regularised_inertial_number(law, m, I_reg) / t0
     FM = momentum_residual(w, g, m, v, P, f, d, dx)
-    FK = kinematic_residual(w, g, q, d, dx)
+    FK = kinematic_residual(w, g, q, d, dx) if rate_scale is None else \
+        flow_rule_complementarity(w, g, m, q, d, rate_scale, dx)
     if local:
         FN = (g - gdot_b) * s * dx
     else:

@@ -431,6 +431,18 @@ def _duct_corners(diagonal, n):
     return sol, g.x.array[at_corner], m.x.array, [str(w.message) for w in caught]
 
 
+def _flow_rule_slack(sol):
+    """(gdot - |grad w|)/gdot at the shear-rate nodes, |grad w| averaged over the cells
+    around each node (vertex quadrature): 0 where the flow rule holds."""
+    w, g = sol.velocity, sol.shear_rate
+    V = g.function_space
+    dv = ufl.dx(domain=V.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
+    te = ufl.TestFunction(V)
+    num, den = (dolfinx.fem.assemble_vector(dolfinx.fem.form(e * te * dv)).array for e in
+                (ufl.sqrt(ufl.inner(ufl.grad(w), ufl.grad(w))), 1.0))
+    return (g.x.array - num / den) / g.x.array
+
+
 def test_duct_corners_keep_eq4_instead_of_the_wall_rate():
     """At a corner of two no-slip walls grad w = 0, so |grad w| = gdot cannot meet an
     imposed wall rate there: the corner DOFs are left free (eq. 4 and the kinematics).
@@ -446,7 +458,10 @@ def test_duct_corners_keep_eq4_instead_of_the_wall_rate():
 
 def test_corner_locked_cells_are_reported():
     """With diagonal="right" two duct corners lie in one cell with two wall edges each:
-    the velocity is locked there (w fixed on 5 of 6 P2 nodes) and mu goes negative."""
+    the velocity is locked there (w fixed on 5 of 6 P2 nodes), so |grad w| = 0 at those
+    corners while eq. 4 gives gdot > 0: the flow rule cannot hold and mu sits at its
+    bound 0 (before the bound, mu went to -0.5 there). Exactly those two nodes."""
     sol, _, mu, warned = _duct_corners("right", 16)
     assert [w for w in warned if w.startswith("2 cell(s) have two or more edges on walls")], warned
-    assert mu.min() < -0.1        # what the warning is about
+    broken = _flow_rule_slack(sol) > 0.5                      # what the warning is about
+    assert broken.sum() == 2 and np.all(mu[broken] < 1e-10), (broken.sum(), mu[broken])
