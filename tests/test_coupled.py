@@ -456,6 +456,31 @@ def test_duct_corners_keep_eq4_instead_of_the_wall_rate():
     assert not [w for w in warned if "locked" in w], warned
 
 
+def test_flow_rule_complementarity_and_equality_agree():
+    """The two forms of (K) differ only where the stress vanishes (a duct's corner
+    bisectors and centre), a set whose area falls with h. On the crossed duct with wall
+    shear rates the flow rates differ by 1.0e-3 / 9.6e-4 (12 / 24 cells; 7.4e-4 at 48),
+    some 1/90 of what refining 12 -> 24 changes (8.5 %): a difference far inside the
+    discretisation error. The complementarity keeps mu >= 0 and converges without the
+    fallback; the equality's mu goes negative (-0.036 at 24 cells, measured)."""
+    sides = ("left", "right", "bottom", "top")
+    Q, mu_min = {}, {}
+    for n in (12, 24):
+        prob = AntiPlaneProblem(rectangle(20e-3, 20e-3, n, n, diagonal="crossed"), CLUSTER,
+                                70000.0, P, walls=[Wall(s) for s in sides],
+                                bcs=[ShearRate(s, 20.0) for s in sides])
+        for rule in ("complementarity", "equality"):
+            sol = solve(prob, CoupledOptions(flow_rule=rule))
+            Q[n, rule], mu_min[n, rule] = sol.flow_rate(), sol.stress_ratio.x.array.min()
+            if rule == "complementarity":
+                assert not [a for a in sol.info["attempts"] if "_eq" in a["kind"]]
+    refinement = abs(Q[24, "equality"] / Q[12, "equality"] - 1)
+    for n in (12, 24):
+        assert abs(Q[n, "complementarity"] / Q[n, "equality"] - 1) < 0.05 * refinement
+        assert mu_min[n, "complementarity"] >= 0.0
+    assert mu_min[24, "equality"] < -0.01           # the difference is real
+
+
 def test_corner_locked_cells_are_reported():
     """With diagonal="right" two duct corners lie in one cell with two wall edges each:
     the velocity is locked there (w fixed on 5 of 6 P2 nodes), so |grad w| = 0 at those
