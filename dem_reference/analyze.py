@@ -192,7 +192,10 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     summary["profiles"] = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
                            "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
                            "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),
-                           "ell_m": None if ell_m is None else ell_m.tolist()}
+                           "ell_m": None if ell_m is None else ell_m.tolist(),
+                           "errors": {k: v.tolist() for k, v in prof.errors.items()},
+                           "errors_definition": "standard errors of the time averages (block "
+                                                "averaging per layer; mu, I: delta method)"}
     if plots:
         from dem_reference.plot import plot_profiles, plot_snapshot
         label = (f"{flow.kind}{' (Lees-Edwards)' if le else ''}, N = {flow.n_grains}, "

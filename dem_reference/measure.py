@@ -301,6 +301,12 @@ class LayerProfiles:
         d: Grain diameter used in ``I`` [m].
         rho: Grain density used in ``I`` [kg/m^2].
         n_snapshots: Number of snapshots averaged.
+        errors: Standard errors of the time averages, keyed ``v_x``, ``shear_rate``,
+            ``solid_fraction``, ``mu``, ``pressure``, ``inertial_number`` ((L,) each, same
+            units): block averaging (:func:`block_average`, automatic) of each layer's
+            series over the snapshots; for the ratios mu and I, of their linearisation in
+            the snapshot's stresses and shear rate (delta method, covariances included).
+            NaN with fewer than 4 snapshots or where a snapshot leaves the layer empty.
     """
 
     y: np.ndarray
@@ -315,6 +321,49 @@ class LayerProfiles:
     d: float
     rho: float
     n_snapshots: int
+    errors: dict
+
+
+_PROFILE_KEYS = ("v_x", "shear_rate", "solid_fraction", "mu", "pressure", "inertial_number")
+
+
+def _profile_quantities(sums: dict, y, cell_area, stress_area, d: float, rho: float) -> dict:
+    """The profiles of :class:`LayerProfiles` from extensive layer sums (one snapshot's, or
+    the sum over snapshots with the areas summed likewise)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mass = sums["mass"]
+        v_x = np.where(mass > 0, _mean_flow(y, mass, sums["ymass"], sums["momentum"])[:, 0], np.nan) \
+            if np.any(mass > 0) else np.full(len(y), np.nan)
+        gdot = np.gradient(v_x, y) if len(y) > 1 else np.full(1, np.nan)
+        sigma = np.where(stress_area[:, None, None] > 0,
+                         (sums["contact"] + sums["kinetic"]) / stress_area[:, None, None], np.nan)
+        p = sigma[:, 1, 1]
+        inertial = np.where(p > 0, np.abs(gdot) * d * np.sqrt(rho / np.where(p > 0, p, 1.0)), np.nan)
+        mu = np.abs(sigma[:, 0, 1]) / p
+    return {"v_x": v_x, "shear_rate": gdot, "solid_fraction": sums["grain_area"] / cell_area,
+            "sigma": sigma, "mu": mu, "pressure": p, "inertial_number": inertial}
+
+
+def _profile_errors(parts: list, mean: dict, y, cell_area, periodic_y: bool, d: float,
+                    rho: float) -> dict:
+    """Standard errors of the profiles (:class:`LayerProfiles` ``errors``)."""
+    nan = np.full(len(y), np.nan)
+    if len(parts) < 4:
+        return {k: nan.copy() for k in _PROFILE_KEYS}
+    per = [_profile_quantities(q, y, cell_area, cell_area if periodic_y else q["stress_area"], d, rho)
+           for q in parts]
+    series = {k: np.array([q[k] for q in per]) for k in ("v_x", "shear_rate", "solid_fraction", "pressure")}
+    sxy = np.array([q["sigma"][:, 0, 1] for q in per])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p, g, mu, inertial = mean["pressure"], mean["shear_rate"], mean["mu"], mean["inertial_number"]
+        # first-order change of mu = |s_xy|/s_yy and I = |gdot| d sqrt(rho/P) per snapshot
+        series["mu"] = (np.sign(mean["sigma"][:, 0, 1]) * sxy - mu * series["pressure"]) / p
+        series["inertial_number"] = inertial * (series["shear_rate"] / g - 0.5 * series["pressure"] / p)
+    out = {}
+    for k, z in series.items():
+        ok = np.all(np.isfinite(z), axis=0)
+        out[k] = np.array([block_average(z[:, i]).stderr if ok[i] else np.nan for i in range(len(y))])
+    return out
 
 
 def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = None,
@@ -344,10 +393,9 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
     if not snaps:
         raise ValueError("snapshots must be a non-empty sequence, got 0 snapshots")
     e = _check_edges(edges, snaps[0].box)
-    tot = None
-    for s in snaps:
-        part = _layer_sums(s, e, None if mean_velocity is None else mean_velocity(s), include_walls)
-        tot = part if tot is None else {k: tot[k] + part[k] for k in tot}
+    parts = [_layer_sums(s, e, None if mean_velocity is None else mean_velocity(s), include_walls)
+             for s in snaps]
+    tot = {k: np.sum([q[k] for q in parts], axis=0) for k in parts[0]}
     s0 = snaps[0]
     flow = np.asarray(s0.kind) == FLOWING
     flow = flow if flow.any() else np.ones_like(flow)
@@ -356,22 +404,14 @@ def layer_profiles(snapshots: Sequence[Snapshot], edges, *, d: float | None = No
     for name, val in (("d", d), ("rho", rho)):
         if not val > 0:
             raise ValueError(f"{name} must be > 0, got {val!r}")
-    area = len(snaps) * s0.box.lx * np.diff(e)
-    stress_area = area if s0.box.periodic_y else tot["stress_area"]
+    cell = s0.box.lx * np.diff(e)
+    area = len(snaps) * cell
     y = 0.5 * (e[1:] + e[:-1])
     if not np.any(tot["mass"] > 0):
         raise ValueError(f"no grain lies in the layers between {float(e[0])!r} and {float(e[-1])!r} m")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        v_x = np.where(tot["mass"] > 0, _mean_flow(y, tot["mass"], tot["ymass"], tot["momentum"])[:, 0], np.nan)
-        gdot = np.gradient(v_x, y) if len(y) > 1 else np.full(1, np.nan)
-        sigma = np.where(stress_area[:, None, None] > 0,
-                         (tot["contact"] + tot["kinetic"]) / stress_area[:, None, None], np.nan)
-        p = sigma[:, 1, 1]
-        inertial = np.where(p > 0, np.abs(gdot) * d * np.sqrt(rho / np.where(p > 0, p, 1.0)), np.nan)
-        mu = np.abs(sigma[:, 0, 1]) / p
-    return LayerProfiles(y=y, edges=e, v_x=v_x, shear_rate=gdot, solid_fraction=tot["grain_area"] / area,
-                         sigma=sigma, mu=mu, pressure=p, inertial_number=inertial, d=d, rho=rho,
-                         n_snapshots=len(snaps))
+    q = _profile_quantities(tot, y, area, area if s0.box.periodic_y else tot["stress_area"], d, rho)
+    errors = _profile_errors(parts, q, y, cell, s0.box.periodic_y, d, rho)
+    return LayerProfiles(y=y, edges=e, d=d, rho=rho, n_snapshots=len(snaps), errors=errors, **q)
 
 
 @dataclass(frozen=True)

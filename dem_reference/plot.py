@@ -97,14 +97,21 @@ def plot_profiles(prof, ell, path, *, title: str = "", d: float, band=None) -> N
     y = prof.y / d
     t0 = d * np.sqrt(prof.rho / np.nanmean(prof.pressure))
     fig, axs = plt.subplots(1, 5, figsize=(15, 4.2), sharey=True)
-    axs[0].plot(prof.v_x * t0 / d, y, "o-", ms=3)
-    axs[0].set_xlabel(r"$v_x\,t_0/d$")
-    axs[1].plot(prof.shear_rate * t0, y, "o-", ms=3)
+
+    def curve(ax, key, scale=1.0, fmt="o-", **kw):
+        # the profile with +-2 standard errors of its time average (a band; none if unknown)
+        x, e = scale * getattr(prof, key), scale * prof.errors[key]
+        line, = ax.plot(x, y, fmt, ms=3, **kw)
+        ax.fill_betweenx(y, x - 2 * e, x + 2 * e, color=line.get_color(), alpha=0.25, lw=0)
+
+    curve(axs[0], "v_x", t0 / d)
+    axs[0].set_xlabel(r"$v_x\,t_0/d$ ($\pm 2$ s.e.)")
+    curve(axs[1], "shear_rate", t0)
     axs[1].set_xlabel(r"$\dot\gamma\,t_0$")
-    axs[2].plot(prof.solid_fraction, y, "o-", ms=3)
+    curve(axs[2], "solid_fraction")
     axs[2].set_xlabel(r"solid fraction $\phi$")
-    axs[3].plot(prof.mu, y, "o-", ms=3, label=r"$\mu$")
-    axs[3].plot(prof.inertial_number, y, "s-", ms=3, label="$I$")
+    curve(axs[3], "mu", label=r"$\mu$")
+    curve(axs[3], "inertial_number", fmt="s-", label="$I$")
     axs[3].set_xlabel(r"$\mu$, $I$")
     axs[3].legend(fontsize=8)
     if ell is not None:

@@ -107,6 +107,38 @@ def test_layer_profiles_of_a_linear_shear_flow():
     assert prof.d == pytest.approx(0.9 * a) and prof.rho == pytest.approx(rho) and prof.n_snapshots == 20
 
 
+def test_layer_profile_error_bars_match_the_spread_of_repeated_runs():
+    """100 independent 'runs' of 16 snapshots each (noisy velocities, contact forces that
+    scatter from snapshot to snapshot and contact to contact): each layer's reported
+    standard error matches the spread of that layer's time average over the runs. The
+    ratio, averaged over the 10 layers, is checked within [0.8, 1.25]: the spread of 100
+    runs is known to 7 % (1/sqrt(2 x 99); the layers share each snapshot's force scale,
+    so averaging over them does not shrink it); measured 0.90-1.13 over three seeds."""
+    a, gdot, n_runs, n_snaps = 2e-3, 25.0, 100, 16
+    rng = np.random.default_rng(11)
+    keys = ("v_x", "shear_rate", "mu", "pressure", "inertial_number")
+    means, errs = {k: [] for k in keys}, {k: [] for k in keys}
+    for _ in range(n_runs):
+        snaps = []
+        for _ in range(n_snaps):
+            s = lattice(nx=10, ny=10, a=a, f_n=3.0 * (1 + 0.2 * rng.standard_normal()),
+                        f_t=0.9 + 0.2 * rng.standard_normal())
+            forces = s.contact_forces * (1 + 0.3 * rng.standard_normal((len(s.contact_forces), 1)))
+            vel = np.column_stack([gdot * (s.positions[:, 1] - s.box.ly / 2), np.zeros(s.n_grains)])
+            vel += rng.normal(0, 0.1 * gdot * a, vel.shape)
+            snaps.append(Snapshot(0.0, s.positions, vel, s.omega, s.radii, s.masses, s.kind, s.box,
+                                  s.contact_pairs, forces, s.contact_branches))
+        prof = layer_profiles(snaps, layer_edges(0.0, snaps[0].box.ly, a))
+        for k in keys:
+            means[k].append(getattr(prof, k))
+            errs[k].append(prof.errors[k])
+    for k in keys:
+        spread = np.std(means[k], axis=0, ddof=1)
+        ratio = np.mean(np.mean(errs[k], axis=0) / spread)
+        assert 0.8 < ratio < 1.25, (k, ratio)
+    assert np.all(np.isnan(layer_profiles(snaps[:3], layer_edges(0.0, snaps[0].box.ly, a)).errors["mu"]))
+
+
 def test_lees_edwards_layers_use_the_image_velocity():
     """Grains that straddle the y seam enter the top layer as their image above, moving
     shear_rate * ly faster: the profile stays exactly linear and v' = 0."""
