@@ -467,8 +467,13 @@ def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
         # relative pivot threshold of 1e-3 (MUMPS: 1e-2) delays fewer pivots: 2.5x faster
         # factorisations on the benchmark duct (19.5k DOFs: 31.8 -> 12.9 s) with the same
         # Newton history (86 iterations; 33k DOFs: the same residuals to 3 digits)
+        # The VI Newton's reduced Jacobian is a new matrix at every iteration, so MUMPS
+        # analyses each one: the QAMD ordering (icntl_7 = 6) analyses faster than the
+        # default (METIS here). bench_coupled, same Newton histories: 1.7-2x faster at
+        # 10k-45k DOFs, 1.09x slower at 98k on 1 rank (the numeric factorisation dominates
+        # there), 1.4-1.9x faster at every size on 2 ranks
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                  "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3}
+                  "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3, "mat_mumps_icntl_7": 6}
     else:
         linear = {"ksp_type": "gmres", "ksp_rtol": 1e-8, "ksp_gmres_restart": 200,
                   "ksp_max_it": 2000, "snes_ksp_ew": True}
