@@ -688,12 +688,19 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     # the flow rule as a complementarity with mu >= 0 first (coupled_forms; it does not
     # stall at a duct's corners), the equality if that fails (measured: a duct with a
     # moving wall, whose corners carry a velocity jump)
-    if not problem.local and not ((options.flow_rule == "complementarity" and nonlocal_stage(True, ""))
-                                  or nonlocal_stage(False, "_eq")):
-        newton.fail("non-local problem")
+    rules = ("complementarity", "equality") if options.flow_rule == "complementarity" \
+        else ("equality",)
+    flow_rule = None
+    if not problem.local:
+        flow_rule = next((r for r in rules if nonlocal_stage(r == "complementarity",
+                                                             "_eq" * (r == "equality"))), None)
+        if flow_rule is None:
+            newton.fail("non-local problem")
 
-    return _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
-                   newton, g_ref, dx, t_start)
+    sol = _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
+                  newton, g_ref, dx, t_start)
+    sol.info["flow_rule"] = flow_rule  # the form of (K) the non-local solve converged with
+    return sol
 
 
 START_REG = 1e-1  # I_reg of the local start (a soft law: Newton converges in a few steps)

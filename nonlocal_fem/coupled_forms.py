@@ -20,8 +20,8 @@ and not an expression of the kinematics. Three residuals, tested with (v, s, q):
                     - Int_{flux, Robin} q_n s ds                                 = 0
 
 The complementarity form of (K) (:func:`flow_rule_complementarity`, the first choice of
-the non-local solve): ``Int phi(m g_ref, g - |grad w|_d) q dx = 0`` with mu >= 0: mu >= 0,
-``g >= |grad w|``, and one of them is an equality; phi is the Fischer-Burmeister function
+the non-local solve): ``Int phi(m g_ref, g - |grad w|_d) q dx = 0``, which holds mu >= 0,
+``g >= |grad w|`` and one of them as an equality; phi is the Fischer-Burmeister function
 ``phi(a, b) = a + b - sqrt(a^2 + b^2 + d^2)`` (zero iff a, b >= 0 and ab = d^2/2), g_ref
 a rate scale. Wherever the material carries stress (mu > 0) it is ``|grad w| = g``;
 where the stress vanishes, the velocity gradient may fall below the rate of eq. 4 (no
@@ -68,7 +68,8 @@ from nonlocal_fem.rheology import JopLaw, LinearLaw
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
            "gradient_floor", "local_shear_rate", "local_flow_potential", "local_flow_energy",
            "momentum_residual",
-           "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual", "anti_plane_residual"]
+           "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual",
+           "anti_plane_residual"]
 
 
 def smooth_max(x, eps, mod=ufl):

@@ -472,8 +472,7 @@ def test_flow_rule_complementarity_and_equality_agree():
         for rule in ("complementarity", "equality"):
             sol = solve(prob, CoupledOptions(flow_rule=rule))
             Q[n, rule], mu_min[n, rule] = sol.flow_rate(), sol.stress_ratio.x.array.min()
-            if rule == "complementarity":
-                assert not [a for a in sol.info["attempts"] if "_eq" in a["kind"]]
+            assert sol.info["flow_rule"] == rule        # no fallback
     refinement = abs(Q[24, "equality"] / Q[12, "equality"] - 1)
     for n in (12, 24):
         assert abs(Q[n, "complementarity"] / Q[n, "equality"] - 1) < 0.05 * refinement
