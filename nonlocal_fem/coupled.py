@@ -491,11 +491,27 @@ class _Newton:
 
     def __call__(self, F, kind: str, bcs=None, max_it: int | None = None,
                  stall: int = 0) -> bool:
+        """One Newton attempt from the field in ``u``. When MUMPS runs out of its workspace
+        (the stiff first step of the continuation in s on a 250k-DOF duct: INFOG(1) = -9
+        with 4x the estimate), the attempt is repeated from the same field with twice, then
+        four times that workspace (it is allocated up front, so the default stays small)."""
+        start = self.u.x.array.copy()
+        opts = self.opts
+        for _ in range(3):
+            ok, out_of_memory = self._attempt(F, kind, bcs, max_it, stall, opts)
+            if not out_of_memory or "mat_mumps_icntl_14" not in opts:
+                return ok
+            opts = opts | {"mat_mumps_icntl_14": 2 * (100 + opts["mat_mumps_icntl_14"]) - 100}
+            self.attempts[-1]["kind"] += "_out_of_memory"
+            self.u.x.array[:] = start
+        return ok
+
+    def _attempt(self, F, kind, bcs, max_it, stall, opts) -> tuple[bool, bool]:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         prob = dolfinx.fem.petsc.NonlinearProblem(
             F, self.u, bcs=bcs, petsc_options_prefix=f"ap{self._count}_{kind}_",
-            petsc_options=self.opts)
+            petsc_options=opts)
         snes = prob.solver
         if self.bounds is not None:  # Newton with bounds (reduced-space VI)
             snes.setType("vinewtonrsls")
@@ -514,7 +530,9 @@ class _Newton:
         finite = bool(np.all(np.isfinite(self.u.x.array)))
         self.attempts.append({"kind": kind, "reason": reason, "iterations": int(snes.getIterationNumber()),
                               "residuals": hist, "seconds": time.perf_counter() - t})
-        return reason > 0 and finite
+        out_of_memory = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and \
+            snes.getKSP().getPC().getFailedReason() == PETSc.PC.FailedReason.FACTOR_OUTMEMORY
+        return reason > 0 and finite, out_of_memory
 
     def fail(self, what: str):
         last = self.attempts[-1]

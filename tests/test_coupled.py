@@ -480,6 +480,22 @@ def test_flow_rule_complementarity_and_equality_agree():
     assert mu_min[24, "equality"] < -0.01           # the difference is real
 
 
+def test_mumps_out_of_memory_is_retried_with_more_workspace():
+    """No extra workspace (icntl_14 = 0) and a strict pivot threshold (many delayed pivots,
+    measured: the first non-local attempt runs out of memory, MUMPS INFOG(1) = -9): the
+    attempt is repeated with twice the workspace and the solve ends on the field of the
+    default options."""
+    sides = ("left", "right", "bottom", "top")
+    prob = AntiPlaneProblem(rectangle(20e-3, 20e-3, 12, 12, diagonal="crossed"), CLUSTER,
+                            70000.0, P, walls=[Wall(s) for s in sides],
+                            bcs=[ShearRate(s, 20.0) for s in sides])
+    tight = solve(prob, CoupledOptions(petsc_options={"mat_mumps_icntl_14": 0,
+                                                      "mat_mumps_cntl_1": 0.5}))
+    assert [a for a in tight.info["attempts"] if a["kind"].endswith("_out_of_memory")]
+    ref = solve(prob)
+    assert abs(tight.flow_rate() / ref.flow_rate() - 1) < 1e-8
+
+
 def test_corner_locked_cells_are_reported():
     """With diagonal="right" two duct corners lie in one cell with two wall edges each:
     the velocity is locked there (w fixed on 5 of 6 P2 nodes), so |grad w| = 0 at those
