@@ -710,8 +710,9 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         else ("equality",)
     flow_rule = None
     if not problem.local:
-        flow_rule = next((r for r in rules if nonlocal_stage(r == "complementarity",
-                                                             "_eq" * (r == "equality"))), None)
+        tags = {"complementarity": "", "equality": "_eq"}  # of the attempts' kinds
+        flow_rule = next((r for r in rules if nonlocal_stage(r == "complementarity", tags[r])),
+                         None)
         if flow_rule is None:
             newton.fail("non-local problem")
 
