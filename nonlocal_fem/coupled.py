@@ -494,14 +494,15 @@ class _Newton:
         """One Newton attempt from the field in ``u``. When MUMPS runs out of its workspace
         (the stiff first step of the continuation in s on a 250k-DOF duct: INFOG(1) = -9
         with 4x the estimate), the attempt is repeated from the same field with twice, then
-        four times that workspace (it is allocated up front, so the default stays small)."""
+        four times that workspace (it is allocated up front, so the default stays small),
+        and the later attempts keep the larger workspace."""
         start = self.u.x.array.copy()
-        opts = self.opts
         for _ in range(3):
-            ok, out_of_memory = self._attempt(F, kind, bcs, max_it, stall, opts)
-            if not out_of_memory or "mat_mumps_icntl_14" not in opts:
+            ok, out_of_memory = self._attempt(F, kind, bcs, max_it, stall, self.opts)
+            if not out_of_memory or "mat_mumps_icntl_14" not in self.opts:
                 return ok
-            opts = opts | {"mat_mumps_icntl_14": 2 * (100 + opts["mat_mumps_icntl_14"]) - 100}
+            extra = self.opts["mat_mumps_icntl_14"]          # % over MUMPS's estimate
+            self.opts = self.opts | {"mat_mumps_icntl_14": 2 * (100 + extra) - 100}
             self.attempts[-1]["kind"] += "_out_of_memory"
             self.u.x.array[:] = start
         return ok
