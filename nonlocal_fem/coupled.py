@@ -49,7 +49,8 @@ from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, Nonloca
 from nonlocal_fem.solve import ConvergenceError, check_newton_options, residual_norm
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
-           "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "run_case"]
+           "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "vertex_average",
+           "run_case"]
 
 
 # --- problem description -------------------------------------------------------------
@@ -680,10 +681,12 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         I_reg_c.value = options.I_reg
         set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
 
-    def nonlocal_stage(complementarity: bool, tag: str) -> bool:
-        # a direct attempt; then, from the start again, at the start's regularisation, by
-        # continuation in s (the non-local term x s, cluster size x sqrt(s)); then
-        # continuation down in I_reg to the target
+    def nonlocal_stage(rule: str) -> bool:
+        # with the flow rule as ``rule``: a direct attempt; then, from the start again, at
+        # the start's regularisation, by continuation in s (the non-local term x s, cluster
+        # size x sqrt(s)); then continuation down in I_reg to the target
+        complementarity = rule == "complementarity"
+        tag = "" if complementarity else "_eq"          # in the attempts' kinds
         saved = u.x.array.copy()
         newton.bounds = _stress_ratio_bounds(u, subs[2][1]) if complementarity else None
         F_nl = residual(False, with_s=True, complementarity=complementarity)
@@ -711,9 +714,7 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         else ("equality",)
     flow_rule = None
     if not problem.local:
-        tags = {"complementarity": "", "equality": "_eq"}  # of the attempts' kinds
-        flow_rule = next((r for r in rules if nonlocal_stage(r == "complementarity", tags[r])),
-                         None)
+        flow_rule = next((r for r in rules if nonlocal_stage(r)), None)
         if flow_rule is None:
             newton.fail("non-local problem")
 
@@ -839,19 +840,24 @@ def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg
     I_reg_c.value = options.I_reg
     gn = local_shear_rate(wl, model.law, t0, options.I_reg)
     mu = regularised_stress_ratio(model.law, gn * t0, options.I_reg)
-    dv = ufl.dx(domain=Vw.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
     for V_, map_, expr in ((Vg, map_g, gn), (Vm, map_m, mu)):
-        # at each node, the area-weighted mean of the cells' values there (grad w jumps
-        # between cells): lumped projection with vertex quadrature; positive, exact for
-        # what the cells agree on, also on the boundary
-        te = ufl.TestFunction(V_)
-        num, den = (dolfinx.fem.assemble_vector(dolfinx.fem.form(e * te * dv)) for e in (expr, 1.0))
-        for vec in (num, den):
-            vec.scatter_reverse(dolfinx.la.InsertMode.add)
-            vec.scatter_forward()
-        u.x.array[map_] = num.array / den.array
+        u.x.array[map_] = vertex_average(expr, V_)
     u.x.array[map_w] = wl.x.array
     u.x.scatter_forward()
+
+
+def vertex_average(expr, V) -> np.ndarray:
+    """At each node of the P1 space V, the area-weighted mean of the cells' values of
+    ``expr`` there (for fields that jump between cells, as grad w): a lumped projection
+    with vertex quadrature; positive for a positive expr, exact for what the cells agree
+    on, also on the boundary. Local array of V, ghosts included."""
+    dv = ufl.dx(domain=V.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
+    te = ufl.TestFunction(V)
+    num, den = (dolfinx.fem.assemble_vector(dolfinx.fem.form(e * te * dv)) for e in (expr, 1.0))
+    for vec in (num, den):
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.scatter_forward()
+    return num.array / den.array
 
 
 def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations=8):

@@ -11,7 +11,7 @@ import pytest
 
 from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
 from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
-    solve
+    solve, vertex_average
 from nonlocal_fem.coupled_forms import gradient_floor, local_flow_potential, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.flows import Poiseuille
@@ -435,12 +435,8 @@ def _flow_rule_slack(sol):
     """(gdot - |grad w|)/gdot at the shear-rate nodes, |grad w| averaged over the cells
     around each node (vertex quadrature): 0 where the flow rule holds."""
     w, g = sol.velocity, sol.shear_rate
-    V = g.function_space
-    dv = ufl.dx(domain=V.mesh, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1})
-    te = ufl.TestFunction(V)
-    num, den = (dolfinx.fem.assemble_vector(dolfinx.fem.form(e * te * dv)).array for e in
-                (ufl.sqrt(ufl.inner(ufl.grad(w), ufl.grad(w))), 1.0))
-    return (g.x.array - num / den) / g.x.array
+    grad_norm = vertex_average(ufl.sqrt(ufl.inner(ufl.grad(w), ufl.grad(w))), g.function_space)
+    return (g.x.array - grad_norm) / g.x.array
 
 
 def test_duct_corners_keep_eq4_instead_of_the_wall_rate():
