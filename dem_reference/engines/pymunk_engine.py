@@ -39,8 +39,11 @@ boundaries. This adapter adds them:
   rescaling opens or closes every gap.) Re-labelling a grain that crosses the seam
   changes the cell's momentum by an image offset; a uniform Galilean shift at every sync
   keeps the mean peculiar velocity at zero.
-* **Bulk arrays, two kinds of step.** Every step reads and writes velocities and spins
-  of all bodies in bulk (``VELOCITY | ANGULAR_VELOCITY``) to fold the images; positions
+* **Bulk arrays, two kinds of step.** Every step reads and writes the velocities and
+  spins of the bodies the fold changes (grains with images, images, carriers) to fold the
+  images, through one NumPy view of Chipmunk's body structs (``_map_velocities``: the
+  bulk ``pymunk.batch`` setter, which sets every body through Chipmunk's setters, cost 4x
+  the read and 10 % of the step); positions
   (wraps, ghost re-sync with their accumulated position corrections, ghost bands) are
   handled on *sync* steps, spaced so that no grain or image moves more than
   ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
@@ -57,8 +60,9 @@ boundaries. This adapter adds them:
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
   kinematic driver, pushed with ``P lx`` and weakly damped.
 
-The step loop uses bulk ``pymunk.batch`` reads and writes and NumPy; the buffer
-layout is read from ``pymunk.batch.get_body_layout`` / ``get_arbiter_layout``.
+The step loop uses bulk ``pymunk.batch`` reads and writes (all bodies at sync steps,
+the contacts) and NumPy; the buffer layout is read from ``pymunk.batch.get_body_layout``
+/ ``get_arbiter_layout``, that of the body structs is checked against them.
 Pair friction and restitution are products of the two shapes' values, so each
 shape gets the square root of the target. ``collision_persistence = 1`` (separated
 contacts must not keep stale impulses). Inside, lengths are in d, times in t0 and
@@ -74,6 +78,7 @@ import time as _time
 import numpy as np
 import pymunk
 import pymunk.batch as pb
+from pymunk._chipmunk_cffi import ffi
 from scipy.spatial import cKDTree
 
 from dem_reference.flows import System
@@ -86,7 +91,9 @@ _XCODE = 1 << 40            # ghost code of the x image (shift +lx)
 _KEY = 1 << 42
 _CAT_REAL, _CAT_GHOST, _CAT_WALL = 1, 2, 4
 _BF = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
-_VF = pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
+# Chipmunk's cpBody (chipmunk_private.h), opaque to pymunk's cffi: the doubles vx, vy at 10, 11
+# and w at 15 (checked at run time against pymunk.batch, see _map_velocities)
+_RAW_V, _RAW_W, _RAW_SPAN = 10, 15, 16
 _MAX_MOVE = 0.2             # largest displacement [d] between two position syncs
 _MAX_INTERVAL = 20          # largest number of steps between two position syncs
 _BAND = 0.5                 # ghost band beyond contact range [d] (> 2 _MAX_MOVE)
@@ -175,13 +182,9 @@ class PymunkEngine:
         self._cx = lay[pb.BodyFields.POSITION][0]
         self._cvx = lay[pb.BodyFields.VELOCITY][0]
         self._cw = lay[pb.BodyFields.ANGULAR_VELOCITY][0]
-        vlay = pb.get_body_layout(_VF)
-        self._vstride = vlay.float_stride
-        self._fv = vlay[pb.BodyFields.VELOCITY][0]
-        self._fw = vlay[pb.BodyFields.ANGULAR_VELOCITY][0]
-        if self._cw != self._cvx + 2 or self._fw != self._fv + 2:
+        if self._cw != self._cvx + 2:
             raise RuntimeError("pymunk.batch layout changed: velocity and spin are not contiguous "
-                               f"({lay.fields}, {vlay.fields}); update the adapter")
+                               f"({lay.fields}); update the adapter")
         alay = pb.get_arbiter_layout(_AF)
         self._alay = alay
         jlay = pb.get_arbiter_layout(_AFJ)
@@ -343,6 +346,8 @@ class PymunkEngine:
         full[:, self._cx:self._cx + 2] = pos
         full[:, self._cvx:self._cvx + 2] = vel
         full[:, self._cw] = om
+        self._wall_rows = [w.row for w in self.walls]
+        self._map_velocities()
         self._add_ghosts(ghosts[0], ghosts[1], full)
         self._apply_wall_forces(np.array([w.body.velocity.y for w in self.walls]))
 
@@ -421,7 +426,46 @@ class PymunkEngine:
             self._join(slot0 + k, i, int(gc[k]))
         self._H = np.concatenate([self._H, H])
         self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
+        self._map_velocities()
         self._update_active()
+
+    def _map_velocities(self) -> None:
+        """A NumPy view of the bodies' velocities and spins in Chipmunk's memory (``_R``).
+
+        ``pymunk.batch.set_space_bodies`` sets every body through ``cpBodySetVelocity`` and
+        ``cpBodySetAngularVelocity`` (each wakes the body and walks its arbiters: 4x the
+        cost of the read), while a fast step changes only the few hundred rows of the fold.
+        Fast steps read and write those rows in one view of the address range of the bodies'
+        ``cpBody`` structs (fields ``v``, ``w``; sleeping is off, so not waking the bodies
+        changes nothing): ``_rix[row]`` are the indices of (vx, vy, w) of a row's body in
+        ``_R``. The layout is checked for every body against pymunk.batch, with a test
+        pattern written through it and then the velocities restored; called again when
+        bodies are added (they are never removed, so the memory stays theirs).
+        """
+        ad = np.array([int(ffi.cast("uintptr_t", b._body)) for b in self._rbody], np.int64)
+        lo = int(ad.min())
+        raw = ffi.buffer(ffi.cast("char *", lo), int(ad.max()) - lo + 8 * _RAW_SPAN)
+        R = np.frombuffer(raw, np.float64)
+        self._rix = ((ad - lo) // 8)[:, None] + np.array([_RAW_V, _RAW_V + 1, _RAW_W])
+        fl = pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
+        lay = pb.get_body_layout(fl)
+        c = [lay[pb.BodyFields.VELOCITY][0], lay[pb.BodyFields.VELOCITY][0] + 1,
+             lay[pb.BodyFields.ANGULAR_VELOCITY][0]]
+        b = pb.Buffer()
+        pb.get_space_bodies(self.space, fl, b)
+        B = np.frombuffer(b.float_buf(), np.float64).reshape(-1, lay.float_stride)
+        saved = B.copy()
+        B[:, c] = np.arange(B.shape[0] * 3.0).reshape(-1, 3) + 0.25
+        pb.set_space_bodies(self.space, fl, b)
+        ok = bool(np.all((ad - lo) % 8 == 0)) and np.array_equal(R[self._rix], B[:, c])
+        B[:] = saved
+        pb.set_space_bodies(self.space, fl, b)
+        if not ok:
+            raise RuntimeError(f"Chipmunk's cpBody layout changed (pymunk {pymunk.version}): velocity "
+                               "and spin are not at the doubles 10, 11, 15; update the adapter")
+        self._R = R
+        self._wall_vy = self._rix[self._wall_rows, 1]
+        self._fold_ix = {}
 
     def _join(self, slot: int, i: int, code: int) -> None:
         """Make the ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
@@ -657,14 +701,17 @@ class PymunkEngine:
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
 
-    def _fold_index(self, stride: int, cv: int):
-        """Flat indices of the fold in a buffer of records ``stride`` long, (vx, vy, w) at ``cv``."""
-        key = (stride, cv)
+    def _fold_index(self, key):
+        """Flat indices of the fold in a buffer of records ``stride`` long with (vx, vy, w) at
+        ``cv`` (``key = (stride, cv)``), or in the view ``_R`` (``key = None``)."""
         ix = self._fold_ix.get(key)
         if ix is None:
             G = len(self._r_h)
             c3 = np.arange(3)
-            rec = (self._r_all[:, None] * stride + cv + c3).ravel()          # what is read
+            if key is None:
+                rec = self._rix[self._r_all].ravel()                           # what is read
+            else:
+                rec = (self._r_all[:, None] * key[0] + key[1] + c3).ravel()
             inv3 = (self._inv_x[:, None] * 3 + c3).ravel()                   # their grains
             y2 = (self._a_y[:, None] * 3 + c3[:2]).ravel()                  # y ghosts' (vx, vy)
             car2 = (3 * G + np.arange(len(self._a_y))[:, None] * 3 + c3[:2]).ravel()
@@ -680,11 +727,11 @@ class PymunkEngine:
             self._fold_ix[key] = ix
         return ix
 
-    def _fold_velocities(self, B, cv: int, dvo=None) -> None:
+    def _fold_velocities(self, Bf, key, dvo=None) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
-        ``B``: the bulk buffer (one record per body, native order); columns ``cv, cv + 1,
-        cv + 2`` hold (vx, vy, w). The joints keep the bodies together to the solver's
+        ``Bf``: the flat bulk buffer (records of ``stride`` floats, one per body, native order,
+        (vx, vy, w) at ``cv``; ``key = (stride, cv)``) or the view ``_R`` (``key = None``). The joints keep the bodies together to the solver's
         tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
         left alone. ``dvo``: change of the y images' y velocity offset at this step (their
         ghosts and carriers get it on top of the re-synced velocity; the carriers' spin
@@ -695,8 +742,7 @@ class PymunkEngine:
         one table (``_inv_x``, ``_w_x``, ``_off_x``); few NumPy calls, all on flat arrays.
         """
         U3 = 3 * self._nu
-        Bf = B.reshape(-1)
-        rec, inv3, y2, car2, gadd, yvy, cspin, off, w = self._fold_index(B.shape[1], cv)
+        rec, inv3, y2, car2, gadd, yvy, cspin, off, w = self._fold_index(key)
         X = Bf.take(rec)
         V = X[:U3]                               # the grains (a view: updated in place)
         D = X[U3:] - V.take(inv3)                # ghost (carrier) minus its grain
@@ -717,7 +763,7 @@ class PymunkEngine:
                 h[yvy] += dvo                    # vy of the y images and carriers
             h[cspin] = self._cspin
         X[U3:] = h
-        Bf.put(rec, X)
+        Bf[rec] = X                              # (not put: it may copy the whole buffer)
 
     def _arbiter_impulses(self):
         """Body ids (a, b) and impulse on a of every contact of the last step.
@@ -788,27 +834,21 @@ class PymunkEngine:
         r = pos[rb[k]] - pos[ra[k]]
         return f.T @ r
 
-    def _wall_contact_force(self, B, cvy: int) -> None:
+    def _wall_contact_force(self, vy) -> None:
         for w in self._pressed:
-            self._acc[0] += w.mass * (B[w.row, cvy] - w.vy_set) / self.dt - w.f_applied
+            self._acc[0] += w.mass * (vy[w.index] - w.vy_set) / self.dt - w.f_applied
         self._acc[4] += 1
 
     def _fast_step(self, capture: bool) -> None:
-        """Velocities and spins only (bulk read and write of VELOCITY | ANGULAR_VELOCITY).
+        """Velocities and spins only, of the rows the fold changes (in the view ``_R``).
 
-        With the Lees-Edwards barostat, the contact impulses too (the seam impulse is
-        accumulated for the barostat at the next sync; ``hdot`` and the images' velocity
-        offset are held until then).
+        With the Lees-Edwards barostat, the contact impulses too (the seam impulse of the
+        step gives ``hdot`` and the images' velocity offset).
         """
-        buf = self._buf
-        buf.clear()
-        fv = self._fv
-        tb = _time.perf_counter()
-        pb.get_space_bodies(self.space, _VF, buf)
-        self._t_io += _time.perf_counter() - tb
-        B = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._vstride)
+        R = self._R
         o = self._nw
-        self._wall_contact_force(B, fv + 1)
+        vy = R.take(self._wall_vy) if self._pressed else None
+        self._wall_contact_force(vy)
         dvo = None
         if self._track:
             self._seam_impulse(self._arbiter_impulses())
@@ -817,19 +857,13 @@ class PymunkEngine:
             self._vo[1] = self.hdot
             self._cspin = (self._vo_sync - self.hdot) / _RA
         if len(self._ai):
-            self._fold_velocities(B, fv, dvo)
+            self._fold_velocities(R, None, dvo)
             if dvo is not None and len(self._r_c):
                 self._set_y_offset()
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
-            self._vset = B[o:o + self.N, fv:fv + 2].copy()
-        tb = _time.perf_counter()
-        pb.set_space_bodies(self.space, _VF, buf)
-        self._t_io += _time.perf_counter() - tb
-        for w in self._pressed:
-            v = B[w.row, fv + 1]
-            w.f_applied = w.sign * self.P * self.lx - w.damping * v
-            w.body.force = (0.0, w.f_applied)
-            w.vy_set = v
+            self._vset = R[self._rix[o:o + self.N, :2]]
+        if self._pressed:
+            self._apply_wall_forces(vy)
 
     @staticmethod
     def _carrier_scale(n: int) -> float:
@@ -867,7 +901,8 @@ class PymunkEngine:
         Ac = A[o + self.N + 1::gs] if gs == 2 else None
         ai, gg = self._ai, self._ag
         G = len(ai)
-        self._wall_contact_force(A, cvx + 1)
+        wall_vy = A[self._wall_rows, cvx + 1]
+        self._wall_contact_force(wall_vy)
         if self.periodic_y:
             # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
             # impulses would enter a virial taken from the bodies' momentum changes)
@@ -885,7 +920,7 @@ class PymunkEngine:
             if len(self._a_y):
                 dp[self._a_y] += self._mis
             dp *= self._a_ws[:, None]
-            self._fold_velocities(A, cvx)
+            self._fold_velocities(A.reshape(-1), (self._stride, cvx))
             self._write_back()
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
@@ -1006,7 +1041,6 @@ class PymunkEngine:
                 Ac[y, cx] -= _RA
                 for k in y.tolist():
                     self._g_c[k].angle = 0.0
-        wall_vy = A[[w.row for w in self.walls], cvx + 1] if self.walls else None
         tb = _time.perf_counter()
         pb.set_space_bodies(sp, _BF, buf)
         self._t_io += _time.perf_counter() - tb

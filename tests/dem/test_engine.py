@@ -242,3 +242,22 @@ def test_seam_contacts_are_not_hotter_than_the_bulk(lees_edwards):
     assert acc[1] > 100 and acc[3] > 2000                 # enough contacts of both kinds
     ratio = (acc[0] / acc[1]) / (acc[2] / acc[3])
     assert ratio < (3.0 if lees_edwards else 2.0), ratio
+
+
+def test_direct_velocity_view_is_the_bodies_velocities(monkeypatch):
+    """Fast steps read and write velocities and spins in Chipmunk's body structs
+    (_map_velocities): the view agrees with pymunk for every body, a write reaches the body,
+    and a wrong layout is refused."""
+    from dem_reference.engines import pymunk_engine
+    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+    e = create_engine("pymunk", build_system(spec), spec.numerics)
+    e.step(30)
+    want = np.array([(b.velocity.x, b.velocity.y, b.angular_velocity) for b in e._rbody])
+    assert np.abs(want).sum() > 0
+    assert np.array_equal(e._R[e._rix], want)
+    b = e._rbody[e._nw]
+    e._R[e._rix[e._nw]] = (1.5, -2.5, 3.5)
+    assert (b.velocity.x, b.velocity.y, b.angular_velocity) == (1.5, -2.5, 3.5)
+    monkeypatch.setattr(pymunk_engine, "_RAW_W", pymunk_engine._RAW_W - 1)
+    with pytest.raises(RuntimeError, match="cpBody layout"):
+        e._map_velocities()
