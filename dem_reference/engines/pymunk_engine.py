@@ -102,7 +102,6 @@ _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # velocity offsets along x and y (Lees-Edwards images above)
 _HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
 _NH = 7
-_YSH, _YTAB = 4, 0xFFFF    # hash of a body id (its address): (id >> 4) & 0xFFFF
 _KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
 _RA = 1e5                   # lever [d] of a carrier's pivot anchor: its spin adds spin * _RA to vy
 _AFJ = pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterFields.TOTAL_IMPULSE
@@ -348,6 +347,7 @@ class PymunkEngine:
         full[:, self._cw] = om
         self._wall_rows = [w.row for w in self.walls]
         self._map_velocities()
+        self._hash_ids()
         self._add_ghosts(ghosts[0], ghosts[1], full)
         self._apply_wall_forces(np.array([w.body.velocity.y for w in self.walls]))
 
@@ -427,6 +427,7 @@ class PymunkEngine:
         self._H = np.concatenate([self._H, H])
         self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
         self._map_velocities()
+        self._hash_ids()
         self._update_active()
 
     def _map_velocities(self) -> None:
@@ -466,6 +467,25 @@ class PymunkEngine:
         self._R = R
         self._wall_vy = self._rix[self._wall_rows, 1]
         self._fold_ix = {}
+
+    def _hash_ids(self) -> None:
+        """A hash of the body ids, ``(id >> s) & (2^k - 1)``, without collisions among the
+        bodies of the space if one with ``k <= 22`` exists (``_yexact``): the seam filter
+        (``_seam_impulse``) then needs no check of its candidates. ``_ytab`` (length 2^k) marks
+        the y images (``_update_active``); called again when bodies are added."""
+        ids = np.array([b.id for b in self._rbody], np.int64)
+        best = None
+        for k in range(12, 23):
+            for sh in (6, 5, 4, 3):
+                if len(np.unique((ids >> sh) & ((1 << k) - 1))) == len(ids):
+                    best = (sh, k)
+                    break
+            if best:
+                break
+        self._yexact = best is not None
+        self._yhash = best or (4, 16)
+        self._ytab = np.zeros(1 << self._yhash[1], np.int8)
+        self._yh = np.zeros(0, np.int64)          # the marked slots
 
     def _join(self, slot: int, i: int, code: int) -> None:
         """Make the ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
@@ -545,10 +565,11 @@ class PymunkEngine:
         self._a_wv = 1.0 / (1 + nimg + self._ny[self._ag])      # velocity weight of a body
         self._a_ws = 1.0 / (1 + nimg)                           # spin weight of an image
         self._yids = np.sort(self._g_bid[self._ai_y])
-        # a cheap exact pre-filter of the arbiters' body ids (see _barostat)
-        self._ytab = np.zeros(_YTAB + 1, bool)
-        self._ytab[(self._yids.view(np.int64) >> _YSH) & _YTAB] = True
-        self._yset = set(self._yids.tolist())
+        # the y images in the hash table of the body ids (the seam filter, _seam_impulse)
+        self._ytab[self._yh] = 0
+        sh, k = self._yhash
+        self._yh = (self._yids.view(np.int64) >> sh) & ((1 << k) - 1)
+        self._ytab[self._yh] = 1
         # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
         # one go: the distinct grains with active images, the ghosts, the y images' carriers
         o = self._nw
@@ -786,18 +807,16 @@ class PymunkEngine:
         if not (len(y) and len(arb[0])):
             return
         J, ii = arb[2], arb[3]
-        ids = ii.reshape(-1)                     # a0, b0, a1, b1, ...
-        c = np.flatnonzero(self._ytab[(ids.view(np.int64) >> _YSH) & _YTAB])   # candidates (hash)
-        if len(c) == 0:
-            return
-        idc = ids[c]
-        k = np.searchsorted(y, idc)
-        k[k == len(y)] = 0
-        c = c[y[k] == idc]                       # a y image, on side a (even) or b (odd)
-        jc = J[c >> 1, 1]
-        b = (c & 1).astype(bool)
+        sh, k = self._yhash
+        h = ii.view(np.int64) >> sh
+        h &= (1 << k) - 1
+        t = self._ytab.take(h)                   # (contacts, 2): a y image on side a, b
+        ca, cb = np.flatnonzero(t[:, 0]), np.flatnonzero(t[:, 1])
+        if not self._yexact:                     # the hash has collisions: check the candidates
+            ca, cb = ca[np.isin(ii[ca, 0], y)], cb[np.isin(ii[cb, 1], y)]
         # impulse on the images (J acts on body a); order-free sums
-        self._jseam += math.fsum(jc[~b]) - math.fsum(jc[b])
+        Jy = J[:, 1]
+        self._jseam += math.fsum(Jy.take(ca).tolist()) - math.fsum(Jy.take(cb).tolist())
 
     def _barostat(self) -> None:
         """Lees-Edwards barostat: the images above are a virtual wall (their contact force).

@@ -261,3 +261,28 @@ def test_direct_velocity_view_is_the_bodies_velocities(monkeypatch):
     monkeypatch.setattr(pymunk_engine, "_RAW_W", pymunk_engine._RAW_W - 1)
     with pytest.raises(RuntimeError, match="cpBody layout"):
         e._map_velocities()
+
+
+def test_seam_filter_with_hash_collisions_gives_the_same_run(monkeypatch):
+    """The seam impulse filters the contacts with a hash of the body ids (_hash_ids): a hash
+    with collisions (its candidates then checked) gives the same trajectory, bit for bit."""
+    from dem_reference.engines import pymunk_engine
+    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+
+    def run():
+        e = create_engine("pymunk", build_system(spec), spec.numerics)
+        e.step(300)
+        return e, e.state()
+    e0, s0 = run()
+    assert e0._yexact
+    orig = pymunk_engine.PymunkEngine._hash_ids
+
+    def colliding(self):
+        orig(self)
+        self._yexact, self._yhash = False, (6, 3)           # 8 slots for hundreds of bodies
+        self._ytab = np.zeros(8, np.int8)
+    monkeypatch.setattr(pymunk_engine.PymunkEngine, "_hash_ids", colliding)
+    e1, s1 = run()
+    assert not e1._yexact and e1._ytab.all()
+    for k in ("dyn_pos", "dyn_vel", "dyn_omega", "dyn_ly", "dyn_hdot"):
+        assert np.array_equal(s0[k], s1[k]), k
