@@ -78,7 +78,7 @@ import time as _time
 import numpy as np
 import pymunk
 import pymunk.batch as pb
-from pymunk._chipmunk_cffi import ffi
+from pymunk._chipmunk_cffi import ffi, lib
 from scipy.spatial import cKDTree
 
 from dem_reference.flows import System
@@ -203,6 +203,7 @@ class PymunkEngine:
         if self.periodic_y and self._has_g:
             raise ValueError("a body force is not supported in a Lees-Edwards box")
         self._abuf = pb.Buffer()
+        self._pbuf = pb.Buffer()
         self._idbuf = pb.Buffer()
         self._t_space = 0.0
         self._t_io = 0.0              # in the bulk pymunk.batch reads and writes of the step
@@ -317,12 +318,13 @@ class PymunkEngine:
         self._g_obj: list = []
         self._g_joint: list = []                 # constraints joining a ghost to its grain
         self._g_c: list = []                     # offset carrier body of each slot (Lees-Edwards)
+        self._g_cp: list = []                    # its cpBody (cffi pointer)
         self._g_bid = np.zeros(0, np.uint64)     # body id of each slot's ghost
         self._nimg = np.zeros(self.N, np.int64)  # joined images of each grain
         self._ny = np.zeros(self.N, np.int64)    # of which y images (each with a carrier)
         self._gs = 2 if self.periodic_y else 1   # body rows per ghost slot (ghost, carrier)
         self._vo = np.array([self.gdot * self.ly, self.hdot])   # y-image offset in the joints
-        self._mis = np.zeros(2)                  # image shift change not carried by _vo
+        self._mis = [0.0, 0.0]                   # image shift change not carried by _vo
         self._vo_sync = self.hdot                # the carriers' bias gives (gdot ly, _vo_sync)
         self._ids_cache = None
         self._ajb = pb.Buffer()
@@ -406,6 +408,7 @@ class PymunkEngine:
                 self.space.add(cb)
                 self._rbody.append(cb)
                 self._g_c.append(cb)
+                self._g_cp.append(cb._body)
             if gc[k] == _XCODE:
                 self._hasx[i] = True
             else:
@@ -469,10 +472,11 @@ class PymunkEngine:
         self._fold_ix = {}
 
     def _hash_ids(self) -> None:
-        """A hash of the body ids, ``(id >> s) & (2^k - 1)``, without collisions among the
-        bodies of the space if one with ``k <= 22`` exists (``_yexact``): the seam filter
-        (``_seam_impulse``) then needs no check of its candidates. ``_ytab`` (length 2^k) marks
-        the y images (``_update_active``); called again when bodies are added."""
+        """A hash of the body ids, ``(id >> s) & (2^k - 1)`` (``_id_hash``), without collisions
+        among the bodies of the space if one with ``k <= 22`` exists (``_yexact``): the seam
+        filter (``_seam_impulse``) then needs no check of its candidates, and the contact virial
+        finds the bodies' rows in ``_rowtab``. ``_ytab`` (length 2^k) marks the y images
+        (``_update_active``); called again when bodies are added."""
         ids = np.array([b.id for b in self._rbody], np.int64)
         best = None
         for k in range(12, 23):
@@ -486,6 +490,14 @@ class PymunkEngine:
         self._yhash = best or (4, 16)
         self._ytab = np.zeros(1 << self._yhash[1], np.int8)
         self._yh = np.zeros(0, np.int64)          # the marked slots
+        self._rowtab = np.zeros(1 << self._yhash[1], np.int64)
+        self._rowtab[self._id_hash(ids)] = np.arange(len(ids))
+
+    def _id_hash(self, ids: np.ndarray) -> np.ndarray:
+        sh, k = self._yhash
+        h = ids.view(np.int64) >> sh
+        h &= (1 << k) - 1
+        return h
 
     def _join(self, slot: int, i: int, code: int) -> None:
         """Make the ghost in ``slot`` and its grain ``i`` one body inside Chipmunk's solve.
@@ -567,8 +579,7 @@ class PymunkEngine:
         self._yids = np.sort(self._g_bid[self._ai_y])
         # the y images in the hash table of the body ids (the seam filter, _seam_impulse)
         self._ytab[self._yh] = 0
-        sh, k = self._yhash
-        self._yh = (self._yids.view(np.int64) >> sh) & ((1 << k) - 1)
+        self._yh = self._id_hash(self._yids)
         self._ytab[self._yh] = 1
         # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
         # one go: the distinct grains with active images, the ghosts, the y images' carriers
@@ -755,8 +766,8 @@ class PymunkEngine:
         (vx, vy, w) at ``cv``; ``key = (stride, cv)``) or the view ``_R`` (``key = None``). The joints keep the bodies together to the solver's
         tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
         left alone. ``dvo``: change of the y images' y velocity offset at this step (their
-        ghosts and carriers get it on top of the re-synced velocity; the carriers' spin
-        ``_cspin`` makes their pivots carry it).
+        ghosts and carriers get it on top of the re-synced velocity, and ``_vo[1]`` becomes
+        their offset; the carriers' spin ``_cspin`` makes their pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
         in one gather and written in one scatter of the flat buffer; ghosts and carriers are
@@ -782,12 +793,14 @@ class PymunkEngine:
         if len(cspin):
             if dvo is not None:
                 h[yvy] += dvo                    # vy of the y images and carriers
+                off[yvy] = self._vo[1]           # their offset from now on (_set_y_offset)
             h[cspin] = self._cspin
         X[U3:] = h
         Bf[rec] = X                              # (not put: it may copy the whole buffer)
 
     def _arbiter_impulses(self):
-        """Body ids (a, b) and impulse on a of every contact of the last step.
+        """Body ids (contacts, 2: a, b) and impulse on a (contacts, 2) of every contact of the
+        last step.
 
         Views into a reused buffer: valid until the next call.
         """
@@ -798,19 +811,16 @@ class PymunkEngine:
         self._t_io += _time.perf_counter() - tb
         ii = np.frombuffer(ab.int_buf(), np.uint64).reshape(-1, 2)      # (a, b) per contact
         J = np.frombuffer(ab.float_buf(), np.float64).reshape(-1, 2)
-        return ii[:, 0], ii[:, 1], J, ii
+        return ii, J
 
     def _seam_impulse(self, arb) -> None:
         """Add the impulse of the last step on the y images (the seam force times dt) to ``_jseam``."""
         self._nseam += 1
         y = self._yids
-        if not (len(y) and len(arb[0])):
+        ii, J = arb
+        if not (len(y) and len(ii)):
             return
-        J, ii = arb[2], arb[3]
-        sh, k = self._yhash
-        h = ii.view(np.int64) >> sh
-        h &= (1 << k) - 1
-        t = self._ytab.take(h)                   # (contacts, 2): a y image on side a, b
+        t = self._ytab.take(self._id_hash(ii))   # (contacts, 2): a y image on side a, b
         ca, cb = np.flatnonzero(t[:, 0]), np.flatnonzero(t[:, 1])
         if not self._yexact:                     # the hash has collisions: check the candidates
             ca, cb = ca[np.isin(ii[ca, 0], y)], cb[np.isin(ii[cb, 1], y)]
@@ -835,19 +845,23 @@ class PymunkEngine:
 
     def _contact_virial(self, arb, pos) -> np.ndarray:
         """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
-        ia, ib, J = arb[:3]
-        if len(ia) == 0:
+        ii, J = arb
+        if len(ii) == 0:
             return np.zeros((2, 2))
         n = len(self._rbody)
-        if self._ids_cache is None or len(self._ids_cache[0]) != n:
-            b = self._idbuf
-            b.clear()
-            pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, b)
-            ids = np.frombuffer(b.int_buf(), np.uintp).astype(np.uint64)
-            order = np.argsort(ids)
-            self._ids_cache = (ids[order], order)
-        sid, order = self._ids_cache
-        ra, rb = order[np.searchsorted(sid, ia)], order[np.searchsorted(sid, ib)]
+        if self._yexact:                         # rows from the table of the ids' hash
+            r = self._rowtab.take(self._id_hash(ii))
+            ra, rb = r[:, 0], r[:, 1]
+        else:
+            if self._ids_cache is None or len(self._ids_cache[0]) != n:
+                b = self._idbuf
+                b.clear()
+                pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, b)
+                ids = np.frombuffer(b.int_buf(), np.uintp).astype(np.uint64)
+                order = np.argsort(ids)
+                self._ids_cache = (ids[order], order)
+            sid, order = self._ids_cache
+            ra, rb = order[np.searchsorted(sid, ii[:, 0])], order[np.searchsorted(sid, ii[:, 1])]
         k = np.argsort(np.minimum(ra, rb) * n + np.maximum(ra, rb), kind="stable")   # canonical order
         f = -J[k] / self.dt
         r = pos[rb[k]] - pos[ra[k]]
@@ -877,8 +891,6 @@ class PymunkEngine:
             self._cspin = (self._vo_sync - self.hdot) / _RA
         if len(self._ai):
             self._fold_velocities(R, None, dvo)
-            if dvo is not None and len(self._r_c):
-                self._set_y_offset()
         if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
             self._vset = R[self._rix[o:o + self.N, :2]]
         if self._pressed:
@@ -1035,7 +1047,7 @@ class PymunkEngine:
             self._vo[:] = (self.gdot * self.ly, self.hdot)
             self._vo_sync = self.hdot
             self._cspin = 0.0
-            self._mis[:] = 0.0
+            self._mis = [0.0, 0.0]
             self._set_y_offset()
             if len(self._a_y):
                 y, g = self._ai_y, self._ag_y
@@ -1058,10 +1070,15 @@ class PymunkEngine:
                 y, g = self._ai_y, self._ag_y
                 Ac[y, P] = Ag[g, P] - self._vo * (self._cs * dt / _KC)
                 Ac[y, cx] -= _RA
+                cp = self._g_cp
                 for k in y.tolist():
-                    self._g_c[k].angle = 0.0
+                    lib.cpBodySetAngle(cp[k], 0.0)
+        # positions through pymunk.batch (Chipmunk's setter also updates the body's transform),
+        # velocities and spins in the view of the body structs (_map_velocities)
         tb = _time.perf_counter()
-        pb.set_space_bodies(sp, _BF, buf)
+        self._pbuf.set_float_buf(np.ascontiguousarray(A[:, P]))
+        pb.set_space_bodies(sp, pb.BodyFields.POSITION, self._pbuf)
+        self._R[self._rix] = A[:, cvx:cvx + 3]
         self._t_io += _time.perf_counter() - tb
         if len(new_g):
             self._add_ghosts(new_g, new_c, Ag)

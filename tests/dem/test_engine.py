@@ -284,5 +284,5 @@ def test_seam_filter_with_hash_collisions_gives_the_same_run(monkeypatch):
     monkeypatch.setattr(pymunk_engine.PymunkEngine, "_hash_ids", colliding)
     e1, s1 = run()
     assert not e1._yexact and e1._ytab.all()
-    for k in ("dyn_pos", "dyn_vel", "dyn_omega", "dyn_ly", "dyn_hdot"):
+    for k in ("dyn_pos", "dyn_vel", "dyn_omega", "dyn_ly", "dyn_hdot", "dyn_acc"):  # acc: the virial
         assert np.array_equal(s0[k], s1[k]), k
