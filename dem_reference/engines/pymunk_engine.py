@@ -306,7 +306,6 @@ class PymunkEngine:
             b.angular_velocity = float(om[i])
             sp.add(b, self._circle(b, self.r[i], filt=f_real))
             self._rbody.append(b)
-        self._vset = vel.copy()
         # ghosts: table aligned with the ghost rows
         self._g_grain = np.zeros(0, np.int64)
         self._g_code = np.zeros(0, np.int64)
@@ -548,28 +547,31 @@ class PymunkEngine:
         self._nimg[i] -= 1
         if len(jj) == 3:
             self._ny[i] -= 1
-        b = self._g_obj[slot][0]
-        b.mass, b.moment = float(self.m[i]), float(self.moment[i])
+        b = self._g_obj[slot][0]._body
+        lib.cpBodySetMass(b, float(self.m[i]))
+        lib.cpBodySetMoment(b, float(self.moment[i]))
         self._set_masses(i)
 
     def _set_masses(self, i: int) -> None:
         """Share grain ``i``'s mass among its body, its joined images and their carriers."""
         n = 1 + self._nimg[i] + self._ny[i]
         m, mo = float(self.m[i]) / n, float(self.moment[i]) / (1 + self._nimg[i])
-        rb = self._rbody[self._nw + i]
-        rb.mass, rb.moment = m, mo
-        for k in np.flatnonzero(self._g_grain == i):
+        setm, seti = lib.cpBodySetMass, lib.cpBodySetMoment
+        rb = self._rbody[self._nw + i]._body
+        setm(rb, m)
+        seti(rb, mo)
+        for k in np.flatnonzero(self._g_grain == i).tolist():
             if self._g_joint[k] is not None:
-                b = self._g_obj[k][0]
-                b.mass, b.moment = m, mo
+                b = self._g_obj[k][0]._body
+                setm(b, m)
+                seti(b, mo)
                 if len(self._g_joint[k]) == 3:
-                    self._g_c[k].mass = m
+                    setm(self._g_cp[k], m)
 
     def _update_active(self) -> None:
         self._ai = np.flatnonzero(self._g_active)
         self._ag = self._g_grain[self._ai]
         self._a_isy = self._g_code[self._ai] != _XCODE
-        self._a_my = self.m[self._ag] * self._a_isy
         self._a_y = np.flatnonzero(self._a_isy)
         self._ai_y = self._ai[self._a_y]
         self._ag_y = self._ag[self._a_y]
@@ -584,19 +586,26 @@ class PymunkEngine:
         # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
         # one go: the distinct grains with active images, the ghosts, the y images' carriers
         o = self._nw
-        ug, inv = np.unique(self._ag, return_inverse=True)
+        # the distinct grains ug (sorted), each ghost's among them (inv) and its rank among
+        # the images of its grain (in slot order)
+        G = len(self._ag)
+        order = np.argsort(self._ag, kind="stable")
+        sa = self._ag[order]
+        first = np.ones(G, bool)
+        first[1:] = sa[1:] != sa[:-1]
+        ug = sa[first]
+        inv = np.empty(G, np.int64)
+        inv[order] = np.cumsum(first) - 1
+        start = np.flatnonzero(first)
+        rank = np.empty(G, np.int64)
+        rank[order] = np.arange(G) - np.repeat(start, np.diff(np.append(start, G)))
         self._nu = len(ug)
-        self._inv_y = inv[self._a_y]
         self._r_h = o + self.N + self._gs * self._ai
         self._r_c = self._r_h[self._a_y] + 1
         self._r_all = np.concatenate([o + ug, self._r_h, self._r_c])
         # split the active ghosts into groups whose grains are distinct (a grain in a corner
         # of a Lees-Edwards cell has several images), so each group folds with a plain +=
-        groups, rest = [], np.arange(len(self._ag))
-        while len(rest):
-            _, first = np.unique(self._ag[rest], return_index=True)
-            groups.append(rest[np.sort(first)])
-            rest = np.delete(rest, first)
+        groups = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)] if G else []
         # (ghosts, their grains' rows in the fold's gather, their grains)
         self._groups = [(k, inv[k], self._ag[k]) for k in groups] if len(groups) > 1 else None
         if self._groups is None:                          # ghost k's grain is row k
@@ -605,9 +614,8 @@ class PymunkEngine:
         # the fold works on the ghosts and the carriers together (rows G.. of these tables are
         # the carriers of the y images a_y): their grains among the gathered rows, the weights
         # of their velocities and spins (a carrier has no spin) and their velocity offsets
-        G, y = len(self._ag), self._a_y
+        y = self._a_y
         self._inv_x = np.concatenate([inv, inv[y]])
-        self._inv_y = inv[y]
         self._w_x = np.zeros((G + len(y), 3))
         self._w_x[:G] = np.column_stack([self._a_wv, self._a_wv, self._a_ws])
         self._w_x[G:, :2] = self._a_wv[y, None]
@@ -727,7 +735,7 @@ class PymunkEngine:
                 self._until_sync -= 1
                 if k == n - 2:
                     self._until_sync = 1
-                self._fast_step(capture=self._until_sync == 1)
+                self._fast_step()
             self._time += self.dt
             self.steps += 1
         self._t_total += _time.perf_counter() - t
@@ -737,13 +745,16 @@ class PymunkEngine:
         """Flat indices of the fold in a buffer of records ``stride`` long with (vx, vy, w) at
         ``cv`` (``key = (stride, cv)``), or in the view ``_R`` (``key = None``)."""
         ix = self._fold_ix.get(key)
+        if ix is not None:
+            return ix
+        c3 = np.arange(3)
+        if key is None:
+            rec = self._rix[self._r_all].ravel()                               # what is read
+        else:
+            rec = (self._r_all[:, None] * key[0] + key[1] + c3).ravel()
+        ix = self._fold_ix.get("rest")                                         # the same for all
         if ix is None:
             G = len(self._r_h)
-            c3 = np.arange(3)
-            if key is None:
-                rec = self._rix[self._r_all].ravel()                           # what is read
-            else:
-                rec = (self._r_all[:, None] * key[0] + key[1] + c3).ravel()
             inv3 = (self._inv_x[:, None] * 3 + c3).ravel()                   # their grains
             y2 = (self._a_y[:, None] * 3 + c3[:2]).ravel()                  # y ghosts' (vx, vy)
             car2 = (3 * G + np.arange(len(self._a_y))[:, None] * 3 + c3[:2]).ravel()
@@ -754,9 +765,10 @@ class PymunkEngine:
                 gadd = ((k[:, None] * 3 + c3).ravel(), (self._inv_x[k][:, None] * 3 + c3).ravel())
             ny = len(self._a_y)
             yvy = self._y_x * 3 + 1
-            ix = (rec, inv3, y2, car2, gadd, yvy, (3 * G + 3 * np.arange(ny) + 2),
-                  self._off_x.ravel(), self._w_x.ravel())
-            self._fold_ix[key] = ix
+            ix = (inv3, y2, car2, gadd, yvy, (3 * G + 3 * np.arange(ny) + 2), self._off_x.ravel(),
+                  self._w_x.ravel())
+            self._fold_ix["rest"] = ix
+        ix = self._fold_ix[key] = (rec,) + ix
         return ix
 
     def _fold_velocities(self, Bf, key, dvo=None) -> None:
@@ -872,14 +884,13 @@ class PymunkEngine:
             self._acc[0] += w.mass * (vy[w.index] - w.vy_set) / self.dt - w.f_applied
         self._acc[4] += 1
 
-    def _fast_step(self, capture: bool) -> None:
+    def _fast_step(self) -> None:
         """Velocities and spins only, of the rows the fold changes (in the view ``_R``).
 
         With the Lees-Edwards barostat, the contact impulses too (the seam impulse of the
         step gives ``hdot`` and the images' velocity offset).
         """
         R = self._R
-        o = self._nw
         vy = R.take(self._wall_vy) if self._pressed else None
         self._wall_contact_force(vy)
         dvo = None
@@ -891,8 +902,6 @@ class PymunkEngine:
             self._cspin = (self._vo_sync - self.hdot) / _RA
         if len(self._ai):
             self._fold_velocities(R, None, dvo)
-        if capture and self.periodic_y:          # the next step is a sync: keep v for the virial
-            self._vset = R[self._rix[o:o + self.N, :2]]
         if self._pressed:
             self._apply_wall_forces(vy)
 
@@ -941,12 +950,12 @@ class PymunkEngine:
             wv = self._contact_virial(arb, A[:, P])
             if self._track:
                 self._seam_impulse(arb)
-                self._hdot_solve = self.hdot
                 self._barostat()
         if G:
             # position corrections the ghosts received: their drift from the grain's image
             # (beyond the image's own motion), shared like the mass
-            sh = self._shifts(self._g_code[ai])[0]
+            code = self._g_code[ai]
+            sh, vo = self._shifts(code)
             dp = Ah[ai, P] - Ag[gg, P] - sh
             if len(self._a_y):
                 dp[self._a_y] += self._mis
@@ -1005,7 +1014,6 @@ class PymunkEngine:
         x = Ag[:, cx]
         drop = None
         if G:
-            code = self._g_code[ai]
             if self.periodic_y:
                 isx = code == _XCODE
                 xg = x[gg]
@@ -1019,6 +1027,7 @@ class PymunkEngine:
                 self._park(drop, Ah, Ac)
                 keep_ai = ai[keep]
                 ai, gg = keep_ai, self._g_grain[keep_ai]
+                sh, vo = sh[keep], vo[keep]
         cand = np.flatnonzero(x < self.w_in)
         new_g = cand[~self._hasx[cand]]
         new_c = np.full(len(new_g), _XCODE, np.int64)
@@ -1029,7 +1038,6 @@ class PymunkEngine:
                 new_g = np.concatenate([new_g, yg[fresh]])
                 new_c = np.concatenate([new_c, yk[fresh] - self.n_wrap])
         if len(ai):
-            sh, vo = self._shifts(self._g_code[ai])
             H = self._H
             H[ai, _HO] = vo[:, 0]
             H[ai, _HOY] = vo[:, 1]
@@ -1062,8 +1070,6 @@ class PymunkEngine:
                            float(np.abs(Ag[low, cvx + 1] + self.hdot).max()))
         self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
         if self.periodic_y:
-            if self._until_sync == 1:
-                self._vset = Ag[:, V].copy()
             # carriers for the next interval (its length: the call's end may cut it short)
             self._cs = self._carrier_scale(min(self._until_sync, left))
             if len(self._a_y):
