@@ -426,6 +426,7 @@ class PymunkEngine:
                                float(grains_full[i, cx + 1] - vo[k, 1] * self._cs * self.dt / _KC))
                 cb.velocity = (float(H[k, 2]), float(H[k, 3]))
             self._join(slot0 + k, i, int(gc[k]))
+        self._set_masses(gg)
         self._H = np.concatenate([self._H, H])
         self._g_active = np.concatenate([self._g_active, np.ones(len(gg), bool)])
         self._map_velocities()
@@ -512,15 +513,16 @@ class PymunkEngine:
         (its anchor on the carrier ``_RA`` beside the centre, so the carrier's spin adds to
         the y offset) makes it move ``_vo`` faster than the grain, a second pivot (no bias) carries the
         ghost with it, and a gear joint keeps the spins equal. All bodies of a grain share its
-        mass equally (the moment between the grain and its images), so together they are
+        mass equally (the moment between the grain and its images; ``_set_masses``), so together they are
         the grain.
         """
         gb = self._g_obj[slot][0]
         rb = self._rbody[self._nw + i]
-        pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
         gj = pymunk.GearJoint(rb, gb, 0.0, 1.0)
-        pj.max_bias = gj.max_bias = 0.0
+        gj.max_bias = 0.0
         if code == _XCODE:
+            pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
+            pj.max_bias = 0.0
             jj = (pj, gj)
         else:
             cb = self._g_c[slot]
@@ -535,7 +537,6 @@ class PymunkEngine:
         self.space.add(*jj)
         self._g_joint[slot] = jj
         self._nimg[i] += 1
-        self._set_masses(i)
 
     def _unjoin(self, slot: int) -> None:
         jj = self._g_joint[slot]
@@ -550,10 +551,14 @@ class PymunkEngine:
         b = self._g_obj[slot][0]._body
         lib.cpBodySetMass(b, float(self.m[i]))
         lib.cpBodySetMoment(b, float(self.moment[i]))
-        self._set_masses(i)
 
-    def _set_masses(self, i: int) -> None:
-        """Share grain ``i``'s mass among its body, its joined images and their carriers."""
+    def _set_masses(self, grains) -> None:
+        """Share each grain's mass among its body, its joined images and their carriers (after
+        ``_join`` and ``_unjoin``)."""
+        for i in set(np.asarray(grains).tolist()):
+            self._set_mass(i)
+
+    def _set_mass(self, i: int) -> None:
         n = 1 + self._nimg[i] + self._ny[i]
         m, mo = float(self.m[i]) / n, float(self.moment[i]) / (1 + self._nimg[i])
         setm, seti = lib.cpBodySetMass, lib.cpBodySetMoment
@@ -578,7 +583,7 @@ class PymunkEngine:
         nimg = self._nimg[self._ag]
         self._a_wv = 1.0 / (1 + nimg + self._ny[self._ag])      # velocity weight of a body
         self._a_ws = 1.0 / (1 + nimg)                           # spin weight of an image
-        self._yids = np.sort(self._g_bid[self._ai_y])
+        self._yids = self._g_bid[self._ai_y]
         # the y images in the hash table of the body ids (the seam filter, _seam_impulse)
         self._ytab[self._yh] = 0
         self._yh = self._id_hash(self._yids)
@@ -655,6 +660,7 @@ class PymunkEngine:
         self._set_flags(slots, False)
         for k in slots:
             self._unjoin(int(k))
+        self._set_masses(self._g_grain[slots])
         self._g_active[slots] = False
         cx, cvx = self._cx, self._cvx
         park = np.column_stack([3.0 * slots.astype(float), np.full(len(slots), -1e5 - 10 * self.ly)])
@@ -681,6 +687,7 @@ class PymunkEngine:
         self._set_flags(slots, True)
         for k, i, c in zip(slots, gg, gc):
             self._join(int(k), int(i), int(c))
+        self._set_masses(gg)
         cx, cvx = self._cx, self._cvx
         sh, vo = self._shifts(gc)
         H = self._H
@@ -874,7 +881,7 @@ class PymunkEngine:
                 self._ids_cache = (ids[order], order)
             sid, order = self._ids_cache
             ra, rb = order[np.searchsorted(sid, ii[:, 0])], order[np.searchsorted(sid, ii[:, 1])]
-        k = np.argsort(np.minimum(ra, rb) * n + np.maximum(ra, rb), kind="stable")   # canonical order
+        k = np.argsort(np.minimum(ra, rb) * n + np.maximum(ra, rb))   # canonical order (keys distinct)
         f = -J[k] / self.dt
         r = pos[rb[k]] - pos[ra[k]]
         return f.T @ r
@@ -961,7 +968,6 @@ class PymunkEngine:
                 dp[self._a_y] += self._mis
             dp *= self._a_ws[:, None]
             self._fold_velocities(A.reshape(-1), (self._stride, cvx))
-            self._write_back()
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
             else:
@@ -1065,9 +1071,8 @@ class PymunkEngine:
         vmax = float(np.abs(Ag[:, V]).max()) + 1e-12
         if self.periodic_y:      # images above move gdot ly faster than their grains
             low = Ag[:, cy] < self.w_out
-            if low.any():
-                vmax = max(vmax, float(np.abs(Ag[low, cvx] + self.gdot * self.ly).max()),
-                           float(np.abs(Ag[low, cvx + 1] + self.hdot).max()))
+            if low.any():                        # (_vo = (gdot ly, hdot) now)
+                vmax = max(vmax, float(np.abs(Ag[low, cvx:cvx + 2] + self._vo).max()))
         self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
         if self.periodic_y:
             # carriers for the next interval (its length: the call's end may cut it short)
