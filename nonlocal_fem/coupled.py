@@ -22,6 +22,7 @@ together with the non-local relation; the residuals and the regularisation are i
    continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
    step doubles on success, halves on failure, the last step too), and a step whose
    Newton stalls (3 iterations without halving the residual) is given up at once.
+   One more Newton step follows from the converged field.
 
 Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
 is stress free (a free surface, or a symmetry line of the section). The shear rate takes
@@ -491,15 +492,16 @@ class _Newton:
         self._count = 0
 
     def __call__(self, F, kind: str, bcs=None, max_it: int | None = None,
-                 stall: int = 0) -> bool:
+                 stall: int = 0, force: bool = False) -> bool:
         """One Newton attempt from the field in ``u``. When MUMPS runs out of its workspace
         (the stiff first step of the continuation in s on a 250k-DOF duct: INFOG(1) = -9
         with 4x the estimate), the attempt is repeated from the same field with twice, then
         four times that workspace (it is allocated up front, so the default stays small),
-        and the later attempts keep the larger workspace."""
+        and the later attempts keep the larger workspace. ``force``: at least one Newton
+        step, also from a field that meets the tolerance."""
         start = self.u.x.array.copy()
         for _ in range(3):
-            ok, out_of_memory = self._attempt(F, kind, bcs, max_it, stall, self.opts)
+            ok, out_of_memory = self._attempt(F, kind, bcs, max_it, stall, self.opts, force)
             if not out_of_memory or "mat_mumps_icntl_14" not in self.opts:
                 return ok
             extra = self.opts["mat_mumps_icntl_14"]          # % over MUMPS's estimate
@@ -508,7 +510,7 @@ class _Newton:
             self.u.x.array[:] = start
         return ok
 
-    def _attempt(self, F, kind, bcs, max_it, stall, opts) -> tuple[bool, bool]:
+    def _attempt(self, F, kind, bcs, max_it, stall, opts, force) -> tuple[bool, bool]:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         prob = dolfinx.fem.petsc.NonlinearProblem(
@@ -521,6 +523,7 @@ class _Newton:
         snes.setConvergenceHistory()
         atol = self.atol_of(F, bcs)
         snes.setTolerances(atol=atol)
+        snes.setForceIteration(force)
         if max_it is not None:
             snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
         if stall:  # a continuation step: give up early, a smaller step is cheaper
@@ -702,6 +705,12 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
             if ok and options.I_reg < I_now:
                 ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg,
                                    f"nonlocal{tag}_reg", options.continuation_steps)
+        if ok:
+            # one more Newton step from the converged field (in the quadratic basin): the
+            # residual norm weighs (K) and (M) by the cell area against (N), so the
+            # tolerance can be met while the flow rule is converged less far (a channel
+            # on 160 cells: mu off by 1.2e-6 at the tolerance, 1.7e-8 after this step)
+            ok = newton(F_nl, f"nonlocal{tag}_final", force=True)
         if not ok:
             u.x.array[:] = saved
         newton.bounds = None

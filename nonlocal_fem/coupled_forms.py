@@ -20,20 +20,20 @@ and not an expression of the kinematics. Three residuals, tested with (v, s, q):
                     - Int_{flux, Robin} q_n s ds                                 = 0
 
 The complementarity form of (K) (:func:`flow_rule_complementarity`, the first choice of
-the non-local solve): ``Int phi(m g_ref, g - |grad w|_d) q dx = 0``, which holds mu >= 0,
-``g >= |grad w|`` and one of them as an equality; phi is the Fischer-Burmeister function
-``phi(a, b) = a + b - sqrt(a^2 + b^2 + d^2)`` (zero iff a, b >= 0 and ab = d^2/2), g_ref
-a rate scale. Wherever the material carries stress (mu > 0) it is ``|grad w| = g``;
-where the stress vanishes, the velocity gradient may fall below the rate of eq. 4 (no
-stress, nothing to shear the material). A stress ratio is a magnitude, mu = |tau|/P,
-yet the plain weak constraint ``Int (g - |grad w|) q = 0`` let the multiplier go
-negative (the stress against the velocity gradient, an anti-diffusion in (M)). It did so
-on the bisectors of a duct's corners, where eq. 4 keeps gdot > 0 but the stress
-vanishes: -0.02 in converged fields, down to -0.1 in the Newton iterates that stalled.
-In the continuum the stress vanishes there on lines and points only (the corner
-bisector, mu = f |x - y|/P near a corner; the centre of a duct), so the complementarity
-changes nothing but the discrete problem; the solver keeps Newton's iterates in mu >= 0
-by bounds (SNES VI, :mod:`nonlocal_fem.coupled`).
+the non-local solve): ``Int phi(m g_ref, g - |grad w|_d) q dx = 0``, which holds mu >=
+0, ``g >= |grad w|`` and one of them as an equality; phi is the Fischer-Burmeister
+function ``phi(a, b) = a + b - sqrt(a^2 + b^2 + delta^2)`` (zero iff a, b > 0 and ab =
+delta^2/2; delta is the smoothing, below), g_ref a rate scale. Wherever the material
+carries stress (mu > 0) it is ``|grad w| = g``; where the stress vanishes, the velocity
+gradient may fall below the rate of eq. 4 (no stress, nothing to shear the material). A
+stress ratio is a magnitude, mu = |tau|/P, yet the plain weak constraint ``Int (g -
+|grad w|) q = 0`` let the multiplier go negative (the stress against the velocity
+gradient, an anti-diffusion in (M)). It did so on the bisectors of a duct's corners,
+where eq. 4 keeps gdot > 0 but the stress vanishes: -0.02 in converged fields, down to
+-0.1 in the Newton iterates that stalled. In the continuum the stress vanishes there on
+lines and points only (the corner bisector, mu = f |x - y|/P near a corner; the centre
+of a duct), so the complementarity changes nothing but the discrete problem; the solver
+keeps Newton's iterates in mu >= 0 by bounds (SNES VI, :mod:`nonlocal_fem.coupled`).
 
 (N) is eq. 4 divided by ``c ell^2`` as in :mod:`nonlocal_fem.forms` (regular where
 ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
@@ -57,6 +57,18 @@ Regularisation (one parameter ``I_reg`` [-], an inertial number):
   which the regularised law gives ``mu ~ mu_y/100``: smooth where grad w = 0 (a Newton
   start, a ridge of the velocity), with an O(d^2/g^2) effect wherever the material
   creeps faster than that.
+- the complementarity form of (K): phi is smoothed at ``delta^2 = d^2 + I_reg^2 g_ref
+  g_d``, so that ``mu (g - |grad w|) = I_reg^2 g_d/2``: the velocity gradient falls
+  short of the rate by the fraction ``I_reg^2/(2 mu)`` (2e-8 at ``I_reg = 1e-4`` where
+  mu ~ mu_y), more only where the stress vanishes; the effect goes as I_reg^2. The
+  smoothing is what makes the continuation work on fine meshes. With delta = d (3e-3
+  g_ref at the continuation's I_reg = 0.1) its Newton steps stalled near the corners'
+  bisectors, where mu -> 0 and g = |grad w| meet (a degenerate complementarity); with
+  delta^2 = 0.01 g_ref g_d at I_reg = 0.1 each step of the continuation in s converges
+  in about 5 quadratic iterations. The smoothing scales with g_d, not with g_ref, so
+  that the relative shortfall is the same in a slow plug as in the flowing layers
+  (with ``delta = I_reg g_ref`` it reached 1e-4 in a channel's plug, where g ~ 1e-3
+  g_ref, and shifted mu there by 4e-6).
 """
 
 from __future__ import annotations
@@ -152,12 +164,14 @@ def kinematic_residual(w, g, q, d, dx=ufl.dx):
     return (g - _norm_d(ufl.grad(w), d)) * q * dx
 
 
-def flow_rule_complementarity(w, g, m, q, d, rate_scale, dx=ufl.dx):
+def flow_rule_complementarity(w, g, m, q, d, rate_scale, smoothing, dx=ufl.dx):
     """(K) as a complementarity: ``Int phi(m g_ref, g - |grad w|_d) q dx`` (module
-    docstring), ``rate_scale`` [1/s] = g_ref. Where mu > 0 its linearisation is the
-    equality's."""
+    docstring), ``rate_scale`` [1/s] = g_ref, phi smoothed at ``delta^2 = d^2 +
+    smoothing^2 g_ref g_d`` (``smoothing`` [-]: I_reg). Where mu > 0 its linearisation
+    is the equality's."""
     a, b = m * rate_scale, g - _norm_d(ufl.grad(w), d)
-    return (a + b - ufl.sqrt(a * a + b * b + d * d)) * q * dx
+    delta2 = d * d + smoothing * smoothing * rate_scale * ufl.sqrt(g * g + d * d)
+    return (a + b - ufl.sqrt(a * a + b * b + delta2)) * q * dx
 
 
 def nonlocal_rate_residual(g, gdot_b, s, inv_ell2, c, boundary_terms=(), dx=ufl.dx):
@@ -233,7 +247,7 @@ def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg, 
     gdot_b = regularised_inertial_number(law, m, I_reg) / t0
     FM = momentum_residual(w, g, m, v, P, f, d, dx)
     FK = kinematic_residual(w, g, q, d, dx) if rate_scale is None else \
-        flow_rule_complementarity(w, g, m, q, d, rate_scale, dx)
+        flow_rule_complementarity(w, g, m, q, d, rate_scale, I_reg, dx)
     if local:
         FN = (g - gdot_b) * s * dx
     else:

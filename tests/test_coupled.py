@@ -55,9 +55,11 @@ def test_wide_duct_reproduces_the_1d_poiseuille_solution(poiseuille_1d):
     1D problem; the sides are stress free. BC mapping: the coupled no-slip condition at
     both walls is the 1D velocity's reference (v = 0 at the bottom wall; v = 0 at the
     top wall by symmetry), and the shear-rate data are the same in both. The stress is
-    not given to the coupled solver; it finds mu = rho phi g |y - H/2|/P (exact in P1:
-    measured 5e-12) and converges to the 1D gdot and velocity at second order (measured
-    rates 2.0-2.2, errors 2.7e-3 and 3.0e-3 at ny = 160)."""
+    not given to the coupled solver; it finds mu = rho phi g |y - H/2|/P (exact in P1
+    but for the flow rule's smoothing, which shifts mu by ~I_reg^2/2 = 5e-9: measured
+    8e-9 / 1.7e-8 at 40 / 160 cells; 5e-12 without it) and converges to the 1D gdot and
+    velocity at second order (measured rates 2.0-2.2, errors 2.7e-3 and 3.0e-3 at ny =
+    160)."""
     ref = poiseuille_1d
     ns, eg, ew = (40, 80, 160), [], []
     for ny in ns:
@@ -68,7 +70,7 @@ def test_wide_duct_reproduces_the_1d_poiseuille_solution(poiseuille_1d):
         eg.append(np.abs(sol.shear_rate.x.array - np.interp(y, ref["y"], ref["shear_rate"])).max()
                   / ref["shear_rate"].max())
         mu_err = np.abs(sol.stress_ratio.x.array - np.interp(y, ref["y"], ref["stress_ratio"])).max()
-        assert mu_err < 1e-8, mu_err
+        assert mu_err < 5 * CoupledOptions().I_reg**2, mu_err
         yw = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
         ew.append(np.abs(sol.velocity.x.array - np.interp(yw, ref["y"], ref["velocity"])).max()
                   / ref["velocity"].max())
@@ -410,9 +412,11 @@ def test_moving_wall_without_body_force_is_plane_shear():
     sol = solve(AntiPlaneProblem(dom, CLUSTER, 0.0, P, walls=[Wall("bottom"), Wall("top", V)]))
     y = sol.velocity.function_space.tabulate_dof_coordinates()[:, 1]
     assert np.abs(sol.velocity.x.array - V * y / h).max() < 1e-9 * V
-    assert np.allclose(sol.shear_rate.x.array, V / h, rtol=1e-9)
     assert sol.flow_rate() == pytest.approx(V * h * 4e-3 / 2, rel=1e-9)
     mu = LAW.mu(V / h * T0)
+    # the flow rule's smoothing: gdot exceeds |grad w| by the fraction I_reg^2/(2 mu)
+    # (coupled_forms; 1.7e-8 here); allowed: twice that
+    assert np.allclose(sol.shear_rate.x.array, V / h, rtol=CoupledOptions().I_reg**2 / mu)
     # the regularised law at I_reg = 1e-4 shifts mu by b I_reg^2/(mu - mu0) ~ 3e-6 here
     assert np.allclose(sol.stress_ratio.x.array, mu, rtol=3e-5)
 
