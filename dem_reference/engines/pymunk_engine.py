@@ -347,6 +347,8 @@ class PymunkEngine:
         full[:, self._cvx:self._cvx + 2] = vel
         full[:, self._cw] = om
         self._wall_rows = [w.row for w in self.walls]
+        self._ad = self._ids = np.zeros(0, np.int64)   # of the rows' bodies (_body_arrays)
+        self._yexact = False
         self._map_velocities()
         self._hash_ids()
         self._add_ghosts(ghosts[0], ghosts[1], full)
@@ -446,7 +448,8 @@ class PymunkEngine:
         pattern written through it and then the velocities restored; called again when
         bodies are added (they are never removed, so the memory stays theirs).
         """
-        ad = np.array([int(ffi.cast("uintptr_t", b._body)) for b in self._rbody], np.int64)
+        self._body_arrays()
+        ad = self._ad
         lo = int(ad.min())
         raw = ffi.buffer(ffi.cast("char *", lo), int(ad.max()) - lo + 8 * _RAW_SPAN)
         R = np.frombuffer(raw, np.float64)
@@ -476,22 +479,29 @@ class PymunkEngine:
         among the bodies of the space if one with ``k <= 22`` exists (``_yexact``): the seam
         filter (``_seam_impulse``) then needs no check of its candidates, and the contact virial
         finds the bodies' rows in ``_rowtab``. ``_ytab`` (length 2^k) marks the y images
-        (``_update_active``); called again when bodies are added."""
-        ids = np.array([b.id for b in self._rbody], np.int64)
-        best = None
-        for k in range(12, 23):
-            for sh in (6, 5, 4, 3):
-                if len(np.unique((ids >> sh) & ((1 << k) - 1))) == len(ids):
-                    best = (sh, k)
-                    break
-            if best:
-                break
+        (``_update_active``); called again when bodies are added (the last hash is tried first)."""
+        self._body_arrays()
+        ids = self._ids
+        low = int(np.bitwise_or.reduce(ids))
+        sh = (low & -low).bit_length() - 1 if low else 0       # bits below are 0 in every id
+        tries = [self._yhash] if self._yexact else []
+        tries += [(sh, k) for k in range(max(12, len(ids).bit_length()), 23)]
+        best = next((t for t in tries if len(np.unique((ids >> t[0]) & ((1 << t[1]) - 1))) == len(ids)),
+                    None)
         self._yexact = best is not None
-        self._yhash = best or (4, 16)
+        self._yhash = best or (sh, 16)
         self._ytab = np.zeros(1 << self._yhash[1], np.int8)
         self._yh = np.zeros(0, np.int64)          # the marked slots
         self._rowtab = np.zeros(1 << self._yhash[1], np.int64)
         self._rowtab[self._id_hash(ids)] = np.arange(len(ids))
+
+    def _body_arrays(self) -> None:
+        """Addresses of the rows' cpBody structs (``_ad``) and the rows' body ids (``_ids``),
+        extended to the rows added since the last call."""
+        new = self._rbody[len(self._ids):]
+        if new:
+            self._ad = np.concatenate([self._ad, [int(ffi.cast("uintptr_t", b._body)) for b in new]])
+            self._ids = np.concatenate([self._ids, [b.id for b in new]])
 
     def _id_hash(self, ids: np.ndarray) -> np.ndarray:
         sh, k = self._yhash
@@ -807,14 +817,14 @@ class PymunkEngine:
             V += d
         else:                                    # some grains have several images: in order
             np.add.at(V, gadd[1], d.take(gadd[0]))
-        h = V.take(inv3)
+        h = X[U3:]                               # the images and carriers: from their grains
+        V.take(inv3, out=h)
         h += off
         if len(cspin):
             if dvo is not None:
                 h[yvy] += dvo                    # vy of the y images and carriers
                 off[yvy] = self._vo[1]           # their offset from now on (_set_y_offset)
             h[cspin] = self._cspin
-        X[U3:] = h
         Bf[rec] = X                              # (not put: it may copy the whole buffer)
 
     def _arbiter_impulses(self):
