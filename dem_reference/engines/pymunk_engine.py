@@ -1099,8 +1099,8 @@ class PymunkEngine:
         tb = _time.perf_counter()
         self._pbuf.set_float_buf(np.ascontiguousarray(A[:, P]))
         pb.set_space_bodies(sp, pb.BodyFields.POSITION, self._pbuf)
-        self._R[self._rix] = A[:, cvx:cvx + 3]
         self._t_io += _time.perf_counter() - tb
+        self._R[self._rix] = A[:, cvx:cvx + 3]
         if len(new_g):
             self._add_ghosts(new_g, new_c, Ag)
         if self._pressed:
