@@ -18,7 +18,7 @@ together with the non-local relation; the residuals and the regularisation are i
 3. the non-local problem from the mixed local solution at ``I_reg = 0.1`` (the
    "local-rheology start"), by Newton at the target ``I_reg``; when that stalls, from the local
    start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
-   i.e. the cluster size by sqrt(s)) from s = 1/64 at ``I_reg = 0.1``, then by
+   i.e. the cluster size by sqrt(s)) from s = 1/4 at ``I_reg = 0.1``, then by
    continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
    step doubles on success, halves on failure, the last step too), and a step whose
    Newton stalls (3 iterations without halving the residual) is given up at once.
@@ -735,7 +735,11 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
 
 START_REG = 1e-1  # I_reg of the local start (a soft law: Newton converges in a few steps)
 DIRECT_MAX_IT = 15  # Newton iterations of a direct attempt before a continuation
-S_START = 1.0 / 64.0  # first value of the continuation in the non-local term
+# first value of the continuation in the non-local term. With the smoothed complementarity
+# 1/4 is enough (bench_coupled duct: 38 / 37 / 43 / 50 Newton iterations at 11k / 22k / 45k /
+# 96k DOFs, against 40 / 41 / 46 / 60 from 1/64), and the first step is less stiff (from 1/64,
+# a 250k-DOF duct's first factorisation failed after 137 s, out of MUMPS's workspace)
+S_START = 1.0 / 4.0
 
 
 STALL_IT = 3  # an attempt stops when 3 iterations have not halved its best residual
