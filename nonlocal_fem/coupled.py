@@ -18,11 +18,11 @@ together with the non-local relation; the residuals and the regularisation are i
 3. the non-local problem from the mixed local solution at ``I_reg = 0.1`` (the
    "local-rheology start"), by Newton at the target ``I_reg``; when that stalls, from the local
    start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
-   i.e. the cluster size by sqrt(s)) from s = 1/4 at ``I_reg = 0.1``, then by
-   continuation down in ``I_reg`` to the target. Each continuation is adaptive (the
-   step doubles on success, halves on failure, the last step too), and a step whose
-   Newton stalls (3 iterations without halving the residual) is given up at once.
-   One more Newton step follows from the converged field.
+   i.e. the cluster size by sqrt(s)) from s = 1/4 (1/16, 1/64 if Newton fails there) at
+   ``I_reg = 0.1``, then by continuation down in ``I_reg`` to the target. Each
+   continuation is adaptive (the step doubles on success, halves on failure, the last
+   step too), and a step whose Newton stalls (3 iterations without halving the residual)
+   is given up at once. One more Newton step follows from the converged field.
 
 Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
 is stress free (a free surface, or a symmetry line of the section). The shear rate takes
@@ -696,12 +696,15 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         I_reg_c.value, s_c.value = options.I_reg, 1.0
         ok = newton(F_nl, f"nonlocal{tag}", max_it=DIRECT_MAX_IT, stall=STALL_IT)
         if not ok and options.continuation_steps > 0:
-            u.x.array[:] = saved
             I_now = I_reg_c.value = max(options.I_reg, START_REG) if initial is None \
                 else options.I_reg
-            s_c.value = S_START
-            ok = newton(F_nl, f"nonlocal{tag}_s_start") and _continuation(
-                newton, F_nl, s_c, S_START, 1.0, f"nonlocal{tag}_s", options.continuation_steps)
+            for s0 in S_STARTS:  # from the start again at a smaller s if Newton fails
+                u.x.array[:] = saved
+                s_c.value = s0
+                if ok := newton(F_nl, f"nonlocal{tag}_s_start"):
+                    break
+            ok = ok and _continuation(newton, F_nl, s_c, s0, 1.0, f"nonlocal{tag}_s",
+                                      options.continuation_steps)
             if ok and options.I_reg < I_now:
                 ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg,
                                    f"nonlocal{tag}_reg", options.continuation_steps)
@@ -735,11 +738,12 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
 
 START_REG = 1e-1  # I_reg of the local start (a soft law: Newton converges in a few steps)
 DIRECT_MAX_IT = 15  # Newton iterations of a direct attempt before a continuation
-# first value of the continuation in the non-local term. With the smoothed complementarity
-# 1/4 is enough (bench_coupled duct: 38 / 37 / 43 / 50 Newton iterations at 11k / 22k / 45k /
-# 96k DOFs, against 40 / 41 / 46 / 60 from 1/64), and the first step is less stiff (from 1/64,
-# a 250k-DOF duct's first factorisation failed after 137 s, out of MUMPS's workspace)
-S_START = 1.0 / 4.0
+# first values of the continuation in the non-local term, tried in turn. With the smoothed
+# complementarity 1/4 is enough on the bench_coupled duct (38 / 37 / 43 / 50 Newton iterations
+# at 11k / 22k / 45k / 96k DOFs, against 40 / 41 / 46 / 60 from 1/64), and the first step is
+# less stiff (from 1/64, a 250k-DOF duct's first factorisation failed after 137 s, out of
+# MUMPS's workspace); at 250k DOFs Newton failed at 1/4 (line search at its second step)
+S_STARTS = (1.0 / 4.0, 1.0 / 16.0, 1.0 / 64.0)
 
 
 STALL_IT = 3  # an attempt stops when 3 iterations have not halved its best residual
