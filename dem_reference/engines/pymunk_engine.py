@@ -517,14 +517,14 @@ class PymunkEngine:
         impulses of the seam contacts and of the grain's own contacts are solved together.
         (Folding a separately solved ghost after the step left a residual normal velocity at
         every seam contact, which Chipmunk bounced at the next step: seam contacts 10-30x
-        hotter than the bulk.) An x image: a pivot (anchors at the centres) and a gear joint.
-        A Lees-Edwards y image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless carrier
-        body sits ``s _vo dt / _KC`` behind the grain, a pivot with bias coefficient ``_KC``
-        (its anchor on the carrier ``_RA`` beside the centre, so the carrier's spin adds to
-        the y offset) makes it move ``_vo`` faster than the grain, a second pivot (no bias) carries the
-        ghost with it, and a gear joint keeps the spins equal. All bodies of a grain share its
-        mass equally (the moment between the grain and its images; ``_set_masses``), so together they are
-        the grain.
+        hotter than the bulk.) An x image: a pivot (anchors at the centres) and a gear
+        joint. A Lees-Edwards y image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless
+        carrier body sits ``s _vo dt / _KC`` behind the grain, a pivot with bias coefficient
+        ``_KC`` (its anchor on the carrier ``_RA`` beside the centre, so the carrier's spin
+        adds to the y offset) makes it move ``_vo`` faster than the grain, a second pivot
+        (no bias) carries the ghost with it, and a gear joint keeps the spins equal. All
+        bodies of a grain share its mass equally (the moment between the grain and its
+        images; ``_set_masses``), so together they are the grain.
         """
         gb = self._g_obj[slot][0]
         rb = self._rbody[self._nw + i]
@@ -791,12 +791,13 @@ class PymunkEngine:
     def _fold_velocities(self, Bf, key, dvo=None) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
-        ``Bf``: the flat bulk buffer (records of ``stride`` floats, one per body, native order,
-        (vx, vy, w) at ``cv``; ``key = (stride, cv)``) or the view ``_R`` (``key = None``). The joints keep the bodies together to the solver's
-        tolerance; the mean (equal masses) conserves the momentum exactly. Parked ghosts are
-        left alone. ``dvo``: change of the y images' y velocity offset at this step (their
-        ghosts and carriers get it on top of the re-synced velocity, and ``_vo[1]`` becomes
-        their offset; the carriers' spin ``_cspin`` makes their pivots carry it).
+        ``Bf``: the flat bulk buffer (records of ``stride`` floats, one per body, native
+        order, (vx, vy, w) at ``cv``; ``key = (stride, cv)``) or the view ``_R`` (``key =
+        None``). The joints keep the bodies together to the solver's tolerance; the mean
+        (equal masses) conserves the momentum exactly. Parked ghosts are left alone.
+        ``dvo``: change of the y images' y velocity offset at this step (their ghosts and
+        carriers get it on top of the re-synced velocity, and ``_vo[1]`` becomes their
+        offset; the carriers' spin ``_cspin`` makes their pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
         in one gather and written in one scatter of the flat buffer; ghosts and carriers are
