@@ -327,6 +327,7 @@ class PymunkEngine:
         self._vo_sync = self.hdot                # the carriers' bias gives (gdot ly, _vo_sync)
         self._ids_cache = None
         self._ajb = pb.Buffer()
+        self._arb_views = (-1, -1, None, None)
         self._until_sync = 0
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
@@ -490,7 +491,7 @@ class PymunkEngine:
                     None)
         self._yexact = best is not None
         self._yhash = best or (sh, 16)
-        self._ytab = np.zeros(1 << self._yhash[1], np.int8)
+        self._ytab = np.zeros(1 << self._yhash[1], bool)
         self._yh = np.zeros(0, np.int64)          # the marked slots
         self._rowtab = np.zeros(1 << self._yhash[1], np.int64)
         self._rowtab[self._id_hash(ids)] = np.arange(len(ids))
@@ -614,43 +615,70 @@ class PymunkEngine:
         start = np.flatnonzero(first)
         rank = np.empty(G, np.int64)
         rank[order] = np.arange(G) - np.repeat(start, np.diff(np.append(start, G)))
-        self._nu = len(ug)
+        self._nu = U = len(ug)
         self._r_h = o + self.N + self._gs * self._ai
         self._r_c = self._r_h[self._a_y] + 1
-        self._r_all = np.concatenate([o + ug, self._r_h, self._r_c])
         # split the active ghosts into groups whose grains are distinct (a grain in a corner
-        # of a Lees-Edwards cell has several images), so each group folds with a plain +=
+        # of a Lees-Edwards cell has several images; the sync step's position corrections)
         groups = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)] if G else []
         # (ghosts, their grains' rows in the fold's gather, their grains)
         self._groups = [(k, inv[k], self._ag[k]) for k in groups] if len(groups) > 1 else None
-        if self._groups is None:                          # ghost k's grain is row k
-            self._r_all[:self._nu] = o + self._ag
-            inv = np.arange(len(self._ag))
-        # the fold works on the ghosts and the carriers together (rows G.. of these tables are
-        # the carriers of the y images a_y): their grains among the gathered rows, the weights
-        # of their velocities and spins (a carrier has no spin) and their velocity offsets
-        y = self._a_y
-        self._inv_x = np.concatenate([inv, inv[y]])
-        self._w_x = np.zeros((G + len(y), 3))
-        self._w_x[:G] = np.column_stack([self._a_wv, self._a_wv, self._a_ws])
-        self._w_x[G:, :2] = self._a_wv[y, None]
-        self._y_x = np.concatenate([y, G + np.arange(len(y))])
+        # The fold's tables (_fold_velocities). It gathers the distinct grains (U records of
+        # (vx, vy, w)) and then E = G + Y "entries": the y images, their carriers (in the same
+        # order), the x images. With the y entries first, the carriers' share is added to their
+        # images, and the y offset and the carriers' spin are written, as plain slices.
+        y, x = self._a_y, np.flatnonzero(~self._a_isy)
+        Y = len(y)
+        E = G + Y
+        ent = np.empty(G, np.int64)                  # entry of each active ghost
+        ent[y] = np.arange(Y)
+        ent[x] = 2 * Y + np.arange(G - Y)
+        self._ent = ent
+        e_gh = np.concatenate([y, y, x])             # the ghost each entry belongs to
+        c3 = np.arange(3)
+        self._fold_rows = np.concatenate([o + ug, self._r_h[y], self._r_c, self._r_h[x]])
+        wv, ws = self._a_wv[e_gh], self._a_ws[e_gh]
+        w = np.column_stack([wv, wv, ws])
+        # A carrier has no spin: its spin is compared with itself and weighted -0.0, which
+        # gives (+0.0 - 0.0) * -0.0 = -0.0, the neutral element of + (the carriers' share is
+        # then added to their images, spin included, as one contiguous slice)
+        w[Y:2 * Y, 2] = -0.0
         # dense copy of the active rows for the per-step fold (written back at each sync)
         self._Ha = self._H[self._ai].copy()
-        self._off_x = np.zeros((G + len(y), 3))
-        self._off = self._off_x[:G]               # view: the ghosts' offsets
-        self._off[:, 0] = self._Ha[:, _HO]
-        self._off[:, 1] = self._Ha[:, _HOY]
-        self._off_x[G:] = self._off[y]
-        self._fold_ix = {}                        # flat indices of the fold, per buffer layout
+        off = np.zeros((E, 3))                       # velocity offsets of the entries
+        off[:, 0] = self._Ha[e_gh, _HO]
+        off[:, 1] = self._Ha[e_gh, _HOY]
+        # Each grain adds its images' shares in slot order (rank 0, 1, ...: the order of the
+        # sums is part of the trajectory); a grain without an image of that rank adds -0.0, the
+        # neutral element of +, from the entry E of the difference buffer.
+        R = int(rank.max()) + 1 if G else 0
+        pr = np.full((R, U), E, np.int64)
+        pr[rank, inv] = ent
+        D = np.empty(3 * E + 3)
+        D[3 * E:] = -0.0
+        X = np.empty(3 * (U + E))
+        T = np.empty((R, 3 * U))
+        X3e, off3 = X[3 * U:].reshape(E, 3), off.reshape(E, 3)
+        inv3 = ((np.concatenate([inv[y], inv[y], inv[x]]) * 3)[:, None] + c3).ravel()
+        inv3x = inv3.copy()                          # the same, in X: a carrier's spin is its own
+        inv3x[3 * Y + 2:6 * Y:3] = 3 * U + 3 * Y + 2 + 3 * np.arange(Y)
+        self._fold = (X, X[:3 * U], X[3 * U:], D, D[:3 * E], np.empty(3 * E), inv3x, inv3,
+                      off.ravel(), w.ravel(), D[:3 * Y], D[3 * Y:6 * Y],
+                      ((pr * 3)[:, :, None] + c3).reshape(R, 3 * U), T, list(T),
+                      X3e[:2 * Y, 1], off3[:2 * Y, 1], X3e[Y:2 * Y, 2], Y > 0)
+        self._off3 = off3
+        self._fold_ix = {}                        # gather indices of the fold, per buffer layout
+        if G:
+            self._fold_index(None)
 
     def _set_y_offset(self) -> None:
         """The y images' (and their carriers') velocity offset is ``_vo``."""
-        self._off_x[self._y_x, :2] = self._vo
+        Y = len(self._a_y)
+        self._off3[:2 * Y, :2] = self._vo
 
     def _write_back(self) -> None:
         if len(self._ai):
-            self._Ha[:, _HOY] = self._off[:, 1]
+            self._Ha[:, _HOY] = self._off3[self._ent, 1]
             self._H[self._ai] = self._Ha
 
     def _set_flags(self, slots, value: bool) -> None:
@@ -759,34 +787,22 @@ class PymunkEngine:
         self._steps_timed += int(n)
 
     def _fold_index(self, key):
-        """Flat indices of the fold in a buffer of records ``stride`` long with (vx, vy, w) at
-        ``cv`` (``key = (stride, cv)``), or in the view ``_R`` (``key = None``)."""
-        ix = self._fold_ix.get(key)
-        if ix is not None:
-            return ix
-        c3 = np.arange(3)
-        if key is None:
-            rec = self._rix[self._r_all].ravel()                               # what is read
-        else:
-            rec = (self._r_all[:, None] * key[0] + key[1] + c3).ravel()
-        ix = self._fold_ix.get("rest")                                         # the same for all
-        if ix is None:
-            G = len(self._r_h)
-            inv3 = (self._inv_x[:, None] * 3 + c3).ravel()                   # their grains
-            y2 = (self._a_y[:, None] * 3 + c3[:2]).ravel()                  # y ghosts' (vx, vy)
-            car2 = (3 * G + np.arange(len(self._a_y))[:, None] * 3 + c3[:2]).ravel()
-            if self._groups is None:
-                gadd = None
-            else:                                # ghost order of the groups; their grains
-                k = np.concatenate([g[0] for g in self._groups])
-                gadd = ((k[:, None] * 3 + c3).ravel(), (self._inv_x[k][:, None] * 3 + c3).ravel())
-            ny = len(self._a_y)
-            yvy = self._y_x * 3 + 1
-            ix = (inv3, y2, car2, gadd, yvy, (3 * G + 3 * np.arange(ny) + 2), self._off_x.ravel(),
-                  self._w_x.ravel())
-            self._fold_ix["rest"] = ix
-        ix = self._fold_ix[key] = (rec,) + ix
-        return ix
+        """Flat indices of the records (vx, vy, w) the fold gathers, in a buffer of records
+        ``stride`` long with (vx, vy, w) at ``cv`` (``key = (stride, cv)``), or in the view
+        ``_R`` (``key = None``)."""
+        rec = self._fold_ix.get(key)
+        if rec is None:
+            rows = self._fold_rows
+            if key is None:
+                rec, size = self._rix[rows].ravel(), self._R.size
+            else:
+                rec = (rows[:, None] * key[0] + key[1] + np.arange(3)).ravel()
+                size = len(self._rbody) * key[0]
+            # the fold takes with mode="clip" (no copy): its indices must be in range
+            if len(rec) and not (rec.min() >= 0 and rec.max() < size):
+                raise RuntimeError("fold indices out of the buffer; the ghost bookkeeping is broken")
+            self._fold_ix[key] = rec
+        return rec
 
     def _fold_velocities(self, Bf, key, dvo=None) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
@@ -800,32 +816,32 @@ class PymunkEngine:
         offset; the carriers' spin ``_cspin`` makes their pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
-        in one gather and written in one scatter of the flat buffer; ghosts and carriers are
-        one table (``_inv_x``, ``_w_x``, ``_off_x``); few NumPy calls, all on flat arrays.
+        in one gather and written in one scatter of the flat buffer; every other step works in
+        place on the buffers and views ``_update_active`` made (``_fold``): about 15 NumPy
+        calls, none of which allocates.
         """
-        U3 = 3 * self._nu
-        rec, inv3, y2, car2, gadd, yvy, cspin, off, w = self._fold_index(key)
-        X = Bf.take(rec)
-        V = X[:U3]                               # the grains (a view: updated in place)
-        D = X[U3:] - V.take(inv3)                # ghost (carrier) minus its grain
+        (X, V, Xe, Dn, D, T1, inv3x, inv3, off, w, dy, dc, pr, T, Tr, hy, offy, hs,
+         has_y) = self._fold
+        rec = self._fold_ix.get(key)
+        if rec is None:
+            rec = self._fold_index(key)
+        Bf.take(rec, out=X, mode="clip")         # (the indices are checked in _fold_index)
+        X.take(inv3x, out=T1, mode="clip")       # each entry's grain
+        np.subtract(Xe, T1, out=D)               # image (carrier) minus its grain
         D -= off
         D *= w
-        G3 = len(inv3) - len(cspin) * 3
-        d = D[:G3]
-        if len(cspin):
-            d[y2] += D.take(car2)
-        if gadd is None:                         # at most one image per grain (ghost k: grain k)
-            V += d
-        else:                                    # some grains have several images: in order
-            np.add.at(V, gadd[1], d.take(gadd[0]))
-        h = X[U3:]                               # the images and carriers: from their grains
-        V.take(inv3, out=h)
-        h += off
-        if len(cspin):
+        if has_y:
+            dy += dc                             # the carriers' share goes with their images
+        Dn.take(pr, out=T, mode="clip")
+        for t in Tr:                             # the images of each grain, in slot order
+            V += t
+        V.take(inv3, out=Xe, mode="clip")        # the images and carriers: from their grains
+        Xe += off
+        if has_y:
             if dvo is not None:
-                h[yvy] += dvo                    # vy of the y images and carriers
-                off[yvy] = self._vo[1]           # their offset from now on (_set_y_offset)
-            h[cspin] = self._cspin
+                hy += dvo                        # vy of the y images and carriers
+                offy[...] = self._vo[1]          # their offset from now on (_set_y_offset)
+            hs[...] = self._cspin
         Bf[rec] = X                              # (not put: it may copy the whole buffer)
 
     def _arbiter_impulses(self):
@@ -839,9 +855,39 @@ class PymunkEngine:
         tb = _time.perf_counter()
         pb.get_space_arbiters(self.space, _AFJ, ab)
         self._t_io += _time.perf_counter() - tb
-        ii = np.frombuffer(ab.int_buf(), np.uint64).reshape(-1, 2)      # (a, b) per contact
-        J = np.frombuffer(ab.float_buf(), np.float64).reshape(-1, 2)
-        return ii, J
+        ia, fa = ab._int_arr, ab._float_arr
+        v = self._arb_views
+        if ia.max != v[0] or fa.max != v[1] or ia.arr != v[2] or fa.arr != v[3]:
+            v = self._arbiter_views()
+        M = ia.num >> 1
+        return v[4][:M], v[5][:M]
+
+    def _arbiter_views(self):
+        """NumPy views of the whole arrays of the buffer ``_arbiter_impulses`` reads into.
+
+        ``pymunk.batch.Buffer`` keeps its data in two growing C arrays (``num`` used of ``max``,
+        at ``arr``); views of their full length are made again when one of them is
+        reallocated, instead of two ``np.frombuffer`` per step. Checked against the
+        buffer's own ``int_buf`` / ``float_buf`` whenever made.
+        """
+        ab = self._ajb
+        ia, fa = ab._int_arr, ab._float_arr
+        if ffi.sizeof("uintptr_t") != 8 or ffi.sizeof("cpFloat") != 8:
+            raise RuntimeError("pymunk.batch buffer element sizes changed; update the adapter")
+        ni, nf = ia.max // 2 * 2, fa.max // 2 * 2
+        ii = np.frombuffer(ffi.buffer(ia.arr, 8 * ia.max), np.uint64)[:ni].reshape(-1, 2)
+        J = np.frombuffer(ffi.buffer(fa.arr, 8 * fa.max), np.float64)[:nf].reshape(-1, 2)
+        ii_b, J_b = np.frombuffer(ab.int_buf(), np.uint64), np.frombuffer(ab.float_buf(), np.float64)
+        M = len(ii_b) // 2
+        if not (len(ii_b) == 2 * M == len(J_b) and M <= min(len(ii), len(J))
+                and np.array_equal(ii[:M].ravel(), ii_b) and np.array_equal(J[:M].ravel(), J_b)
+                and (M == 0 or (np.shares_memory(ii, ii_b) and np.shares_memory(J, J_b)))):
+            raise RuntimeError("pymunk.batch.Buffer internals changed (pymunk "
+                               f"{pymunk.version}); update the adapter")
+        # the seam filter's hash of the ids, (a, b) rows of every contact (_seam_impulse)
+        self._hbuf = np.empty(2 * len(ii), np.int64)
+        self._arb_views = (ia.max, fa.max, ia.arr, fa.arr, ii, J, ii.view(np.int64))
+        return self._arb_views
 
     def _seam_impulse(self, arb) -> None:
         """Add the impulse of the last step on the y images (the seam force times dt) to ``_jseam``."""
@@ -850,8 +896,12 @@ class PymunkEngine:
         ii, J = arb
         if not (len(y) and len(ii)):
             return
-        t = self._ytab.take(self._id_hash(ii))   # (contacts, 2): a y image on side a, b
-        ca, cb = np.flatnonzero(t[:, 0]), np.flatnonzero(t[:, 1])
+        M = len(ii)
+        h = self._hbuf[:2 * M].reshape(2, M)     # the ids' hash, rows a and b (contiguous)
+        np.right_shift(self._arb_views[6][:M].T, self._yhash[0], out=h)
+        h &= (1 << self._yhash[1]) - 1
+        t = self._ytab.take(h)                   # (2, contacts): a y image on side a, b
+        ca, cb = t[0].nonzero()[0], t[1].nonzero()[0]
         if not self._yexact:                     # the hash has collisions: check the candidates
             ca, cb = ca[np.isin(ii[ca, 0], y)], cb[np.isin(ii[cb, 1], y)]
         # impulse on the images (J acts on body a); order-free sums
