@@ -100,7 +100,7 @@ _BAND = 0.5                 # ghost band beyond contact range [d] (> 2 _MAX_MOVE
 _HYSTERESIS = 0.2           # extra band width [d] before a ghost is removed
 # ghost table columns: predicted position (x, y), velocity and spin set (vx, vy, w),
 # velocity offsets along x and y (Lees-Edwards images above)
-_HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)
+_HP, _HV, _HW, _HO, _HOY, _HVW = slice(0, 2), slice(2, 4), 4, 5, 6, slice(2, 5)   # (_HOY = _HO + 1)
 _NH = 7
 _KC = 1e-6                  # bias coefficient of the joints that give the y images their offset
 _RA = 1e5                   # lever [d] of a carrier's pivot anchor: its spin adds spin * _RA to vy
@@ -192,8 +192,7 @@ class PymunkEngine:
                 jlay[AFl.TOTAL_IMPULSE][0], np.dtype(np.uintp).itemsize) != (2, 2, 0, 1, 0, 8):
             raise RuntimeError(f"pymunk.batch arbiter layout changed ({jlay.fields}); update the adapter")
         self._track = self.periodic_y and self.Mb > 0     # Lees-Edwards barostat
-        self._jseam = 0.0             # seam impulse on the y images accumulated since the last sync
-        self._nseam = 0               # steps it covers
+        self._nacc = 0                # steps not yet counted in _acc[4] (flushed at every sync)
         self._cs = 1.0                # carrier distance scale of the current interval (_carrier_scale)
         self._cspin = 0.0             # carriers' spin: (hdot at the last sync - hdot) / _RA
         self._buf = pb.Buffer()
@@ -323,6 +322,7 @@ class PymunkEngine:
         self._ny = np.zeros(self.N, np.int64)    # of which y images (each with a carrier)
         self._gs = 2 if self.periodic_y else 1   # body rows per ghost slot (ghost, carrier)
         self._vo = np.array([self.gdot * self.ly, self.hdot])   # y-image offset in the joints
+        self._vo0, self._vo1 = float(self._vo[0]), float(self._vo[1])   # the same, as floats
         self._mis = [0.0, 0.0]                   # image shift change not carried by _vo
         self._vo_sync = self.hdot                # the carriers' bias gives (gdot ly, _vo_sync)
         self._ids_cache = None
@@ -478,7 +478,7 @@ class PymunkEngine:
     def _hash_ids(self) -> None:
         """A hash of the body ids, ``(id >> s) & (2^k - 1)`` (``_id_hash``), without collisions
         among the bodies of the space if one with ``k <= 22`` exists (``_yexact``): the seam
-        filter (``_seam_impulse``) then needs no check of its candidates, and the contact virial
+        filter (``_seam_barostat``) then needs no check of its candidates, and the contact virial
         finds the bodies' rows in ``_rowtab``. ``_ytab`` (length 2^k) marks the y images
         (``_update_active``); called again when bodies are added (the last hash is tried first)."""
         self._body_arrays()
@@ -585,86 +585,88 @@ class PymunkEngine:
                     setm(self._g_cp[k], m)
 
     def _update_active(self) -> None:
-        self._ai = np.flatnonzero(self._g_active)
-        self._ag = self._g_grain[self._ai]
-        self._a_isy = self._g_code[self._ai] != _XCODE
-        self._a_y = np.flatnonzero(self._a_isy)
-        self._ai_y = self._ai[self._a_y]
-        self._ag_y = self._ag[self._a_y]
-        nimg = self._nimg[self._ag]
-        self._a_wv = 1.0 / (1 + nimg + self._ny[self._ag])      # velocity weight of a body
-        self._a_ws = 1.0 / (1 + nimg)                           # spin weight of an image
+        """Tables of the active ghosts, made again whenever ghosts are added, parked or reused."""
+        ai = np.flatnonzero(self._g_active)
+        G = len(ai)
+        ag = self._g_grain[ai]
+        isy = self._g_code[ai] != _XCODE
+        y, x = np.flatnonzero(isy), np.flatnonzero(~isy)
+        Y = len(y)
+        E = G + Y
+        nimg = self._nimg[ag]
+        self._ai, self._ag, self._a_y = ai, ag, y
+        self._ai_y, self._ag_y = ai[y], ag[y]
+        self._a_ws = ws = 1.0 / (1 + nimg)                     # spin weight of an image
+        wv = 1.0 / (1 + nimg + self._ny[ag])                    # velocity weight of a body
         self._yids = self._g_bid[self._ai_y]
-        # the y images in the hash table of the body ids (the seam filter, _seam_impulse)
-        self._ytab[self._yh] = 0
+        # the y images in the hash table of the body ids (the seam filter, _seam_barostat)
+        self._ytab[self._yh] = False
         self._yh = self._id_hash(self._yids)
-        self._ytab[self._yh] = 1
-        # rows of the bulk buffer (native order) that the fold reads and writes, gathered in
-        # one go: the distinct grains with active images, the ghosts, the y images' carriers
-        o = self._nw
+        self._ytab[self._yh] = True
         # the distinct grains ug (sorted), each ghost's among them (inv) and its rank among
         # the images of its grain (in slot order)
-        G = len(self._ag)
-        order = np.argsort(self._ag, kind="stable")
-        sa = self._ag[order]
-        first = np.ones(G, bool)
-        first[1:] = sa[1:] != sa[:-1]
+        order = ag.argsort(kind="stable")
+        sa = ag[order]
+        first = np.empty(G, bool)
+        first[:1] = True
+        np.not_equal(sa[1:], sa[:-1], out=first[1:])
+        grp = first.cumsum(dtype=np.int64)
+        grp -= 1
         ug = sa[first]
+        U = len(ug)
         inv = np.empty(G, np.int64)
-        inv[order] = np.cumsum(first) - 1
-        start = np.flatnonzero(first)
+        inv[order] = grp
         rank = np.empty(G, np.int64)
-        rank[order] = np.arange(G) - np.repeat(start, np.diff(np.append(start, G)))
-        self._nu = U = len(ug)
-        self._r_h = o + self.N + self._gs * self._ai
-        self._r_c = self._r_h[self._a_y] + 1
-        # split the active ghosts into groups whose grains are distinct (a grain in a corner
-        # of a Lees-Edwards cell has several images; the sync step's position corrections)
-        groups = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)] if G else []
-        # (ghosts, their grains' rows in the fold's gather, their grains)
-        self._groups = [(k, inv[k], self._ag[k]) for k in groups] if len(groups) > 1 else None
+        rank[order] = np.arange(G) - np.flatnonzero(first)[grp]
+        R = int(rank.max()) + 1 if G else 0
+        # groups of active ghosts whose grains are distinct (a grain in a corner of a
+        # Lees-Edwards cell has several images), for the sync step's position corrections:
+        # (ghosts, -, their grains)
+        self._groups = None
+        if R > 1:
+            self._groups = [(k, None, ag[k]) for k in (np.flatnonzero(rank == r) for r in range(R))]
         # The fold's tables (_fold_velocities). It gathers the distinct grains (U records of
         # (vx, vy, w)) and then E = G + Y "entries": the y images, their carriers (in the same
         # order), the x images. With the y entries first, the carriers' share is added to their
         # images, and the y offset and the carriers' spin are written, as plain slices.
-        y, x = self._a_y, np.flatnonzero(~self._a_isy)
-        Y = len(y)
-        E = G + Y
+        e_gh = np.concatenate([y, y, x])             # the ghost each entry belongs to
+        a_e = ai[e_gh]
         ent = np.empty(G, np.int64)                  # entry of each active ghost
         ent[y] = np.arange(Y)
-        ent[x] = 2 * Y + np.arange(G - Y)
-        self._ent = ent
-        e_gh = np.concatenate([y, y, x])             # the ghost each entry belongs to
-        c3 = np.arange(3)
-        self._fold_rows = np.concatenate([o + ug, self._r_h[y], self._r_c, self._r_h[x]])
-        wv, ws = self._a_wv[e_gh], self._a_ws[e_gh]
-        w = np.column_stack([wv, wv, ws])
+        ent[x] = np.arange(2 * Y, E)
+        rows = a_e * self._gs
+        rows += self._nw + self.N
+        rows[Y:2 * Y] += 1                           # the carriers: the row after their ghost's
+        self._fold_rows = np.concatenate([self._nw + ug, rows])
+        w = np.empty((E, 3))
+        w[:, :2] = wv[e_gh, None]
+        w[:, 2] = ws[e_gh]
         # A carrier has no spin: its spin is compared with itself and weighted -0.0, which
         # gives (+0.0 - 0.0) * -0.0 = -0.0, the neutral element of + (the carriers' share is
         # then added to their images, spin included, as one contiguous slice)
         w[Y:2 * Y, 2] = -0.0
-        # dense copy of the active rows for the per-step fold (written back at each sync)
-        self._Ha = self._H[self._ai].copy()
         off = np.zeros((E, 3))                       # velocity offsets of the entries
-        off[:, 0] = self._Ha[e_gh, _HO]
-        off[:, 1] = self._Ha[e_gh, _HOY]
+        off[:, :2] = self._H[a_e, _HO:_HOY + 1]
         # Each grain adds its images' shares in slot order (rank 0, 1, ...: the order of the
         # sums is part of the trajectory); a grain without an image of that rank adds -0.0, the
         # neutral element of +, from the entry E of the difference buffer.
-        R = int(rank.max()) + 1 if G else 0
         pr = np.full((R, U), E, np.int64)
         pr[rank, inv] = ent
+        pr *= 3
         D = np.empty(3 * E + 3)
         D[3 * E:] = -0.0
         X = np.empty(3 * (U + E))
         T = np.empty((R, 3 * U))
-        X3e, off3 = X[3 * U:].reshape(E, 3), off.reshape(E, 3)
-        inv3 = ((np.concatenate([inv[y], inv[y], inv[x]]) * 3)[:, None] + c3).ravel()
+        c3 = np.arange(3)
+        inv3 = inv[e_gh]
+        inv3 *= 3
+        inv3 = (inv3[:, None] + c3).ravel()
         inv3x = inv3.copy()                          # the same, in X: a carrier's spin is its own
-        inv3x[3 * Y + 2:6 * Y:3] = 3 * U + 3 * Y + 2 + 3 * np.arange(Y)
+        inv3x[3 * Y + 2:6 * Y:3] = np.arange(3 * (U + Y) + 2, 3 * (U + 2 * Y), 3)
+        X3e, off3 = X[3 * U:].reshape(E, 3), off.reshape(E, 3)
         self._fold = (X, X[:3 * U], X[3 * U:], D, D[:3 * E], np.empty(3 * E), inv3x, inv3,
                       off.ravel(), w.ravel(), D[:3 * Y], D[3 * Y:6 * Y],
-                      ((pr * 3)[:, :, None] + c3).reshape(R, 3 * U), T, list(T),
+                      (pr[:, :, None] + c3).reshape(R, 3 * U), T, list(T),
                       X3e[:2 * Y, 1], off3[:2 * Y, 1], X3e[Y:2 * Y, 2], Y > 0)
         self._off3 = off3
         self._fold_ix = {}                        # gather indices of the fold, per buffer layout
@@ -675,11 +677,6 @@ class PymunkEngine:
         """The y images' (and their carriers') velocity offset is ``_vo``."""
         Y = len(self._a_y)
         self._off3[:2 * Y, :2] = self._vo
-
-    def _write_back(self) -> None:
-        if len(self._ai):
-            self._Ha[:, _HOY] = self._off3[self._ent, 1]
-            self._H[self._ai] = self._Ha
 
     def _set_flags(self, slots, value: bool) -> None:
         for k in slots:
@@ -765,8 +762,8 @@ class PymunkEngine:
             self.space.step(self.dt)
             self._t_space += _time.perf_counter() - ta
             if self.periodic_y:
-                self._mis[0] += (self.gdot * self.ly - self._vo[0]) * self.dt
-                self._mis[1] += (self.hdot - self._vo[1]) * self.dt
+                self._mis[0] += (self.gdot * self.ly - self._vo0) * self.dt
+                self._mis[1] += (self.hdot - self._vo1) * self.dt
                 self.off_w += self.gdot * self.ly * self.dt
                 self.ly += self.hdot * self.dt
                 if not 0.0 <= self.off_w < self.lx:
@@ -812,7 +809,7 @@ class PymunkEngine:
         None``). The joints keep the bodies together to the solver's tolerance; the mean
         (equal masses) conserves the momentum exactly. Parked ghosts are left alone.
         ``dvo``: change of the y images' y velocity offset at this step (their ghosts and
-        carriers get it on top of the re-synced velocity, and ``_vo[1]`` becomes their
+        carriers get it on top of the re-synced velocity, and ``_vo1`` becomes their
         offset; the carriers' spin ``_cspin`` makes their pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
@@ -840,7 +837,7 @@ class PymunkEngine:
         if has_y:
             if dvo is not None:
                 hy += dvo                        # vy of the y images and carriers
-                offy[...] = self._vo[1]          # their offset from now on (_set_y_offset)
+                offy[...] = self._vo1            # their offset from now on (_set_y_offset)
             hs[...] = self._cspin
         Bf[rec] = X                              # (not put: it may copy the whole buffer)
 
@@ -884,44 +881,35 @@ class PymunkEngine:
                 and (M == 0 or (np.shares_memory(ii, ii_b) and np.shares_memory(J, J_b)))):
             raise RuntimeError("pymunk.batch.Buffer internals changed (pymunk "
                                f"{pymunk.version}); update the adapter")
-        # the seam filter's hash of the ids, (a, b) rows of every contact (_seam_impulse)
+        # the seam filter's hash of the ids, (a, b) rows of every contact (_seam_barostat)
         self._hbuf = np.empty(2 * len(ii), np.int64)
         self._arb_views = (ia.max, fa.max, ia.arr, fa.arr, ii, J, ii.view(np.int64))
         return self._arb_views
 
-    def _seam_impulse(self, arb) -> None:
-        """Add the impulse of the last step on the y images (the seam force times dt) to ``_jseam``."""
-        self._nseam += 1
+    def _seam_barostat(self, arb) -> None:
+        """Lees-Edwards barostat, one step: the images above are a virtual wall.
+
+        ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` (explicit Euler, at every step), with
+        ``F_seam dt`` the impulse of the last step on the y images (the force of the top grains
+        on the images, from their contacts ``arb``: ``_arbiter_impulses``) and ``K_yy`` that of
+        the last sync.
+        """
+        js = 0.0
         y = self._yids
         ii, J = arb
-        if not (len(y) and len(ii)):
-            return
         M = len(ii)
-        h = self._hbuf[:2 * M].reshape(2, M)     # the ids' hash, rows a and b (contiguous)
-        np.right_shift(self._arb_views[6][:M].T, self._yhash[0], out=h)
-        h &= (1 << self._yhash[1]) - 1
-        t = self._ytab.take(h)                   # (2, contacts): a y image on side a, b
-        ca, cb = t[0].nonzero()[0], t[1].nonzero()[0]
-        if not self._yexact:                     # the hash has collisions: check the candidates
-            ca, cb = ca[np.isin(ii[ca, 0], y)], cb[np.isin(ii[cb, 1], y)]
-        # impulse on the images (J acts on body a); order-free sums
-        Jy = J[:, 1]
-        self._jseam += math.fsum(Jy.take(ca).tolist()) - math.fsum(Jy.take(cb).tolist())
-
-    def _barostat(self) -> None:
-        """Lees-Edwards barostat: the images above are a virtual wall (their contact force).
-
-        Integrates ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` over the ``_nseam`` steps
-        since the last sync, during which ``hdot`` (the images' y velocity offset) was held:
-        ``int F_seam dt`` is the seam impulse accumulated at every step, ``K_yy`` that of the
-        last sync.
-        """
-        if not self._track or self._nseam == 0:
-            return
-        tau = self._nseam * self.dt
-        self.hdot += (self._jseam + tau * ((self._kin_yy - self.P) * self.lx - self.cb * self.hdot)) / self.Mb
-        self._jseam = 0.0
-        self._nseam = 0
+        if len(y) and M:
+            h = self._hbuf[:2 * M].reshape(2, M)     # the ids' hash, rows a and b (contiguous)
+            np.right_shift(self._arb_views[6][:M].T, self._yhash[0], out=h)
+            h &= (1 << self._yhash[1]) - 1
+            t = self._ytab.take(h)                   # (2, contacts): a y image on side a, b
+            ca, cb = t[0].nonzero()[0], t[1].nonzero()[0]
+            if not self._yexact:                     # the hash has collisions: check the candidates
+                ca, cb = ca[np.isin(ii[ca, 0], y)], cb[np.isin(ii[cb, 1], y)]
+            # impulse on the images (J acts on body a); order-free sums
+            Jy = J[:, 1]
+            js += math.fsum(Jy.take(ca).tolist()) - math.fsum(Jy.take(cb).tolist())
+        self.hdot += (js + self.dt * ((self._kin_yy - self.P) * self.lx - self.cb * self.hdot)) / self.Mb
 
     def _contact_virial(self, arb, pos) -> np.ndarray:
         """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
@@ -950,7 +938,7 @@ class PymunkEngine:
     def _wall_contact_force(self, vy) -> None:
         for w in self._pressed:
             self._acc[0] += w.mass * (vy[w.index] - w.vy_set) / self.dt - w.f_applied
-        self._acc[4] += 1
+        self._nacc += 1
 
     def _fast_step(self) -> None:
         """Velocities and spins only, of the rows the fold changes (in the view ``_R``).
@@ -959,15 +947,19 @@ class PymunkEngine:
         step gives ``hdot`` and the images' velocity offset).
         """
         R = self._R
-        vy = R.take(self._wall_vy) if self._pressed else None
-        self._wall_contact_force(vy)
+        if self._pressed:
+            vy = R.take(self._wall_vy)
+            self._wall_contact_force(vy)
+        else:
+            self._nacc += 1
         dvo = None
         if self._track:
-            self._seam_impulse(self._arbiter_impulses())
-            self._barostat()
-            dvo = self.hdot - self._vo[1]
-            self._vo[1] = self.hdot
-            self._cspin = (self._vo_sync - self.hdot) / _RA
+            self._seam_barostat(self._arbiter_impulses())
+            hdot = self.hdot
+            dvo = hdot - self._vo1
+            self._vo1 = hdot
+            self._vo[1] = hdot
+            self._cspin = (self._vo_sync - hdot) / _RA
         if len(self._ai):
             self._fold_velocities(R, None, dvo)
         if self._pressed:
@@ -993,7 +985,6 @@ class PymunkEngine:
         """
         sp, dt, lx = self.space, self.dt, self.lx
         self._g_grain_solve = self._g_grain.copy()
-        self._write_back()
         buf = self._buf
         buf.clear()
         tb = _time.perf_counter()
@@ -1011,14 +1002,15 @@ class PymunkEngine:
         G = len(ai)
         wall_vy = A[self._wall_rows, cvx + 1]
         self._wall_contact_force(wall_vy)
+        self._acc[4] += self._nacc               # the steps since the last sync, this one included
+        self._nacc = 0
         if self.periodic_y:
             # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
             # impulses would enter a virial taken from the bodies' momentum changes)
             arb = self._arbiter_impulses()
             wv = self._contact_virial(arb, A[:, P])
             if self._track:
-                self._seam_impulse(arb)
-                self._barostat()
+                self._seam_barostat(arb)
         if G:
             # position corrections the ghosts received: their drift from the grain's image
             # (beyond the image's own motion), shared like the mass
@@ -1120,6 +1112,7 @@ class PymunkEngine:
         self._update_active()
         if self.periodic_y:
             self._vo[:] = (self.gdot * self.ly, self.hdot)
+            self._vo0, self._vo1 = float(self._vo[0]), float(self._vo[1])
             self._vo_sync = self.hdot
             self._cspin = 0.0
             self._mis = [0.0, 0.0]
