@@ -331,6 +331,8 @@ class PymunkEngine:
         self._until_sync = 0
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
+        self._mass_dirty: list = []              # grains whose mass shares changed (_set_masses)
+        self._gmark = np.zeros(self.N, bool)
         self._hasx = np.zeros(self.N, bool)
         self._hasy = np.zeros((self.N, 4), bool)    # y images kk = -2..1 (kk = code + n_wrap)
         self._flags_wrap = self.n_wrap
@@ -529,22 +531,24 @@ class PymunkEngine:
         """
         gb = self._g_obj[slot][0]
         rb = self._rbody[self._nw + i]
+        # (pymunk's max_bias, error_bias and collide_bodies properties call these setters)
+        setmb, setcb = lib.cpConstraintSetMaxBias, lib.cpConstraintSetCollideBodies
         gj = pymunk.GearJoint(rb, gb, 0.0, 1.0)
-        gj.max_bias = 0.0
+        setmb(gj._constraint, 0.0)
         if code == _XCODE:
             pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
-            pj.max_bias = 0.0
+            setmb(pj._constraint, 0.0)
             jj = (pj, gj)
         else:
             cb = self._g_c[slot]
             pc = pymunk.PivotJoint(rb, cb, (0.0, 0.0), (_RA, 0.0))
-            pc.error_bias = (1.0 - _KC) ** (1.0 / self.dt)
+            lib.cpConstraintSetErrorBias(pc._constraint, (1.0 - _KC) ** (1.0 / self.dt))
             pj = pymunk.PivotJoint(cb, gb, (0.0, 0.0), (0.0, 0.0))
-            pj.max_bias = 0.0
+            setmb(pj._constraint, 0.0)
             jj = (pc, pj, gj)
             self._ny[i] += 1
         for j in jj:
-            j.collide_bodies = False
+            setcb(j._constraint, False)
         self.space.add(*jj)
         self._g_joint[slot] = jj
         self._nimg[i] += 1
@@ -565,23 +569,31 @@ class PymunkEngine:
 
     def _set_masses(self, grains) -> None:
         """Share each grain's mass among its body, its joined images and their carriers (after
-        ``_join`` and ``_unjoin``)."""
-        for i in set(np.asarray(grains).tolist()):
-            self._set_mass(i)
-
-    def _set_mass(self, i: int) -> None:
-        n = 1 + self._nimg[i] + self._ny[i]
-        m, mo = float(self.m[i]) / n, float(self.moment[i]) / (1 + self._nimg[i])
+        ``_join`` and ``_unjoin``; the shares depend only on the joints in place, so one call
+        after all of a sync's changes does)."""
+        g = np.array(sorted(set(np.asarray(grains).tolist())), np.int64)
+        if len(g) == 0:
+            return
+        nimg = self._nimg[g]
+        share = dict(zip(g.tolist(), zip((self.m[g] / (1 + nimg + self._ny[g])).tolist(),
+                                         (self.moment[g] / (1 + nimg)).tolist())))
         setm, seti = lib.cpBodySetMass, lib.cpBodySetMoment
-        rb = self._rbody[self._nw + i]._body
-        setm(rb, m)
-        seti(rb, mo)
-        for k in np.flatnonzero(self._g_grain == i).tolist():
-            if self._g_joint[k] is not None:
+        for i, (m, mo) in share.items():
+            rb = self._rbody[self._nw + i]._body
+            setm(rb, m)
+            seti(rb, mo)
+        mark = self._gmark                       # the slots of these grains
+        mark[g] = True
+        slots = mark.take(self._g_grain).nonzero()[0]
+        mark[g] = False
+        for k in slots.tolist():
+            jj = self._g_joint[k]
+            if jj is not None:
+                m, mo = share[int(self._g_grain[k])]
                 b = self._g_obj[k][0]._body
                 setm(b, m)
                 seti(b, mo)
-                if len(self._g_joint[k]) == 3:
+                if len(jj) == 3:
                     setm(self._g_cp[k], m)
 
     def _update_active(self) -> None:
@@ -695,7 +707,7 @@ class PymunkEngine:
         self._set_flags(slots, False)
         for k in slots:
             self._unjoin(int(k))
-        self._set_masses(self._g_grain[slots])
+        self._mass_dirty.append(self._g_grain[slots])    # (_set_masses: by the caller)
         self._g_active[slots] = False
         cx, cvx = self._cx, self._cvx
         park = np.column_stack([3.0 * slots.astype(float), np.full(len(slots), -1e5 - 10 * self.ly)])
@@ -703,7 +715,6 @@ class PymunkEngine:
         Ah[slots, cvx:cvx + 3] = 0.0
         if Ac is not None:
             Ac[slots, cvx:cvx + 3] = 0.0
-        self._H[slots, _HP] = park
         self._H[slots, 2:] = 0.0
 
     def _reuse(self, new_g, new_c, Ag, Ah):
@@ -722,17 +733,14 @@ class PymunkEngine:
         self._set_flags(slots, True)
         for k, i, c in zip(slots, gg, gc):
             self._join(int(k), int(i), int(c))
-        self._set_masses(gg)
+        self._mass_dirty.append(gg)                      # (_set_masses: by the caller)
         cx, cvx = self._cx, self._cvx
         sh, vo = self._shifts(gc)
-        H = self._H
-        H[slots, _HO] = vo[:, 0]
-        H[slots, _HOY] = vo[:, 1]
-        H[slots, 2:5] = Ag[gg, cvx:cvx + 3]
-        H[slots, 2:4] += vo
+        self._H[slots, _HO:_HOY + 1] = vo
+        hv = Ag[gg, cvx:cvx + 3]
+        hv[:, :2] += vo
         Ah[slots, cx:cx + 2] = Ag[gg, cx:cx + 2] + sh
-        Ah[slots, cvx:cvx + 3] = H[slots, 2:5]
-        H[slots, _HP] = Ah[slots, cx:cx + 2] + H[slots, _HV] * self.dt
+        Ah[slots, cvx:cvx + 3] = hv
         return new_g[n:], new_c[n:]
 
     def _refresh_y_flags(self) -> None:
@@ -1031,11 +1039,11 @@ class PymunkEngine:
             vy = Ag[:, cvx + 1] - self.hdot * yr
             vfl = Ag[:, cvx] - self.gdot * self.ly * yr
             mvf = self.m * vfl
-            kxy = mvf @ vy
-            kin = np.array([[mvf @ vfl, kxy], [kxy, (self.m * vy) @ vy]])
-            self._kin_yy = kin[1, 1] / (lx * self.ly)
-            sig = (wv + kin) / (lx * self.ly)         # sig[i, j] = sum F_i p_j / A
-            self._acc[1:4] += (sig[0, 0], sig[0, 1], sig[1, 1])
+            kxx, kxy, kyy = float(mvf @ vfl), float(mvf @ vy), float((self.m * vy) @ vy)
+            area = lx * self.ly
+            self._kin_yy = kyy / area
+            # sig[i, j] = sum F_i p_j / A
+            self._acc[1:4] += ((wv[0, 0] + kxx) / area, (wv[0, 1] + kxy) / area, (wv[1, 1] + kyy) / area)
             self._acc[5] += 1
             if self.n_wrap != self._flags_wrap:
                 self._refresh_y_flags()
@@ -1097,18 +1105,16 @@ class PymunkEngine:
                 new_g = np.concatenate([new_g, yg[fresh]])
                 new_c = np.concatenate([new_c, yk[fresh] - self.n_wrap])
         if len(ai):
-            H = self._H
-            H[ai, _HO] = vo[:, 0]
-            H[ai, _HOY] = vo[:, 1]
+            self._H[ai, _HO:_HOY + 1] = vo
             hv = Ag[gg, cvx:cvx + 3]
             hv[:, :2] += vo
-            H[ai, _HVW] = hv
-            hp = Ag[gg, cx:cx + 2] + sh
-            Ah[ai, P] = hp
+            Ah[ai, P] = Ag[gg, cx:cx + 2] + sh
             Ah[ai, cvx:cvx + 3] = hv
-            H[ai, _HP] = hp + hv[:, :2] * dt
         if len(new_g):
             new_g, new_c = self._reuse(new_g, new_c, Ag, Ah)
+        if self._mass_dirty:
+            self._set_masses(np.concatenate(self._mass_dirty))
+            self._mass_dirty = []
         self._update_active()
         if self.periodic_y:
             self._vo[:] = (self.gdot * self.ly, self.hdot)
