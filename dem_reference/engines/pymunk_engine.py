@@ -43,9 +43,10 @@ boundaries. This adapter adds them:
   spins of the bodies the fold changes (grains with images, images, carriers) to fold the
   images, through one NumPy view of Chipmunk's body structs (``_map_velocities``: the
   bulk ``pymunk.batch`` setter, which sets every body through Chipmunk's setters, cost 4x
-  the read and 10 % of the step); positions
-  (wraps, ghost re-sync with their accumulated position corrections, ghost bands) are
-  handled on *sync* steps, spaced so that no grain or image moves more than
+  the read and 10 % of the step); positions (wraps, ghost re-sync with their
+  accumulated position corrections, ghost bands) are handled on *sync* steps, which
+  read and write every body in that view too (positions with the transform's
+  translation, ``_map_positions``), spaced so that no grain or image moves more than
   ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
   every ``step(n)`` call. Ghost bodies are pooled: a ghost leaving its band is parked
   far away and reused. With the Lees-Edwards barostat every step also reads the contact
@@ -60,9 +61,9 @@ boundaries. This adapter adds them:
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
   kinematic driver, pushed with ``P lx`` and weakly damped.
 
-The step loop uses bulk ``pymunk.batch`` reads and writes (all bodies at sync steps,
-the contacts) and NumPy; the buffer layout is read from ``pymunk.batch.get_body_layout``
-/ ``get_arbiter_layout``, that of the body structs is checked against them.
+The step loop uses the bulk ``pymunk.batch`` read of the contacts, the view of the body
+structs and NumPy; the layouts are read from ``pymunk.batch.get_body_layout`` /
+``get_arbiter_layout``, that of the body structs is checked against them.
 Pair friction and restitution are products of the two shapes' values, so each
 shape gets the square root of the target. ``collision_persistence = 1`` (separated
 contacts must not keep stale impulses). Inside, lengths are in d, times in t0 and
@@ -91,9 +92,11 @@ _XCODE = 1 << 40            # ghost code of the x image (shift +lx)
 _KEY = 1 << 42
 _CAT_REAL, _CAT_GHOST, _CAT_WALL = 1, 2, 4
 _BF = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
-# Chipmunk's cpBody (chipmunk_private.h), opaque to pymunk's cffi: the doubles vx, vy at 10, 11
-# and w at 15 (checked at run time against pymunk.batch, see _map_velocities)
-_RAW_V, _RAW_W, _RAW_SPAN = 10, 15, 16
+# Chipmunk's cpBody (chipmunk_private.h), opaque to pymunk's cffi, in doubles: the centre of
+# gravity cog at 6, 7, the position p at 8, 9, vx, vy at 10, 11, the angle at 14, w at 15, the
+# transform (a, b, c, d, tx, ty) at 17-22 (checked at run time against pymunk.batch, see
+# _map_velocities)
+_RAW_COG, _RAW_P, _RAW_V, _RAW_A, _RAW_W, _RAW_T, _RAW_SPAN = 6, 8, 10, 14, 15, 17, 23
 _MAX_MOVE = 0.2             # largest displacement [d] between two position syncs
 _MAX_INTERVAL = 20          # largest number of steps between two position syncs
 _BAND = 0.5                 # ghost band beyond contact range [d] (> 2 _MAX_MOVE)
@@ -202,7 +205,6 @@ class PymunkEngine:
         if self.periodic_y and self._has_g:
             raise ValueError("a body force is not supported in a Lees-Edwards box")
         self._abuf = pb.Buffer()
-        self._pbuf = pb.Buffer()
         self._idbuf = pb.Buffer()
         self._t_space = 0.0
         self._t_io = 0.0              # in the bulk pymunk.batch reads and writes of the step
@@ -456,7 +458,9 @@ class PymunkEngine:
         lo = int(ad.min())
         raw = ffi.buffer(ffi.cast("char *", lo), int(ad.max()) - lo + 8 * _RAW_SPAN)
         R = np.frombuffer(raw, np.float64)
-        self._rix = ((ad - lo) // 8)[:, None] + np.array([_RAW_V, _RAW_V + 1, _RAW_W])
+        base = ((ad - lo) // 8)[:, None]
+        self._rix = base + np.array([_RAW_V, _RAW_V + 1, _RAW_W])
+        self._map_positions(R, base)
         fl = pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
         lay = pb.get_body_layout(fl)
         c = [lay[pb.BodyFields.VELOCITY][0], lay[pb.BodyFields.VELOCITY][0] + 1,
@@ -476,6 +480,59 @@ class PymunkEngine:
         self._R = R
         self._wall_vy = self._rix[self._wall_rows, 1]
         self._fold_ix = {}
+
+    def _map_positions(self, R, base) -> None:
+        """Positions and angles in the view ``_R`` of the body structs, for the sync steps.
+
+        ``pymunk.batch.set_space_bodies`` sets a position through ``cpBodySetPosition``, which
+        wakes the body, walks its arbiters and sets ``p`` and the transform; with the centre of
+        gravity at the body's origin (``cog = 0``: no shape of the adapter has a mass) that is
+        ``p = (tx, ty) = position``, the rotation part of the transform unchanged (it follows
+        the angle, which is not changed). Sync steps write those four doubles of every row
+        (``_rix_pw``) and read position, velocity and spin in the layout of ``_BF``
+        (``_rix_read``; ``cpBodyGetPosition`` is the transform's translation); the carriers'
+        angle is reset with the rotation part (``_rix_rot``: a = 0, rotation (1, 0, -0, 1),
+        what ``cpBodySetAngle(0)`` writes). Checked here for every body against pymunk.batch
+        with a test pattern of positions and angles, then restored (bit for bit: checked too).
+        """
+        T = _RAW_T
+        self._rix_pw = base + np.array([_RAW_P, _RAW_P + 1, T + 4, T + 5])
+        self._rix_rot = base + np.array([_RAW_A, T, T + 1, T + 2, T + 3])
+        cols = np.full(self._stride, -1)
+        cols[self._cx:self._cx + 2] = (T + 4, T + 5)
+        cols[self._cvx:self._cvx + 2] = (_RAW_V, _RAW_V + 1)
+        cols[self._cw] = _RAW_W
+        if np.any(cols < 0):
+            raise RuntimeError(f"pymunk.batch body layout changed ({pb.get_body_layout(_BF).fields}); "
+                               "update the adapter")
+        self._rix_read = base + cols
+        fl = pb.BodyFields.POSITION | pb.BodyFields.ANGLE
+        lay = pb.get_body_layout(fl)
+        cp, ca = lay[pb.BodyFields.POSITION][0], lay[pb.BodyFields.ANGLE][0]
+        b = pb.Buffer()
+        pb.get_space_bodies(self.space, fl, b)
+        B = np.frombuffer(b.float_buf(), np.float64).reshape(-1, lay.float_stride)
+        saved = B.copy()
+        n = len(B)
+        pos = np.column_stack([np.arange(n) + 0.5, -0.25 - np.arange(n)])
+        ang = 0.1 + 1e-3 * np.arange(n)
+        B[:, cp:cp + 2] = pos
+        B[:, ca] = ang
+        pb.set_space_bodies(self.space, fl, b)
+        rot = np.column_stack([np.cos(ang), np.sin(ang), -np.sin(ang), np.cos(ang)])
+        ok = (n == len(base) and np.array_equal(R[self._rix_pw], np.hstack([pos, pos]))
+              and np.array_equal(R[self._rix_rot[:, 0]], ang)
+              and np.allclose(R[self._rix_rot[:, 1:]], rot, rtol=0.0, atol=1e-15)
+              and not np.any(R[base + np.array([_RAW_COG, _RAW_COG + 1])]))
+        B[:] = saved
+        pb.set_space_bodies(self.space, fl, b)
+        sp = saved[:, cp:cp + 2]
+        ok = ok and np.array_equal(R[self._rix_pw], np.hstack([sp, sp])) and \
+            np.array_equal(R[self._rix_rot[:, 0]], saved[:, ca])
+        if not ok:
+            raise RuntimeError(f"Chipmunk's cpBody layout changed (pymunk {pymunk.version}): cog, p, "
+                               "angle and transform are not at the doubles 6-9, 14, 17-22, or a "
+                               "centre of gravity is not at its body's origin; update the adapter")
 
     def _hash_ids(self) -> None:
         """A hash of the body ids, ``(id >> s) & (2^k - 1)`` (``_id_hash``), without collisions
@@ -993,12 +1050,8 @@ class PymunkEngine:
         """
         sp, dt, lx = self.space, self.dt, self.lx
         self._g_grain_solve = self._g_grain.copy()
-        buf = self._buf
-        buf.clear()
-        tb = _time.perf_counter()
-        pb.get_space_bodies(sp, _BF, buf)
-        self._t_io += _time.perf_counter() - tb
-        A = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, self._stride)   # writable view
+        # every body's record in the layout of _BF, from the view of the body structs
+        A = self._R.take(self._rix_read)
         self._p_solve = A[:, self._cx:self._cx + 2].copy()
         cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
         P, V = slice(cx, cx + 2), slice(cvx, cvx + 2)
@@ -1141,16 +1194,13 @@ class PymunkEngine:
                 y, g = self._ai_y, self._ag_y
                 Ac[y, P] = Ag[g, P] - self._vo * (self._cs * dt / _KC)
                 Ac[y, cx] -= _RA
-                cp = self._g_cp
-                for k in y.tolist():
-                    lib.cpBodySetAngle(cp[k], 0.0)
-        # positions through pymunk.batch (Chipmunk's setter also updates the body's transform),
-        # velocities and spins in the view of the body structs (_map_velocities)
-        tb = _time.perf_counter()
-        self._pbuf.set_float_buf(np.ascontiguousarray(A[:, P]))
-        pb.set_space_bodies(sp, pb.BodyFields.POSITION, self._pbuf)
-        self._t_io += _time.perf_counter() - tb
-        self._R[self._rix] = A[:, cvx:cvx + 3]
+                # angle 0 (what cpBodySetAngle(0) writes: the angle and the rotation part)
+                self._R[self._rix_rot[o + self.N + gs * y + 1]] = (0.0, 1.0, 0.0, -0.0, 1.0)
+        # positions (p and the transform's translation), velocities and spins in the view of
+        # the body structs (_map_velocities, _map_positions)
+        R = self._R
+        R[self._rix_pw] = A[:, [cx, cy, cx, cy]]
+        R[self._rix] = A[:, cvx:cvx + 3]
         if len(new_g):
             self._add_ghosts(new_g, new_c, Ag)
         if self._pressed:
