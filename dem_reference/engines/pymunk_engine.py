@@ -113,6 +113,28 @@ _AF = (pb.ArbiterFields.BODY_A_ID | pb.ArbiterFields.BODY_B_ID | pb.ArbiterField
        | pb.ArbiterFields.DISTANCE_1)
 
 
+def _free_constraint(c) -> None:
+    """Free a constraint made by ``_new_constraint`` (removed from its space first, as pymunk's
+    own constraints are; pymunk removes every constraint from a space before freeing it)."""
+    sp = lib.cpConstraintGetSpace(c)
+    if sp != ffi.NULL:
+        lib.cpSpaceRemoveConstraint(sp, c)
+    lib.cpConstraintFree(c)
+
+
+def _new_constraint(c, max_bias=None, error_bias=None):
+    """A Chipmunk constraint owned by Python (freed with its last reference), its bodies not
+    colliding with each other, with the given ``max_bias`` / ``error_bias`` (else Chipmunk's
+    defaults, as for pymunk's)."""
+    c = ffi.gc(c, _free_constraint)
+    lib.cpConstraintSetCollideBodies(c, False)
+    if max_bias is not None:
+        lib.cpConstraintSetMaxBias(c, max_bias)
+    if error_bias is not None:
+        lib.cpConstraintSetErrorBias(c, error_bias)
+    return c
+
+
 class _Wall:
     """Internal state of one rough wall (internal units)."""
 
@@ -585,28 +607,27 @@ class PymunkEngine:
         (no bias) carries the ghost with it, and a gear joint keeps the spins equal. All
         bodies of a grain share its mass equally (the moment between the grain and its
         images; ``_set_masses``), so together they are the grain.
+
+        The joints are Chipmunk's constraints without pymunk's wrapper objects (what
+        ``pymunk.PivotJoint`` / ``GearJoint`` make, with their settings, and ``Space.add`` /
+        ``remove`` do: ``_new_constraint``), which cost 10-20 us per joint, a few per sync.
         """
-        gb = self._g_obj[slot][0]
-        rb = self._rbody[self._nw + i]
-        # (pymunk's max_bias, error_bias and collide_bodies properties call these setters)
-        setmb, setcb = lib.cpConstraintSetMaxBias, lib.cpConstraintSetCollideBodies
-        gj = pymunk.GearJoint(rb, gb, 0.0, 1.0)
-        setmb(gj._constraint, 0.0)
+        gb = self._g_obj[slot][0]._body
+        rb = self._rbody[self._nw + i]._body
+        gj = _new_constraint(lib.cpGearJointNew(rb, gb, 0.0, 1.0), max_bias=0.0)
         if code == _XCODE:
-            pj = pymunk.PivotJoint(rb, gb, (0.0, 0.0), (0.0, 0.0))
-            setmb(pj._constraint, 0.0)
+            pj = _new_constraint(lib.cpPivotJointNew2(rb, gb, (0.0, 0.0), (0.0, 0.0)), max_bias=0.0)
             jj = (pj, gj)
         else:
-            cb = self._g_c[slot]
-            pc = pymunk.PivotJoint(rb, cb, (0.0, 0.0), (_RA, 0.0))
-            lib.cpConstraintSetErrorBias(pc._constraint, (1.0 - _KC) ** (1.0 / self.dt))
-            pj = pymunk.PivotJoint(cb, gb, (0.0, 0.0), (0.0, 0.0))
-            setmb(pj._constraint, 0.0)
+            cb = self._g_cp[slot]
+            pc = _new_constraint(lib.cpPivotJointNew2(rb, cb, (0.0, 0.0), (_RA, 0.0)),
+                                 error_bias=(1.0 - _KC) ** (1.0 / self.dt))
+            pj = _new_constraint(lib.cpPivotJointNew2(cb, gb, (0.0, 0.0), (0.0, 0.0)), max_bias=0.0)
             jj = (pc, pj, gj)
             self._ny[i] += 1
+        sp = self.space._space
         for j in jj:
-            setcb(j._constraint, False)
-        self.space.add(*jj)
+            lib.cpSpaceAddConstraint(sp, j)
         self._g_joint[slot] = jj
         self._nimg[i] += 1
 
@@ -614,8 +635,10 @@ class PymunkEngine:
         jj = self._g_joint[slot]
         if jj is None:
             return
-        self.space.remove(*jj)
-        self._g_joint[slot] = None
+        sp = self.space._space
+        for j in jj:
+            lib.cpSpaceRemoveConstraint(sp, j)
+        self._g_joint[slot] = None                 # (freed with the last reference)
         i = int(self._g_grain[slot])
         self._nimg[i] -= 1
         if len(jj) == 3:
