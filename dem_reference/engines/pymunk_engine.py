@@ -702,14 +702,11 @@ class PymunkEngine:
         first = np.empty(G, bool)
         first[:1] = True
         np.not_equal(sa[1:], sa[:-1], out=first[1:])
-        grp = first.cumsum(dtype=np.int64)
-        grp -= 1
         ug = sa[first]
         U = len(ug)
-        inv = np.empty(G, np.int64)
-        inv[order] = grp
+        inv = ug.searchsorted(ag)                    # (not a cumsum: slow on a cold cache)
         rank = np.empty(G, np.int64)
-        rank[order] = np.arange(G) - np.flatnonzero(first)[grp]
+        rank[order] = np.arange(G) - np.flatnonzero(first)[inv[order]]
         R = int(rank.max()) + 1 if G else 0
         # groups of active ghosts whose grains are distinct (a grain in a corner of a
         # Lees-Edwards cell has several images), for the sync step's position corrections:
