@@ -1,12 +1,12 @@
 """Benchmark of the pymunk DEM adapter: grain-steps/s and the wrapper's overhead.
 
-The overhead is the time the adapter spends outside ``pymunk.Space.step`` (bulk batch reads
-and writes, folding the periodic images back, wraps, barostat, ghost bands) relative to the
+The overhead is the time the adapter spends outside ``pymunk.Space.step`` (reading the
+contacts, folding the periodic images back, wraps, barostat, ghost bands) relative to the
 time inside it, both measured in the same run on the same system. Target: <= 25 %. The part
-of it spent in the bulk ``pymunk.batch`` calls themselves (reading and writing every body at
-sync steps, and with the Lees-Edwards barostat reading every contact at every step; fast
-steps write the velocities directly) is shown separately ("batch I/O", also relative to the
-time inside the step): that part is C inside pymunk, and it sets a floor under the overhead.
+of it spent in the bulk ``pymunk.batch`` calls themselves (with the Lees-Edwards barostat,
+the read of every contact at every step; the bodies are read and written in a view of
+Chipmunk's body structs) is shown separately ("batch I/O", also relative to the time inside
+the step): that part is C inside pymunk, and it sets a floor under the overhead.
 
     .venv/bin/python benchmarks/bench_dem.py [--grains 1000 10000] [--steps 400] [--json]
 """

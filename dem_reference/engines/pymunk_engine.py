@@ -229,7 +229,7 @@ class PymunkEngine:
         self._abuf = pb.Buffer()
         self._idbuf = pb.Buffer()
         self._t_space = 0.0
-        self._t_io = 0.0              # in the bulk pymunk.batch reads and writes of the step
+        self._t_io = 0.0              # in the bulk pymunk.batch calls of the step (contacts)
         self._t_total = 0.0
         self._steps_timed = 0
         self._build(_dyn)
@@ -966,8 +966,6 @@ class PymunkEngine:
                 and (M == 0 or (np.shares_memory(ii, ii_b) and np.shares_memory(J, J_b)))):
             raise RuntimeError("pymunk.batch.Buffer internals changed (pymunk "
                                f"{pymunk.version}); update the adapter")
-        # the seam filter's hash of the ids, (a, b) rows of every contact (_seam_barostat)
-        self._hbuf = np.empty(2 * len(ii), np.int64)
         self._arb_views = (ia.max, fa.max, ia.arr, fa.arr, ii, J, ii.view(np.int64))
         return self._arb_views
 
@@ -984,8 +982,8 @@ class PymunkEngine:
         ii, J = arb
         M = len(ii)
         if len(y) and M:
-            h = self._hbuf[:2 * M].reshape(2, M)     # the ids' hash, rows a and b (contiguous)
-            np.right_shift(self._arb_views[6][:M].T, self._yhash[0], out=h)
+            h = self._arb_views[6][:M].T.copy()      # the ids' hash, rows a and b (contiguous)
+            h >>= self._yhash[0]
             h &= (1 << self._yhash[1]) - 1
             t = self._ytab.take(h)                   # (2, contacts): a y image on side a, b
             ca, cb = t[0].nonzero()[0], t[1].nonzero()[0]
@@ -1428,8 +1426,8 @@ class PymunkEngine:
         return cls(sys_, numerics, _dyn=dyn)
 
     def timing(self) -> dict[str, float]:
-        """Seconds inside ``pymunk.Space.step``, in the step's bulk ``pymunk.batch`` reads and
-        writes (bodies, arbiters; part of the wrapper's time) and in total, and the step count
+        """Seconds inside ``pymunk.Space.step``, in the step's bulk ``pymunk.batch`` calls (the
+        read of the contacts; part of the wrapper's time) and in total, and the step count
         timed."""
         return {"space_step": self._t_space, "batch_io": self._t_io, "total": self._t_total,
                 "steps": self._steps_timed}
