@@ -351,7 +351,7 @@ class PymunkEngine:
         self._vo_sync = self.hdot                # the carriers' bias gives (gdot ly, _vo_sync)
         self._ids_cache = None
         self._ajb = pb.Buffer()
-        self._arb_views = (-1, -1, None, None)
+        self._arb_views = (-1, -1, self._ajb._int_arr, self._ajb._float_arr)
         self._until_sync = 0
         self._last_sync = False
         self._g_grain_solve = np.zeros(0, np.int64)
@@ -937,9 +937,9 @@ class PymunkEngine:
         tb = _time.perf_counter()
         pb.get_space_arbiters(self.space, _AFJ, ab)
         self._t_io += _time.perf_counter() - tb
-        ia, fa = ab._int_arr, ab._float_arr
         v = self._arb_views
-        if ia.max != v[0] or fa.max != v[1] or ia.arr != v[2] or fa.arr != v[3]:
+        ia, fa = v[2], v[3]
+        if ia.max != v[0] or fa.max != v[1]:     # the arrays were reallocated
             v = self._arbiter_views()
         M = ia.num >> 1
         return v[4][:M], v[5][:M]
@@ -948,9 +948,10 @@ class PymunkEngine:
         """NumPy views of the whole arrays of the buffer ``_arbiter_impulses`` reads into.
 
         ``pymunk.batch.Buffer`` keeps its data in two growing C arrays (``num`` used of ``max``,
-        at ``arr``); views of their full length are made again when one of them is
-        reallocated, instead of two ``np.frombuffer`` per step. Checked against the
-        buffer's own ``int_buf`` / ``float_buf`` whenever made.
+        at ``arr``; pymunk's ``pmIntArrayPush`` / ``pmFloatArrayPush`` reallocate ``arr`` only
+        when they raise ``max``); views of their full length are made again when one of them
+        grows, instead of two ``np.frombuffer`` per step. Checked against the buffer's own
+        ``int_buf`` / ``float_buf`` whenever made.
         """
         ab = self._ajb
         ia, fa = ab._int_arr, ab._float_arr
@@ -966,7 +967,7 @@ class PymunkEngine:
                 and (M == 0 or (np.shares_memory(ii, ii_b) and np.shares_memory(J, J_b)))):
             raise RuntimeError("pymunk.batch.Buffer internals changed (pymunk "
                                f"{pymunk.version}); update the adapter")
-        self._arb_views = (ia.max, fa.max, ia.arr, fa.arr, ii, J, ii.view(np.int64))
+        self._arb_views = (ia.max, fa.max, ia, fa, ii, J, ii.view(np.int64))
         return self._arb_views
 
     def _seam_barostat(self, arb) -> None:
