@@ -970,22 +970,29 @@ class PymunkEngine:
         self._arb_views = (ia.max, fa.max, ia, fa, ii, J, ii.view(np.int64))
         return self._arb_views
 
-    def _seam_barostat(self, arb) -> None:
+    def _contact_hash(self, M: int) -> np.ndarray:
+        """The hash (``_id_hash``) of the body ids of the last ``_arbiter_impulses``' M contacts,
+        rows a and b (contiguous)."""
+        h = self._arb_views[6][:M].T.copy()
+        h >>= self._yhash[0]
+        h &= (1 << self._yhash[1]) - 1
+        return h
+
+    def _seam_barostat(self, arb, h=None) -> None:
         """Lees-Edwards barostat, one step: the images above are a virtual wall.
 
         ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` (explicit Euler, at every step), with
         ``F_seam dt`` the impulse of the last step on the y images (the force of the top grains
         on the images, from their contacts ``arb``: ``_arbiter_impulses``) and ``K_yy`` that of
-        the last sync.
+        the last sync. ``h``: the contacts' ``_contact_hash`` if already made.
         """
         js = 0.0
         y = self._yids
         ii, J = arb
         M = len(ii)
         if len(y) and M:
-            h = self._arb_views[6][:M].T.copy()      # the ids' hash, rows a and b (contiguous)
-            h >>= self._yhash[0]
-            h &= (1 << self._yhash[1]) - 1
+            if h is None:
+                h = self._contact_hash(M)
             t = self._ytab.take(h)                   # (2, contacts): a y image on side a, b
             ca, cb = t[0].nonzero()[0], t[1].nonzero()[0]
             if not self._yexact:                     # the hash has collisions: check the candidates
@@ -995,15 +1002,16 @@ class PymunkEngine:
             js += math.fsum(Jy.take(ca).tolist()) - math.fsum(Jy.take(cb).tolist())
         self.hdot += (js + self.dt * ((self._kin_yy - self.P) * self.lx - self.cb * self.hdot)) / self.Mb
 
-    def _contact_virial(self, arb, pos) -> np.ndarray:
-        """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order."""
+    def _contact_virial(self, arb, pos, h=None) -> np.ndarray:
+        """sum_c f_c (x) r_c (f on body b, r from a to b, body positions ``pos``), in a fixed order.
+
+        ``h``: the contacts' ``_contact_hash`` if already made."""
         ii, J = arb
         if len(ii) == 0:
             return np.zeros((2, 2))
         n = len(self._rbody)
         if self._yexact:                         # rows from the table of the ids' hash
-            r = self._rowtab.take(self._id_hash(ii))
-            ra, rb = r[:, 0], r[:, 1]
+            ra, rb = self._rowtab.take(self._contact_hash(len(ii)) if h is None else h)
         else:
             if self._ids_cache is None or len(self._ids_cache[0]) != n:
                 b = self._idbuf
@@ -1015,7 +1023,7 @@ class PymunkEngine:
             sid, order = self._ids_cache
             ra, rb = order[np.searchsorted(sid, ii[:, 0])], order[np.searchsorted(sid, ii[:, 1])]
         k = np.argsort(np.minimum(ra, rb) * n + np.maximum(ra, rb))   # canonical order (keys distinct)
-        f = -J[k] / self.dt
+        f = J.take(k, axis=0) / -self.dt         # (= -J[k] / dt)
         r = pos[rb[k]] - pos[ra[k]]
         return f.T @ r
 
@@ -1088,9 +1096,10 @@ class PymunkEngine:
             # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
             # impulses would enter a virial taken from the bodies' momentum changes)
             arb = self._arbiter_impulses()
-            wv = self._contact_virial(arb, A[:, P])
+            h = self._contact_hash(len(arb[0])) if len(arb[0]) and self._yexact else None
+            wv = self._contact_virial(arb, A[:, P], h)
             if self._track:
-                self._seam_barostat(arb)
+                self._seam_barostat(arb, h)
         if G:
             # position corrections the ghosts received: their drift from the grain's image
             # (beyond the image's own motion), shared like the mass
