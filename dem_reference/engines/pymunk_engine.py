@@ -501,7 +501,8 @@ class PymunkEngine:
                                "and spin are not at the doubles 10, 11, 15; update the adapter")
         self._R = R
         self._wall_vy = self._rix[self._wall_rows, 1]
-        self._fold_ix = {}
+        if len(self._ai):                        # (the bodies' addresses are new)
+            self._fold_rec = self._rix[self._fold_rows].ravel()
 
     def _map_positions(self, R, base) -> None:
         """Positions and angles in the view ``_R`` of the body structs, for the sync steps.
@@ -758,9 +759,8 @@ class PymunkEngine:
                       (pr[:, :, None] + c3).reshape(R, 3 * U), T, list(T),
                       X3e[:2 * Y, 1], off3[:2 * Y, 1], X3e[Y:2 * Y, 2], Y > 0)
         self._off3 = off3
-        self._fold_ix = {}                        # gather indices of the fold, per buffer layout
-        if G:
-            self._fold_index(None)
+        # the records (vx, vy, w) the fold gathers, in the view of the body structs
+        self._fold_rec = self._rix[self._fold_rows].ravel()
 
     def _set_y_offset(self) -> None:
         """The y images' (and their carriers') velocity offset is ``_vo``."""
@@ -868,46 +868,25 @@ class PymunkEngine:
         self._t_total += _time.perf_counter() - t
         self._steps_timed += int(n)
 
-    def _fold_index(self, key):
-        """Flat indices of the records (vx, vy, w) the fold gathers, in a buffer of records
-        ``stride`` long with (vx, vy, w) at ``cv`` (``key = (stride, cv)``), or in the view
-        ``_R`` (``key = None``)."""
-        rec = self._fold_ix.get(key)
-        if rec is None:
-            rows = self._fold_rows
-            if key is None:
-                rec, size = self._rix[rows].ravel(), self._R.size
-            else:
-                rec = (rows[:, None] * key[0] + key[1] + np.arange(3)).ravel()
-                size = len(self._rbody) * key[0]
-            # the fold takes with mode="clip" (no copy): its indices must be in range
-            if len(rec) and not (rec.min() >= 0 and rec.max() < size):
-                raise RuntimeError("fold indices out of the buffer; the ghost bookkeeping is broken")
-            self._fold_ix[key] = rec
-        return rec
-
-    def _fold_velocities(self, Bf, key, dvo=None) -> None:
+    def _fold_velocities(self, R, dvo=None) -> None:
         """Give each grain the mean velocity (spin) of its joined bodies, re-sync the images.
 
-        ``Bf``: the flat bulk buffer (records of ``stride`` floats, one per body, native
-        order, (vx, vy, w) at ``cv``; ``key = (stride, cv)``) or the view ``_R`` (``key =
-        None``). The joints keep the bodies together to the solver's tolerance; the mean
-        (equal masses) conserves the momentum exactly. Parked ghosts are left alone.
-        ``dvo``: change of the y images' y velocity offset at this step (their ghosts and
-        carriers get it on top of the re-synced velocity, and ``_vo1`` becomes their
-        offset; the carriers' spin ``_cspin`` makes their pivots carry it).
+        ``R``: the view of the body structs (``_map_velocities``). The joints keep the bodies
+        together to the solver's tolerance; the mean (equal masses) conserves the momentum
+        exactly. Parked ghosts are left alone. ``dvo``: change of the y images' y velocity
+        offset at this step (their ghosts and carriers get it on top of the re-synced
+        velocity, and ``_vo1`` becomes their offset; the carriers' spin ``_cspin`` makes their
+        pivots carry it).
 
         The rows involved (the distinct grains with images, the ghosts, the carriers) are read
-        in one gather and written in one scatter of the flat buffer; every other step works in
-        place on the buffers and views ``_update_active`` made (``_fold``): about 15 NumPy
-        calls, none of which allocates.
+        in one gather and written in one scatter of the view; every other step works in place
+        on the buffers and views ``_update_active`` made (``_fold``): about 15 NumPy calls,
+        none of which allocates.
         """
         (X, V, Xe, Dn, D, T1, inv3x, inv3, off, w, dy, dc, pr, T, Tr, hy, offy, hs,
          has_y) = self._fold
-        rec = self._fold_ix.get(key)
-        if rec is None:
-            rec = self._fold_index(key)
-        Bf.take(rec, out=X, mode="clip")         # (the indices are checked in _fold_index)
+        rec = self._fold_rec
+        R.take(rec, out=X, mode="clip")          # (indices of _rix: in R)
         X.take(inv3x, out=T1, mode="clip")       # each entry's grain
         np.subtract(Xe, T1, out=D)               # image (carrier) minus its grain
         D -= off
@@ -924,7 +903,7 @@ class PymunkEngine:
                 hy += dvo                        # vy of the y images and carriers
                 offy[...] = self._vo1            # their offset from now on (_set_y_offset)
             hs[...] = self._cspin
-        Bf[rec] = X                              # (not put: it may copy the whole buffer)
+        R[rec] = X                               # (not put: it may copy the whole buffer)
 
     def _arbiter_impulses(self):
         """Body ids (contacts, 2: a, b) and impulse on a (contacts, 2) of every contact of the
@@ -1053,7 +1032,7 @@ class PymunkEngine:
             self._vo[1] = hdot
             self._cspin = (self._vo_sync - hdot) / _RA
         if len(self._ai):
-            self._fold_velocities(R, None, dvo)
+            self._fold_velocities(R, dvo)
         if self._pressed:
             self._apply_wall_forces(vy)
 
@@ -1077,6 +1056,10 @@ class PymunkEngine:
         """
         sp, dt, lx = self.space, self.dt, self.lx
         self._g_grain_solve = self._g_grain.copy()
+        if len(self._ai):
+            # the fold first, in the view of the body structs as at a fast step (it changes
+            # velocities and spins only, which nothing before it here reads)
+            self._fold_velocities(self._R)
         # every body's record in the layout of _BF, from the view of the body structs
         A = self._R.take(self._rix_read)
         self._p_solve = A[:, self._cx:self._cx + 2].copy()
@@ -1109,7 +1092,6 @@ class PymunkEngine:
             if len(self._a_y):
                 dp[self._a_y] += self._mis
             dp *= self._a_ws[:, None]
-            self._fold_velocities(A.reshape(-1), (self._stride, cvx))
             if self._groups is None:
                 Ag[gg, cx:cx + 2] += dp
             else:
