@@ -478,7 +478,8 @@ class PymunkEngine:
         self._body_arrays()
         ad = self._ad
         lo = int(ad.min())
-        raw = ffi.buffer(ffi.cast("char *", lo), int(ad.max()) - lo + 8 * _RAW_SPAN)
+        span = max(_RAW_SPAN, _RAW_COG + 2, _RAW_P + 2, _RAW_V + 2, _RAW_A + 1, _RAW_W + 1, _RAW_T + 6)
+        raw = ffi.buffer(ffi.cast("char *", lo), int(ad.max()) - lo + 8 * span)
         R = np.frombuffer(raw, np.float64)
         base = ((ad - lo) // 8)[:, None]
         self._rix = base + np.array([_RAW_V, _RAW_V + 1, _RAW_W])

@@ -286,3 +286,38 @@ def test_seam_filter_with_hash_collisions_gives_the_same_run(monkeypatch):
     assert not e1._yexact and e1._ytab.all()
     for k in ("dyn_pos", "dyn_vel", "dyn_omega", "dyn_ly", "dyn_hdot", "dyn_acc"):  # acc: the virial
         assert np.array_equal(s0[k], s1[k]), k
+
+
+def test_position_view_and_raw_joints(monkeypatch):
+    """Sync steps read and write every body in the view of the body structs (_map_positions):
+    it agrees with pymunk's position, velocity, spin and angle, a position written in it is
+    the body's (transform included), and a wrong layout is refused. The ghosts' joints
+    (Chipmunk constraints without pymunk objects) are in the space exactly while their ghost
+    is active, and the mass of a grain is shared among its bodies."""
+    from dem_reference.engines import pymunk_engine
+    from pymunk._chipmunk_cffi import lib
+    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+    e = create_engine("pymunk", build_system(spec), spec.numerics)
+    e.step(500)
+    A = e._R[e._rix_read]
+    c, v, w = e._cx, e._cvx, e._cw
+    want = np.array([(b.position.x, b.position.y, b.velocity.x, b.velocity.y, b.angular_velocity)
+                     for b in e._rbody])
+    assert np.array_equal(A[:, [c, c + 1, v, v + 1, w]], want)
+    assert np.array_equal(e._R[e._rix_rot[:, 0]], [b.angle for b in e._rbody])
+    b = e._rbody[e._nw]
+    e._R[e._rix_pw[e._nw]] = (2.5, 3.5, 2.5, 3.5)
+    assert tuple(b.position) == (2.5, 3.5)
+    assert tuple(b.local_to_world((0.0, 0.0))) == (2.5, 3.5)
+    sp = e.space._space
+    for k in range(len(e._g_active)):
+        jj = e._g_joint[k]
+        assert (jj is not None) == bool(e._g_active[k])
+        for j in jj or ():
+            assert lib.cpSpaceContainsConstraint(sp, j)
+    for i in np.unique(e._ag):
+        n = 1 + e._nimg[i] + e._ny[i]
+        assert e._rbody[e._nw + i].mass == pytest.approx(e.m[i] / n, rel=1e-15)
+    monkeypatch.setattr(pymunk_engine, "_RAW_T", pymunk_engine._RAW_T + 1)
+    with pytest.raises(RuntimeError, match="cpBody layout"):
+        e._map_velocities()
