@@ -24,6 +24,10 @@ together with the non-local relation; the residuals and the regularisation are i
    step too), and a step whose Newton stalls (3 iterations without halving the residual)
    is given up at once. One more Newton step follows from the converged field.
 
+With ``initial`` (a solution on this or another mesh of the section) stages 1-2 are
+skipped; :func:`solve_sequence` solves coarser meshes first (at ``I_reg = 0.1``) and
+starts the last one from their solution, continued down in ``I_reg`` only.
+
 Boundary conditions: ``walls`` hold a given velocity (no slip: 0); every other boundary
 is stress free (a free surface, or a symmetry line of the section). The shear rate takes
 the solver core's conditions (:mod:`nonlocal_fem.forms`); untouched boundaries have zero
@@ -50,8 +54,8 @@ from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, Nonloca
 from nonlocal_fem.solve import ConvergenceError, check_newton_options, residual_norm
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
-           "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "vertex_average",
-           "run_case"]
+           "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "solve_sequence",
+           "vertex_average", "run_case"]
 
 
 # --- problem description -------------------------------------------------------------
@@ -474,8 +478,16 @@ def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
         # default (METIS here). bench_coupled, same Newton histories: 1.7-2x faster at
         # 10k-45k DOFs, 1.09x slower at 98k on 1 rank (the numeric factorisation dominates
         # there), 1.4-1.9x faster at every size on 2 ranks
+        # Up to 3 steps of MUMPS's iterative refinement (ICNTL(10) = 3, stopping at its
+        # backward-error criterion): at ~1e6 DOFs the solves with the relaxed pivot
+        # threshold were inexact enough to make Newton linear (a duct of 285 cells a side:
+        # 9e-6 -> 2.5e-6 -> 3.2e-7 ... -> 1.4e-9, stalled above the tolerance; with 3
+        # fixed steps 9e-6 -> 2.2e-8 -> 7.3e-11). Where the solves are accurate it costs
+        # nothing: 98k DOFs, 35 Newton iterations, 52.7 s against 52.5 s without (3 fixed
+        # steps: 66.5 s)
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                  "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3, "mat_mumps_icntl_7": 6}
+                  "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3, "mat_mumps_icntl_7": 6,
+                  "mat_mumps_icntl_10": 3}
     else:
         linear = {"ksp_type": "gmres", "ksp_rtol": 1e-8, "ksp_gmres_restart": 200,
                   "ksp_max_it": 2000, "snes_ksp_ew": True}
@@ -556,8 +568,12 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     Args:
         problem: The flow.
         options: Numerical options.
-        initial: A solution (same mesh and degree) to start Newton from, skipping the
-            Newtonian and local stages (sweeps in a parameter).
+        initial: A solution to start Newton from, skipping the Newtonian and local
+            stages: on the same mesh (sweeps in a parameter) or on another mesh of the
+            section (interpolated: a coarse solve as the start of a fine one, see
+            :func:`solve_sequence`). A non-local initial solved at a larger ``I_reg``
+            is continued down to the target from there. If Newton fails from it, the
+            solve starts again without it (the attempts record both).
 
     Raises:
         ValueError: bad data (before any solve).
@@ -665,13 +681,13 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         # down to the target; (g, mu) are then derived from w
         I_start = options.I_reg if initial is not None else max(options.I_reg, START_REG)
         if initial is not None:
-            u.x.array[:] = initial._mixed.x.array
+            _transfer(initial, u, subs)
         else:
             _newtonian_start(u, subs, w_bcs_collapsed, P, t0, f, model, g_ref, dx, I_start)
         _local_flow(u, subs, newton, w_bcs_collapsed, options, P, t0, f, model, f_ref, dx,
                     I_reg_c, I_start)
     elif initial is not None:
-        u.x.array[:] = initial._mixed.x.array
+        _transfer(initial, u, subs)
         set_bcs(w_bcs + g_bcs)
     else:
         # 1-2. Newtonian + Picard start, then the local problem by Newton at I_reg = 0.1
@@ -684,6 +700,10 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         I_reg_c.value = options.I_reg
         set_bcs(g_bcs)  # the wall shear rates of eq. 4, for the non-local stage
 
+    # the regularisation the initial solution was solved at (larger: continued from there)
+    I_initial = max(options.I_reg, initial.info.get("I_reg", options.I_reg)) \
+        if initial is not None and not initial.problem.local else options.I_reg
+
     def nonlocal_stage(rule: str) -> bool:
         # with the flow rule as ``rule``: a direct attempt; then, from the start again, at
         # the start's regularisation, by continuation in s (the non-local term x s, cluster
@@ -693,7 +713,15 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         saved = u.x.array.copy()
         newton.bounds = _stress_ratio_bounds(u, subs[2][1]) if complementarity else None
         F_nl = residual(False, with_s=True, complementarity=complementarity)
-        I_reg_c.value, s_c.value = options.I_reg, 1.0
+        s_c.value = 1.0
+        if I_initial > options.I_reg:
+            # from a solution at a larger regularisation: Newton there, then down to the target
+            I_reg_c.value = I_initial
+            ok = newton(F_nl, f"nonlocal{tag}_initial", stall=STALL_IT) and _continuation(
+                newton, F_nl, I_reg_c, I_initial, options.I_reg, f"nonlocal{tag}_reg",
+                options.continuation_steps)
+            return finish_stage(ok, F_nl, tag, saved)
+        I_reg_c.value = options.I_reg
         ok = newton(F_nl, f"nonlocal{tag}", max_it=DIRECT_MAX_IT, stall=STALL_IT)
         if not ok and options.continuation_steps > 0:
             I_now = I_reg_c.value = max(options.I_reg, START_REG) if initial is None \
@@ -708,12 +736,21 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
             if ok and options.I_reg < I_now:
                 ok = _continuation(newton, F_nl, I_reg_c, I_now, options.I_reg,
                                    f"nonlocal{tag}_reg", options.continuation_steps)
+        return finish_stage(ok, F_nl, tag, saved)
+
+    def finish_stage(ok, F_nl, tag, saved) -> bool:
         if ok:
             # one more Newton step from the converged field (in the quadratic basin): the
             # residual norm weighs (K) and (M) by the cell area against (N), so the
             # tolerance can be met while the flow rule is converged less far (a channel
             # on 160 cells: mu off by 1.2e-6 at the tolerance, 1.7e-8 after this step)
+            converged = u.x.array.copy()
             ok = newton(F_nl, f"nonlocal{tag}_final", force=True)
+            if not ok and newton.attempts[-1]["residuals"][0] < 1e-12 * F0[id(F_nl)]:
+                # the step's line search cannot lower a residual at round-off (seen on 2
+                # ranks: 1.9e-15 before the step): the converged field stands
+                u.x.array[:] = converged
+                ok = True
         if not ok:
             u.x.array[:] = saved
         newton.bounds = None
@@ -727,12 +764,77 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     flow_rule = None
     if not problem.local:
         flow_rule = next((r for r in rules if nonlocal_stage(r)), None)
+        if flow_rule is None and initial is not None:
+            return _without_initial(problem, options, newton, "Newton failed", t_start)
         if flow_rule is None:
             newton.fail("non-local problem")
 
-    sol = _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
-                  newton, g_ref, dx, t_start)
+    try:
+        sol = _finish(problem, options, u, W, V, P, P_f, t0, f, inv_of, closure, model, w_bcs,
+                      newton, g_ref, dx, t_start)
+    except ConvergenceError as exc:
+        if initial is None or problem.local:
+            raise
+        return _without_initial(problem, options, newton, f"Newton found a rejected root "
+                                f"({str(exc).split(':')[0]})", t_start)
     sol.info["flow_rule"] = flow_rule  # the form of (K) the non-local solve converged with
+    return sol
+
+
+def _without_initial(problem, options, newton, why: str, t_start) -> AntiPlaneSolution:
+    """The solve again from the local-rheology start, after the start from an initial
+    solution failed; the failed attempts come first in ``info["attempts"]``."""
+    warnings.warn(f"{why} from the initial solution: solving again from the local-rheology "
+                  "start", RuntimeWarning, stacklevel=3)
+    sol = solve(problem, options)
+    sol.info["attempts"][:0] = newton.attempts
+    sol.info["newton_iterations"] = sum(a["iterations"] for a in sol.info["attempts"])
+    sol.info["solve_seconds"] = time.perf_counter() - t_start
+    return sol
+
+
+def solve_sequence(problems, options: CoupledOptions = CoupledOptions(),
+                   progress: Callable[[str], None] | None = None) -> AntiPlaneSolution:
+    """Solve one flow on a sequence of meshes of its section, coarse to fine (mesh
+    sequencing): every mesh but the last is solved at the soft regularisation of the local
+    start (``I_reg = 0.1``, or the target if larger), each from the one before (its
+    solution interpolated); the last mesh starts from there at that regularisation and
+    is continued down to the target ``I_reg``. The stiff first steps of the continuation
+    in s, whose factorisations dominate a large mesh's solve, are then taken on the
+    coarsest mesh only.
+
+    Args:
+        problems: AntiPlaneProblems that differ only in their mesh, coarse to fine (for a
+            gmsh section: the same geometry meshed at several sizes). Their data (model,
+            forces, boundary names) should be the same; the coarse solves only give the
+            start, so only the last problem's data decide the result.
+        options: For every solve (the coarse ones at the soft regularisation).
+        progress: Called with a line after each mesh.
+
+    Returns:
+        The last mesh's solution; ``info["sequence"]`` lists each mesh's DOFs, Newton
+        iterations and seconds (``solve_seconds`` covers them all).
+    """
+    problems = list(problems)
+    if not problems:
+        raise ValueError("solve_sequence needs at least one problem")
+    if any(p.local for p in problems):
+        raise ValueError("solve_sequence is for the non-local problem (local=False)")
+    t = time.perf_counter()
+    coarse = replace(options, I_reg=max(options.I_reg, START_REG))
+    sol, levels = None, []
+    for i, p in enumerate(problems):
+        last = i == len(problems) - 1
+        sol = solve(p, options if last else coarse, initial=sol)
+        levels.append({"ndofs": sol.info["ndofs"], "I_reg": sol.info["I_reg"],
+                       "newton_iterations": sol.info["newton_iterations"],
+                       "seconds": sol.info["solve_seconds"]})
+        if progress is not None:
+            progress(f"mesh {i + 1}/{len(problems)}: {sol.info['ndofs']} DOFs, "
+                     f"{sol.info['newton_iterations']} Newton iterations, "
+                     f"{sol.info['solve_seconds']:.1f} s")
+    sol.info["sequence"] = levels
+    sol.info["solve_seconds"] = time.perf_counter() - t
     return sol
 
 
@@ -875,6 +977,44 @@ def vertex_average(expr, V) -> np.ndarray:
         vec.scatter_reverse(dolfinx.la.InsertMode.add)
         vec.scatter_forward()
     return num.array / den.array
+
+
+def _transfer(initial: AntiPlaneSolution, u, subs) -> None:
+    """The mixed field of ``initial`` into ``u``: copied on the same space, else
+    interpolated field by field (another mesh of the section or another degree). Raises
+    ValueError, before any solve, for an initial that is not an AntiPlaneSolution, is
+    not finite, or whose mesh does not cover this one (interpolation points outside it,
+    by more than round-off, would get no value)."""
+    if not isinstance(initial, AntiPlaneSolution):
+        raise TypeError(f"initial must be an AntiPlaneSolution, got {type(initial).__name__}")
+    src = initial._mixed
+    comm = u.function_space.mesh.comm
+    if src.function_space == u.function_space:
+        u.x.array[:] = src.x.array
+    else:
+        mesh = u.function_space.mesh
+        cells = np.arange(mesh.topology.index_map(mesh.topology.dim).size_local, dtype=np.int32)
+        covered = None
+        for i, (V_to, map_to) in enumerate(subs):
+            V_from, map_from = _collapse(src.function_space.sub(i))
+            f_from, f_to = dolfinx.fem.Function(V_from), dolfinx.fem.Function(V_to)
+            data = dolfinx.fem.create_interpolation_data(V_to, V_from, cells, padding=1e-10)
+            if covered is None:  # 1 interpolated is 1 wherever a source cell was found
+                f_from.x.array[:] = 1.0
+                f_to.interpolate_nonmatching(f_from, cells, data)
+                covered = comm.allreduce(bool(np.all(np.abs(f_to.x.array[
+                    :V_to.dofmap.index_map.size_local] - 1.0) < 1e-8)), op=MPI.LAND)
+                if not covered:
+                    raise ValueError("the initial solution's mesh does not cover this mesh: "
+                                     "give a solution on a mesh of the same section")
+            f_from.x.array[:] = src.x.array[map_from]
+            f_to.interpolate_nonmatching(f_from, cells, data)
+            f_to.x.scatter_forward()
+            u.x.array[map_to] = f_to.x.array
+        u.x.scatter_forward()
+    if not comm.allreduce(bool(np.all(np.isfinite(u.x.array))), op=MPI.LAND):
+        raise ValueError("the initial solution is not finite (NaN or infinite values): give a "
+                         "converged solution")
 
 
 def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations=8):
@@ -1057,11 +1197,14 @@ def run_case(case, out: Path, progress=print) -> dict:
     from nonlocal_fem.plot import map_figure
 
     out = Path(out)
-    progress(f"building the mesh ({case.mesh_kind})")
-    problem = case.problem()
+    sequence = f", and {len(case.mesh_sequence)} coarser" if case.mesh_sequence else ""
+    progress(f"building the mesh ({case.mesh_kind}{sequence})")
+    problems = case.problems()
+    problem = problems[-1]
     progress("solving the coupled anti-plane flow (momentum + "
              f"{'local law' if problem.local else 'eq. 4'})")
-    sol = solve(problem, case.options)
+    sol = solve_sequence(problems, case.options, progress) if case.mesh_sequence else \
+        solve(problem, case.options)
     info = sol.info
     progress(f"converged in {info['newton_iterations']} Newton iterations, {info['ndofs']} DOFs, "
              f"{info['solve_seconds']:.3f} s; flow rate {info['flow_rate']:.4g} m^3/s")

@@ -1,14 +1,16 @@
 """Run by tests/test_coupled_mpi.py under ``mpiexec -n N python -m mpi4py``: a square duct
 (non-local, wall shear rates on two sides only, so the field has no symmetry to hide
 behind) and save every owned velocity DOF's coordinates and value, the flow rate and the
-wall forces (gathered on rank 0) to an .npz file."""
+wall forces (gathered on rank 0) to an .npz file; also the largest difference (relative,
+over all ranks) between that field and the one mesh sequencing reaches from a mesh of half
+the cells (interpolated across the ranks' partitions)."""
 
 import sys
 
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI
-from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve
+from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
 from nonlocal_fem.forms import ShearRate
 from nonlocal_fem.mesh import rectangle
 from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
@@ -17,9 +19,17 @@ from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
 def main(out):
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
     walls = [Wall(s) for s in ("left", "right", "bottom")] + [Wall("top", 0.02)]
-    sol = solve(AntiPlaneProblem(rectangle(20e-3, 16e-3, 14, 12), model, 60000.0, 1000.0,
-                                 walls=walls, bcs=[ShearRate("bottom", 15.0), ShearRate("left", 5.0)]),
-                CoupledOptions(rtol=1e-12))
+    def problem(nx, ny):
+        return AntiPlaneProblem(rectangle(20e-3, 16e-3, nx, ny), model, 60000.0, 1000.0,
+                                walls=walls, bcs=[ShearRate("bottom", 15.0), ShearRate("left", 5.0)])
+
+    fine = problem(14, 12)
+    sol = solve(fine, CoupledOptions(rtol=1e-12))
+    seq = solve_sequence([problem(7, 6), fine], CoupledOptions(rtol=1e-12))
+    seq_gap = max(MPI.COMM_WORLD.allreduce(float(np.abs(a.x.array - b.x.array).max()), op=MPI.MAX)
+                  / MPI.COMM_WORLD.allreduce(float(np.abs(b.x.array).max()), op=MPI.MAX)
+                  for a, b in ((seq.velocity, sol.velocity), (seq.shear_rate, sol.shear_rate),
+                               (seq.stress_ratio, sol.stress_ratio)))
     data = []
     for fn in (sol.velocity, sol.shear_rate, sol.stress_ratio):
         V = fn.function_space
@@ -35,7 +45,7 @@ def main(out):
             order = np.lexsort((np.round(xs[:, 1], 12), np.round(xs[:, 0], 12)))
             arrays[name + "_x"], arrays[name] = xs[order], vs[order]
         forces = [v["force_per_length"] for v in sol.wall_forces().values()]
-        np.savez(out, Q=Q, forces=forces, **arrays)
+        np.savez(out, Q=Q, forces=forces, seq_gap=seq_gap, **arrays)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import pytest
 
 from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
 from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
-    solve, vertex_average
+    solve, solve_sequence, vertex_average
 from nonlocal_fem.coupled_forms import gradient_floor, local_flow_potential, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.flows import Poiseuille
@@ -404,6 +404,41 @@ def test_case_errors_name_the_problem(tmp_path):
     assert prob.pressure.P == 500.0
 
 
+def test_case_mesh_sequence_on_a_gmsh_script(tmp_path):
+    """[solver] mesh_sequence = [2] on the example duct's .geo script: the case is
+    solved on gmsh's mesh of twice the element size first, and reaches the flow rate of
+    the plain case (tolerance: the default rtol's 1e-5 near the corners, see
+    test_initial_on_another_mesh_is_interpolated; the meshes' flow rates differ by
+    percents). Bad sequences, and meshes that cannot be coarsened, are rejected when the
+    case is read."""
+    from pathlib import Path
+
+    from nonlocal_fem.case import CaseError, load_case
+    from nonlocal_fem.coupled import run_case
+    geo = Path(__file__).parents[1] / "examples" / "meshes" / "duct.geo"
+    sides = '["bottom", "right", "top", "left"]'
+
+    def case(solver: str, mesh: str = f'kind = "gmsh"\npath = "{geo}"'):
+        p = tmp_path / "c.toml"
+        p.write_text(f'[mesh]\n{mesh}\n[flow]\nkind = "anti-plane"\nbody_force = 70000.0\n'
+                     f'walls = {sides}\n[solver]\n{solver}\n')
+        return load_case(p)
+
+    plain = run_case(case(""), tmp_path / "plain", progress=lambda _: None)
+    seq = run_case(case("mesh_sequence = [2]"), tmp_path / "seq", progress=lambda _: None)
+    levels = seq["info"]["sequence"]
+    assert len(levels) == 2 and levels[0]["ndofs"] < levels[1]["ndofs"] / 3
+    assert levels[1]["ndofs"] == plain["info"]["ndofs"]
+    assert seq["flow_rate"] == pytest.approx(plain["flow_rate"], rel=1e-6)
+    assert seq["parameters"]["mesh_sequence"] == [2.0]
+    for bad, match in (("mesh_sequence = [2, 4]", "decreasing"),
+                       ("mesh_sequence = [1]", "> 1"), ("mesh_sequence = 2", "a list")):
+        with pytest.raises(CaseError, match=match):
+            case(bad)
+    with pytest.raises(CaseError, match="can be made coarser"):
+        case("mesh_sequence = [2]", 'kind = "xdmf"\npath = "mesh.xdmf"')
+
+
 def test_moving_wall_without_body_force_is_plane_shear():
     """Wall velocity V on top, no body force, zero flux: uniform stress (plane shear) and
     the local rate everywhere; the velocity is linear (to 1e-9) and Q = V H W/2."""
@@ -478,6 +513,89 @@ def test_flow_rule_complementarity_and_equality_agree():
         assert abs(Q[n, "complementarity"] / Q[n, "equality"] - 1) < 0.05 * refinement
         assert mu_min[n, "complementarity"] >= 0.0
     assert mu_min[24, "equality"] < -0.01           # the difference is real
+
+
+def _crossed_duct(n):
+    sides = ("left", "right", "bottom", "top")
+    return AntiPlaneProblem(rectangle(20e-3, 20e-3, n, n, diagonal="crossed"), CLUSTER,
+                            70000.0, P, walls=[Wall(s) for s in sides],
+                            bcs=[ShearRate(s, 20.0) for s in sides])
+
+
+def _relative_gap(a, b):
+    return max(np.abs(fa.x.array - fb.x.array).max() / np.abs(fb.x.array).max()
+               for fa, fb in ((a.velocity, b.velocity), (a.shear_rate, b.shear_rate),
+                              (a.stress_ratio, b.stress_ratio)))
+
+
+def test_mesh_sequence_reaches_the_direct_solution():
+    """Mesh sequencing (6 -> 12 -> 24 cells a side): the coarse meshes are solved at
+    I_reg = 0.1, the last starts from their solution interpolated onto it and continues
+    down to the target. At a tight tolerance (rtol 1e-12) it ends on the root of the
+    direct solve on the same mesh (a different root would differ by far more than 1e-9
+    relative), it does start from the coarse field (no local start on the last mesh) and
+    it needs fewer Newton iterations there."""
+    problems = [_crossed_duct(n) for n in (6, 12, 24)]
+    lines = []
+    tight = CoupledOptions(rtol=1e-12)
+    seq = solve_sequence(problems, tight, progress=lines.append)
+    direct = solve(problems[-1], tight)
+    assert _relative_gap(seq, direct) < 1e-9
+    assert seq.flow_rate() == pytest.approx(direct.flow_rate(), rel=1e-12)
+    levels = seq.info["sequence"]
+    assert [lv["I_reg"] for lv in levels] == [0.1, 0.1, 1e-4] and len(lines) == 3
+    kinds = [a["kind"] for a in seq.info["attempts"]]
+    assert kinds[0] == "nonlocal_initial" and "local" not in kinds, kinds
+    assert levels[-1]["newton_iterations"] < direct.info["newton_iterations"]
+
+
+def test_initial_on_another_mesh_is_interpolated():
+    """A solution on a coarser nested mesh, interpolated: the P2 velocity and the P1
+    fields are represented exactly on the refined mesh (nested cells), so at the mesh
+    nodes the start equals the coarse solution, and Newton converges from it to the
+    direct solve's root. At the default tolerance (rtol 1e-9) the two differ by 4e-5
+    relative in mu and 1.4e-5 in w, at the node next to a corner, where mu -> 0 and the
+    last iterations converge only linearly; at rtol 1e-12 by 1e-13 (measured)."""
+    tight = CoupledOptions(rtol=1e-12)
+    coarse = solve(_crossed_duct(12))
+    fine_problem = _crossed_duct(24)
+    sol = solve(fine_problem, tight, initial=coarse)
+    assert sol.info["attempts"][0]["kind"] == "nonlocal"     # no local start, no fallback
+    assert _relative_gap(sol, solve(fine_problem, tight)) < 1e-9
+    from nonlocal_fem.post import sample
+    X = coarse.velocity.function_space.tabulate_dof_coordinates()
+    start = dolfinx.fem.Function(sol._mixed.function_space)
+    from nonlocal_fem.coupled import _collapse, _transfer
+    subs = [_collapse(start.function_space.sub(i)) for i in range(3)]
+    _transfer(coarse, start, subs)
+    w_start = dolfinx.fem.Function(subs[0][0])
+    w_start.x.array[:] = start.x.array[subs[0][1]]
+    gap = np.abs(sample(w_start, X) - coarse.velocity.x.array).max()
+    assert gap < 1e-12 * np.abs(coarse.velocity.x.array).max(), gap
+
+
+def test_failed_start_from_initial_falls_back_to_the_local_start():
+    """An initial field Newton cannot converge from (here: the solution with every field
+    x 30; measured: every attempt fails) gives a warning and the solve starts again from
+    the local-rheology start: the field of the direct solve, with both sets of attempts
+    recorded. A field that is not finite, or on a mesh that does not cover this one, is
+    rejected before any solve."""
+    prob = _crossed_duct(12)
+    bad = solve(prob)
+    ref_Q = bad.flow_rate()
+    bad._mixed.x.array[:] *= 30.0
+    with pytest.warns(RuntimeWarning, match="failed from the initial solution"):
+        sol = solve(prob, initial=bad)
+    kinds = [a["kind"] for a in sol.info["attempts"]]
+    assert kinds[0] == "nonlocal" and kinds.count("local") == 1, kinds
+    assert sol.flow_rate() == pytest.approx(ref_Q, rel=1e-10)
+    bad._mixed.x.array[0] = np.nan
+    with pytest.raises(ValueError, match="not finite"):
+        solve(prob, initial=bad)
+    small = solve(AntiPlaneProblem(rectangle(10e-3, 20e-3, 6, 12, diagonal="crossed"), CLUSTER,
+                                   70000.0, P, walls=[Wall("left"), Wall("right")]))
+    with pytest.raises(ValueError, match="does not cover"):
+        solve(prob, initial=small)
 
 
 def test_mumps_out_of_memory_is_retried_with_more_workspace():

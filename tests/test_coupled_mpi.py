@@ -1,6 +1,6 @@
 """The coupled solver on 1 and 2 MPI ranks gives the same fields to 1e-10 (relative to
-their maxima), the same flow rate and wall forces. Launched as ``mpiexec -n N python
--m mpi4py``, as tests/test_mpi.py does."""
+their maxima), the same flow rate and wall forces, and mesh sequencing reaches that
+field. Launched as ``mpiexec -n N python -m mpi4py``, as tests/test_mpi.py does."""
 
 import os
 import subprocess
@@ -33,3 +33,6 @@ def test_coupled_one_and_two_ranks_agree(tmp_path):
         assert gap < 1e-10, (name, gap)
     assert float(b["Q"]) == pytest.approx(float(a["Q"]), rel=1e-10)
     assert np.allclose(a["forces"], b["forces"], rtol=1e-9)
+    # mesh sequencing (its coarse mesh split differently between the ranks) ends on the
+    # same root on 1 and 2 ranks
+    assert float(a["seq_gap"]) < 1e-9 and float(b["seq_gap"]) < 1e-9, (a["seq_gap"], b["seq_gap"])
