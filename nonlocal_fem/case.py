@@ -31,7 +31,10 @@ Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled`) on a 2D
                 pressure = number [Pa] or a table
     [flow.pressure]  kind = "uniform" (P) | "hydrostatic" (weight, surface_pressure,
                 level, axis)
-    [solver]    CoupledOptions fields (degree, I_reg, rtol, ...)
+    [solver]    CoupledOptions fields (degree, I_reg, rtol, ...); mesh_sequence =
+                [4, 2]: mesh sequencing (``coupled.solve_sequence``) on meshes 4 and 2
+                times coarser first (rectangle: nx, ny divided; gmsh .geo: element sizes
+                times the factor)
 """
 
 from __future__ import annotations
@@ -267,9 +270,23 @@ class CoupledCase:
     output: dict = field(default_factory=lambda: dict(OUTPUT_KEYS))
     source: str = ""
     kind: str = "anti-plane"
+    mesh_sequence: tuple = ()
 
-    def domain(self):
-        return _mesh_builders()[self.mesh_kind](**self.mesh_args)
+    def domain(self, coarsen: float = 1.0):
+        """The mesh, or one ``coarsen`` times coarser (cells a side divided for a
+        rectangle, element sizes multiplied for a gmsh .geo script)."""
+        args = dict(self.mesh_args)
+        if coarsen != 1.0 and self.mesh_kind == "rectangle":
+            for k in ("nx", "ny"):
+                args[k] = max(2, int(round(args[k] / coarsen)))
+        elif coarsen != 1.0:
+            args["size_factor"] = coarsen * args.get("size_factor", 1.0)
+        return _mesh_builders()[self.mesh_kind](**args)
+
+    def problems(self) -> list:
+        """The problems of the mesh sequence, coarse to fine (just the case's problem
+        without ``mesh_sequence``)."""
+        return [self.problem(self.domain(f)) for f in self.mesh_sequence] + [self.problem()]
 
     def problem(self, domain=None):
         from nonlocal_fem.coupled import AntiPlaneProblem
@@ -281,7 +298,7 @@ class CoupledCase:
     def parameters(self) -> dict:
         return {"mesh": {"kind": self.mesh_kind, **self.mesh_args}, "model": self.model,
                 "flow": {"kind": "anti-plane", **self.flow}, "bcs": list(self.bcs),
-                "solver": self.options}
+                "solver": self.options, "mesh_sequence": list(self.mesh_sequence)}
 
 
 def _names(table: str, key: str, value) -> tuple:
@@ -333,8 +350,10 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
     if not isinstance(flow["local"], bool):
         raise CaseError(f"[flow]: local = {flow['local']!r} must be true or false")
     bcs = _bcs(data)
+    solver = dict(data.get("solver", {}))
+    sequence = _mesh_sequence(solver.pop("mesh_sequence", []), mesh_kind, mesh_args, flow)
     options = _make("solver", coupled.CoupledOptions,
-                    _check("solver", data.get("solver", {}), coupled.CoupledOptions))
+                    _check("solver", solver, coupled.CoupledOptions))
     out = dict(OUTPUT_KEYS)
     for k, v in data.get("output", {}).items():
         if k not in OUTPUT_KEYS or not isinstance(v, bool):
@@ -342,7 +361,27 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
         out[k] = v
     # the walls, free surfaces and bcs name boundaries: checked against the mesh when the
     # problem is built (CoupledCase.problem), before any solve
-    return CoupledCase(mesh_kind, mesh_args, model, flow, tuple(bcs), options, out)
+    return CoupledCase(mesh_kind, mesh_args, model, flow, tuple(bcs), options, out,
+                       mesh_sequence=sequence)
+
+
+def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
+    """[solver] mesh_sequence: coarsening factors > 1, decreasing, on a mesh that can
+    be coarsened (a rectangle, or a gmsh .geo script), for the non-local problem."""
+    ok = isinstance(value, list) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and v > 1 for v in value) \
+        and all(a > b for a, b in zip(value, value[1:]))
+    if not ok:
+        raise CaseError(f"[solver]: mesh_sequence = {value!r} must be a list of decreasing "
+                        "coarsening factors > 1 (e.g. [4, 2])")
+    if value and not (mesh_kind == "rectangle" or (
+            mesh_kind == "gmsh" and str(mesh_args.get("path", "")).endswith(".geo"))):
+        raise CaseError(f"[solver]: mesh_sequence needs a mesh that can be made coarser: "
+                        f"[mesh] kind = 'rectangle' or a gmsh .geo script, got {mesh_kind!r}"
+                        + (f" ({mesh_args['path']})" if "path" in mesh_args else ""))
+    if value and flow["local"]:
+        raise CaseError("[solver]: mesh_sequence is for the non-local problem (local = false)")
+    return tuple(float(v) for v in value)
 
 
 def load_case(path) -> Case:

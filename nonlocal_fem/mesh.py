@@ -139,15 +139,22 @@ def _readable(path) -> Path:
     return path
 
 
-def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
+def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD, size_factor: float = 1.0) -> Domain:
     """Read a gmsh mesh: a ``.msh`` file, or a ``.geo`` script that gmsh meshes first.
 
     Physical groups of facets become named boundaries (physical names, or their tag
-    numbers as names when a group has no name).
+    numbers as names when a group has no name). ``size_factor`` (a ``.geo`` script
+    only): gmsh's ``Mesh.MeshSizeFactor``, the script's element sizes times this factor
+    (> 1: a coarser mesh of the same geometry, as for mesh sequencing).
     """
     path = _readable(path)
     if gdim not in (1, 2):
         raise ValueError(f"gdim must be 1 or 2, got {gdim!r}")
+    if not (isinstance(size_factor, (int, float)) and np.isfinite(size_factor) and size_factor > 0):
+        raise ValueError(f"size_factor must be a number > 0, got {size_factor!r}")
+    if size_factor != 1.0 and path.suffix != ".geo":
+        raise ValueError(f"size_factor = {size_factor!r} needs a .geo script that gmsh meshes; "
+                         f"{str(path)!r} is meshed already")
     if path.suffix != ".geo":
         # gmsh parses a file without this header as a .geo script, and a syntax error
         # there corrupts its parser state for the next file read in the process
@@ -157,7 +164,7 @@ def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
                                  "$MeshFormat header); pass a .msh file or a .geo script")
     try:
         if path.suffix == ".geo":
-            data = _mesh_geo(path, gdim, comm)
+            data = _mesh_geo(path, gdim, comm, size_factor)
         else:
             data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
     except Exception as exc:  # gmsh raises bare Exceptions on unreadable files
@@ -174,7 +181,7 @@ def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD) -> Domain:
     return Domain(data.mesh, data.facet_tags, names)
 
 
-def _mesh_geo(path: Path, gdim: int, comm):
+def _mesh_geo(path: Path, gdim: int, comm, size_factor: float = 1.0):
     import gmsh
 
     initialized = gmsh.isInitialized()
@@ -184,6 +191,7 @@ def _mesh_geo(path: Path, gdim: int, comm):
         gmsh.option.setNumber("General.Terminal", 0)
         if comm.rank == 0:
             gmsh.open(str(path))
+            gmsh.option.setNumber("Mesh.MeshSizeFactor", float(size_factor))
             gmsh.model.mesh.generate(gdim)
         return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
     finally:
