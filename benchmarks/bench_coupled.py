@@ -4,11 +4,15 @@ Square duct (no-slip walls with a small wall shear rate, non-local closure; cros
 triangles, so that no cell has two wall edges), P2 x P1 x P1
 mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
 ratio to a decoupled solve (``nonlocal_fem.solve``, stress given: the duct's Newtonian
-stress field) on the same mesh, measured in the same run. The mixed Jacobian is solved
+stress field) on the same mesh, measured in the same run. Two coupled solves: ``direct``
+(``coupled.solve`` on the mesh alone) and ``sequence`` (``coupled.solve_sequence`` on
+meshes of n/2^k cells a side down to 12 or more, then n; the time covers all of them).
+The ratio and the time per DOF are those of the sequence. The mixed Jacobian is solved
 with MUMPS (the saddle-point structure defeats CG + GAMG). Last columns: the local
 problem (``local=True``, mu eliminated, one P2 field) on the same mesh.
 
     .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e6] [--ranks 1 2]
+        [--methods direct sequence]
 """
 
 from __future__ import annotations
@@ -25,9 +29,9 @@ os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
 SIDE = 20e-3
 
 
-def worker(dofs_list: list[int]) -> list[dict]:
+def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI
-    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve
+    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
     from nonlocal_fem.flows import StressField
     from nonlocal_fem.forms import ShearRate
     from nonlocal_fem.mesh import rectangle
@@ -60,10 +64,27 @@ def worker(dofs_list: list[int]) -> list[dict]:
         # P2 + 2 P1 on n x n crossed squares (4 triangles each): about 12.3 n^2 DOFs
         n = max(4, int(round(np.sqrt(target / 12.3))))
         prob, dom = coupled(n)
-        comm.Barrier()
-        t = time.perf_counter()
-        sol = solve(prob, CoupledOptions())
-        tc = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+        row = {"n": n}
+        if "direct" in methods:
+            comm.Barrier()
+            t = time.perf_counter()
+            sol = solve(prob, CoupledOptions())
+            row |= {"direct_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
+                    "direct_newton": sol.info["newton_iterations"],
+                    "direct_attempts": [a["kind"] for a in sol.info["attempts"]],
+                    "direct_Q": sol.flow_rate()}
+        if "sequence" in methods:
+            sizes = [n]
+            while sizes[0] // 2 >= 12:
+                sizes.insert(0, sizes[0] // 2)
+            meshes = [coupled(m)[0] for m in sizes[:-1]] + [prob]
+            comm.Barrier()
+            t = time.perf_counter()
+            sol = solve_sequence(meshes, CoupledOptions())
+            row |= {"sequence_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
+                    "sequence_newton": sol.info["sequence"][-1]["newton_iterations"],
+                    "sequence_sizes": sizes, "sequence_Q": sol.flow_rate(),
+                    "sequence_attempts": [a["kind"] for a in sol.info["attempts"]]}
         comm.Barrier()
         t = time.perf_counter()
         loc = solve(coupled(n, local=True)[0], CoupledOptions())
@@ -72,13 +93,18 @@ def worker(dofs_list: list[int]) -> list[dict]:
         t = time.perf_counter()
         ref = solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu", lu_max_dofs=10**9))
         td = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-        rows.append({"n": n, "dofs": sol.info["ndofs"], "ranks": comm.size, "coupled_s": tc,
-                     "newton": sol.info["newton_iterations"],
-                     "attempts": [a["kind"] for a in sol.info["attempts"]],
-                     "local_s": tl, "local_newton": loc.info["newton_iterations"],
-                     "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
-                     "decoupled_newton": ref.info["newton_iterations"]})
+        rows.append(row | {"dofs": sol.info["ndofs"], "ranks": comm.size,
+                           "local_s": tl, "local_newton": loc.info["newton_iterations"],
+                           "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
+                           "decoupled_newton": ref.info["newton_iterations"]})
     return rows
+
+
+def q_gap(r: dict) -> str:
+    """The two coupled solves' flow rates, relative difference (they converge to one root)."""
+    if "direct_Q" in r and "sequence_Q" in r:
+        return f"  (flow rates differ by {abs(r['sequence_Q'] / r['direct_Q'] - 1):.1e})"
+    return ""
 
 
 def run(ranks: int, dofs_list: list[int]) -> list[dict]:
@@ -89,14 +115,18 @@ def main() -> None:
     p = parser(__doc__)
     p.add_argument("--min-dofs", type=float, default=1e4)
     p.add_argument("--points", type=int, default=5)
+    p.add_argument("--methods", nargs="+", choices=("direct", "sequence"),
+                   default=["direct", "sequence"])
     args = p.parse_args()
-    if worker_mode(args, worker):
+    if worker_mode(args, lambda dofs: worker(dofs, os.environ["BENCH_COUPLED_METHODS"].split())):
         return
+    os.environ["BENCH_COUPLED_METHODS"] = " ".join(args.methods)  # for the workers
     dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
     print("Square duct, non-local closure, P2 x P1 x P1 (coupled, MUMPS) vs the decoupled "
-          "solve (P1, MUMPS) on the same mesh")
-    print(f"{'ranks':>5} {'DOFs':>9} {'Newton':>6} {'coupled [s]':>11} {'us/DOF':>7} "
-          f"{'decoupled [s]':>13} {'ratio':>6} {'local: Newton':>13} {'[s]':>7}")
+          "solve (P1, MUMPS) on the same mesh; Newton: iterations on the finest mesh")
+    print(f"{'ranks':>5} {'DOFs':>9} {'direct: Newton':>14} {'[s]':>7} {'sequence: Newton':>16} "
+          f"{'[s]':>7} {'us/DOF':>7} {'decoupled [s]':>13} {'ratio':>6} {'local: Newton':>13} "
+          f"{'[s]':>7}")
     for ranks in args.ranks:
         per = []
         for d in dofs:  # one mpiexec per size: a failure costs one row
@@ -106,11 +136,14 @@ def main() -> None:
                 print(f"{ranks:>5} {d:>9}  failed: {str(exc).strip().splitlines()[-2][:100]}",
                       flush=True)
                 continue
-            us = 1e6 * r["coupled_s"] / r["dofs"]
+            best = r.get("sequence_s", r.get("direct_s"))
+            us = 1e6 * best / r["dofs"]
             per.append(us)
-            print(f"{ranks:>5} {r['dofs']:>9} {r['newton']:>6} {r['coupled_s']:>11.3f} {us:>7.2f} "
-                  f"{r['decoupled_s']:>13.3f} {r['coupled_s'] / r['decoupled_s']:>6.1f} "
-                  f"{r['local_newton']:>13} {r['local_s']:>7.2f}", flush=True)
+            print(f"{ranks:>5} {r['dofs']:>9} {r.get('direct_newton', '-'):>14} "
+                  f"{r.get('direct_s', float('nan')):>7.2f} {r.get('sequence_newton', '-'):>16} "
+                  f"{r.get('sequence_s', float('nan')):>7.2f} {us:>7.2f} "
+                  f"{r['decoupled_s']:>13.3f} {best / r['decoupled_s']:>6.1f} "
+                  f"{r['local_newton']:>13} {r['local_s']:>7.2f}{q_gap(r)}", flush=True)
         if per:
             print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
                   "(target <= 1.5)")
