@@ -6,7 +6,10 @@ time inside it, both measured in the same run on the same system. Target: <= 25 
 of it spent in the bulk ``pymunk.batch`` calls themselves (with the Lees-Edwards barostat,
 the read of every contact at every step; the bodies are read and written in a view of
 Chipmunk's body structs) is shown separately ("batch I/O", also relative to the time inside
-the step): that part is C inside pymunk, and it sets a floor under the overhead.
+the step): that part is C inside pymunk, and it sets a floor under the overhead. The last
+column is the overhead as a run sees it: the runner calls ``step(sample_steps)`` (10 steps)
+between samples, and every call ends on a sync step (ghost bands rebuilt), which the long
+call of the first measurement makes only every ~18 steps.
 
     .venv/bin/python benchmarks/bench_dem.py [--grains 1000 10000] [--steps 400] [--json]
 """
@@ -32,13 +35,19 @@ def bench(n: int, lees_edwards: bool, steps: int, warmup: int, I: float = 0.05) 
     t0 = e.timing()
     e.step(steps)
     t1 = e.timing()
+    chunk = spec.numerics.sample_steps
+    for _ in range(steps // chunk):          # as the runner steps between two samples
+        e.step(chunk)
+    t2 = e.timing()
     space = t1["space_step"] - t0["space_step"]
     total = t1["total"] - t0["total"]
     io = t1.get("batch_io", 0.0) - t0.get("batch_io", 0.0)
+    space_r, total_r = (t2[k] - t1[k] for k in ("space_step", "total"))
     return {"grains": n, "flow": "lees-edwards" if lees_edwards else "walls", "steps": steps,
             "build_s": t_build, "grain_steps_per_s": n * steps / total,
             "bare_grain_steps_per_s": n * steps / space, "overhead": (total - space) / space,
-            "batch_io": io / space,
+            "batch_io": io / space, "runner_chunk": chunk,
+            "runner_overhead": (total_r - space_r) / space_r,
             "ghosts": int(e.sample()["n_ghosts"])}
 
 
@@ -57,10 +66,12 @@ def main(argv=None) -> int:
     if a.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'grains':>7} {'flow':>13} {'M grain-steps/s':>16} {'bare pymunk':>12} {'overhead':>9} {'batch I/O':>10} {'ghosts':>7}")
+    print(f"{'grains':>7} {'flow':>13} {'M grain-steps/s':>16} {'bare pymunk':>12} {'overhead':>9} "
+          f"{'batch I/O':>10} {'ghosts':>7} {'overhead, step(' + str(rows[0]['runner_chunk']) + ')':>18}")
     for r in rows:
         print(f"{r['grains']:>7} {r['flow']:>13} {r['grain_steps_per_s'] / 1e6:>16.3f} "
-              f"{r['bare_grain_steps_per_s'] / 1e6:>12.3f} {100 * r['overhead']:>8.1f}% {100 * r['batch_io']:>9.1f}% {r['ghosts']:>7}")
+              f"{r['bare_grain_steps_per_s'] / 1e6:>12.3f} {100 * r['overhead']:>8.1f}% "
+              f"{100 * r['batch_io']:>9.1f}% {r['ghosts']:>7} {100 * r['runner_overhead']:>17.1f}%")
     return 0
 
 
