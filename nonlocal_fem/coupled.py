@@ -483,7 +483,7 @@ def _petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
         # threshold were inexact enough to make Newton linear (a duct of 285 cells a side:
         # 9e-6 -> 2.5e-6 -> 3.2e-7 ... -> 1.4e-9, stalled above the tolerance; with 3
         # fixed steps 9e-6 -> 2.2e-8 -> 7.3e-11). Where the solves are accurate it costs
-        # nothing: 98k DOFs, 35 Newton iterations, 52.7 s against 52.5 s without (3 fixed
+        # nothing: 96k DOFs, 35 Newton iterations, 52.7 s against 52.5 s without (3 fixed
         # steps: 66.5 s)
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                   "mat_mumps_icntl_14": 300, "mat_mumps_cntl_1": 1e-3, "mat_mumps_icntl_7": 6,
