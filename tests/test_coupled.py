@@ -456,14 +456,19 @@ def test_moving_wall_without_body_force_is_plane_shear():
     assert np.allclose(sol.stress_ratio.x.array, mu, rtol=3e-5)
 
 
+def _duct(n, diagonal="crossed"):
+    """The square duct with no-slip walls and wall shear rates of several tests."""
+    sides = ("left", "right", "bottom", "top")
+    return AntiPlaneProblem(rectangle(20e-3, 20e-3, n, n, diagonal=diagonal), CLUSTER,
+                            70000.0, P, walls=[Wall(s) for s in sides],
+                            bcs=[ShearRate(s, 20.0) for s in sides])
+
+
 def _duct_corners(diagonal, n):
     import warnings
-    sides = ("left", "right", "bottom", "top")
-    dom = rectangle(20e-3, 20e-3, n, n, diagonal=diagonal)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        sol = solve(AntiPlaneProblem(dom, CLUSTER, 70000.0, P, walls=[Wall(s) for s in sides],
-                                     bcs=[ShearRate(s, 20.0) for s in sides]))
+        sol = solve(_duct(n, diagonal))
     g, m = sol.fields()["shear_rate"], sol.fields()["stress_ratio"]
     X = g.function_space.tabulate_dof_coordinates()[:, :2]
     at_corner = np.all(np.isclose(X, 0.0) | np.isclose(X, 20e-3), axis=1)
@@ -498,12 +503,9 @@ def test_flow_rule_complementarity_and_equality_agree():
     some 1/90 of what refining 12 -> 24 changes (8.5 %): a difference far inside the
     discretisation error. The complementarity keeps mu >= 0 and converges without the
     fallback; the equality's mu goes negative (-0.036 at 24 cells, measured)."""
-    sides = ("left", "right", "bottom", "top")
     Q, mu_min = {}, {}
     for n in (12, 24):
-        prob = AntiPlaneProblem(rectangle(20e-3, 20e-3, n, n, diagonal="crossed"), CLUSTER,
-                                70000.0, P, walls=[Wall(s) for s in sides],
-                                bcs=[ShearRate(s, 20.0) for s in sides])
+        prob = _duct(n)
         for rule in ("complementarity", "equality"):
             sol = solve(prob, CoupledOptions(flow_rule=rule))
             Q[n, rule], mu_min[n, rule] = sol.flow_rate(), sol.stress_ratio.x.array.min()
@@ -513,13 +515,6 @@ def test_flow_rule_complementarity_and_equality_agree():
         assert abs(Q[n, "complementarity"] / Q[n, "equality"] - 1) < 0.05 * refinement
         assert mu_min[n, "complementarity"] >= 0.0
     assert mu_min[24, "equality"] < -0.01           # the difference is real
-
-
-def _crossed_duct(n):
-    sides = ("left", "right", "bottom", "top")
-    return AntiPlaneProblem(rectangle(20e-3, 20e-3, n, n, diagonal="crossed"), CLUSTER,
-                            70000.0, P, walls=[Wall(s) for s in sides],
-                            bcs=[ShearRate(s, 20.0) for s in sides])
 
 
 def _relative_gap(a, b):
@@ -535,7 +530,7 @@ def test_mesh_sequence_reaches_the_direct_solution():
     direct solve on the same mesh (a different root would differ by far more than 1e-9
     relative), it does start from the coarse field (no local start on the last mesh) and
     it needs fewer Newton iterations there."""
-    problems = [_crossed_duct(n) for n in (6, 12, 24)]
+    problems = [_duct(n) for n in (6, 12, 24)]
     lines = []
     tight = CoupledOptions(rtol=1e-12)
     seq = solve_sequence(problems, tight, progress=lines.append)
@@ -557,8 +552,8 @@ def test_initial_on_another_mesh_is_interpolated():
     relative in mu and 1.4e-5 in w, at the node next to a corner, where mu -> 0 and the
     last iterations converge only linearly; at rtol 1e-12 by 1e-13 (measured)."""
     tight = CoupledOptions(rtol=1e-12)
-    coarse = solve(_crossed_duct(12))
-    fine_problem = _crossed_duct(24)
+    coarse = solve(_duct(12))
+    fine_problem = _duct(24)
     sol = solve(fine_problem, tight, initial=coarse)
     assert sol.info["attempts"][0]["kind"] == "nonlocal"     # no local start, no fallback
     assert _relative_gap(sol, solve(fine_problem, tight)) < 1e-9
@@ -580,7 +575,7 @@ def test_failed_start_from_initial_falls_back_to_the_local_start():
     the local-rheology start: the field of the direct solve, with both sets of attempts
     recorded. A field that is not finite, or on a mesh that does not cover this one, is
     rejected before any solve."""
-    prob = _crossed_duct(12)
+    prob = _duct(12)
     bad = solve(prob)
     ref_Q = bad.flow_rate()
     bad._mixed.x.array[:] *= 30.0
@@ -603,10 +598,7 @@ def test_mumps_out_of_memory_is_retried_with_more_workspace():
     measured: the first non-local attempt runs out of memory, MUMPS INFOG(1) = -9): the
     attempt is repeated with twice the workspace and the solve ends on the field of the
     default options."""
-    sides = ("left", "right", "bottom", "top")
-    prob = AntiPlaneProblem(rectangle(20e-3, 20e-3, 12, 12, diagonal="crossed"), CLUSTER,
-                            70000.0, P, walls=[Wall(s) for s in sides],
-                            bcs=[ShearRate(s, 20.0) for s in sides])
+    prob = _duct(12)
     tight = solve(prob, CoupledOptions(petsc_options={"mat_mumps_icntl_14": 0,
                                                       "mat_mumps_cntl_1": 0.5}))
     assert [a for a in tight.info["attempts"] if a["kind"].endswith("_out_of_memory")]
