@@ -994,11 +994,16 @@ def _transfer(initial: AntiPlaneSolution, u, subs) -> None:
     else:
         mesh = u.function_space.mesh
         cells = np.arange(mesh.topology.index_map(mesh.topology.dim).size_local, dtype=np.int32)
-        covered = None
+        covered, datas = None, {}
         for i, (V_to, map_to) in enumerate(subs):
             V_from, map_from = _collapse(src.function_space.sub(i))
             f_from, f_to = dolfinx.fem.Function(V_from), dolfinx.fem.Function(V_to)
-            data = dolfinx.fem.create_interpolation_data(V_to, V_from, cells, padding=1e-10)
+            # the point location, once per pair of elements (g and mu share theirs)
+            key = (V_to.ufl_element(), V_from.ufl_element())
+            if key not in datas:
+                datas[key] = dolfinx.fem.create_interpolation_data(V_to, V_from, cells,
+                                                                   padding=1e-10)
+            data = datas[key]
             if covered is None:  # 1 interpolated is 1 wherever a source cell was found
                 f_from.x.array[:] = 1.0
                 f_to.interpolate_nonmatching(f_from, cells, data)
