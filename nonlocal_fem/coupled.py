@@ -51,7 +51,8 @@ from nonlocal_fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
     ProfileLength
-from nonlocal_fem.solve import ConvergenceError, check_newton_options, residual_norm
+from nonlocal_fem.solve import ConvergenceError, check_newton_options, forget_options, \
+    residual_norm
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
            "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "solve_sequence",
@@ -525,9 +526,9 @@ class _Newton:
     def _attempt(self, F, kind, bcs, max_it, stall, opts, force) -> tuple[bool, bool]:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
-        prob = dolfinx.fem.petsc.NonlinearProblem(
-            F, self.u, bcs=bcs, petsc_options_prefix=f"ap{self._count}_{kind}_",
-            petsc_options=opts)
+        prefix = f"ap{self._count}_{kind}_"
+        prob = dolfinx.fem.petsc.NonlinearProblem(F, self.u, bcs=bcs, petsc_options_prefix=prefix,
+                                                  petsc_options=opts)
         snes = prob.solver
         if self.bounds is not None:  # Newton with bounds (reduced-space VI)
             snes.setType("vinewtonrsls")
@@ -542,6 +543,7 @@ class _Newton:
             snes.setConvergenceTest(_stall_test(snes, stall))
         t = time.perf_counter()
         prob.solve()
+        forget_options(prefix, opts)
         reason = int(snes.getConvergedReason())
         hist = [float(r) for r in snes.getConvergenceHistory()[0]]
         finite = bool(np.all(np.isfinite(self.u.x.array)))
@@ -1050,6 +1052,7 @@ def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations
                                              petsc_options_prefix=f"ap_start{it}_",
                                              petsc_options=opts)
         lp.solve()
+        forget_options(f"ap_start{it}_", opts)
     grad_norm = ufl.sqrt(ufl.inner(ufl.grad(wk), ufl.grad(wk)) + d * d)
     Vg, map_g = subs[1]
     Vm, map_m = subs[2]

@@ -277,6 +277,7 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         snes.setConvergenceHistory()
         snes.setTolerances(atol=atol)
         prob.solve()
+        forget_options(prefix, opts)
         reason = snes.getConvergedReason()
         hist = list(snes.getConvergenceHistory()[0])
         its = snes.getIterationNumber()
@@ -345,6 +346,16 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
             "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
             "shear_rate_min": gmin, "shear_rate_max": gmax}
     return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
+
+
+def forget_options(prefix: str, options) -> None:
+    """Remove a problem's PETSc options from PETSc's database after its solve. dolfinx's
+    tidy-up after setFromOptions misses the options prefix, so they stay (MUMPS reads its
+    own at the first factorisation, inside the solve); without this every solve leaves
+    its options behind, and PETSc lists the unread ones at exit."""
+    database = PETSc.Options(prefix)
+    for key in options:
+        database.delValue(key)
 
 
 def residual_norm(F, g, dirichlet) -> float:

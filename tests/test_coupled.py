@@ -615,3 +615,19 @@ def test_corner_locked_cells_are_reported():
     assert [w for w in warned if w.startswith("2 cell(s) have two or more edges on walls")], warned
     broken = _flow_rule_slack(sol) > 0.5                      # what the warning is about
     assert broken.sum() == 2 and np.all(mu[broken] < 1e-10), (broken.sum(), mu[broken])
+
+
+def test_solves_leave_no_options_in_petscs_database():
+    """Every Newton attempt's PETSc options are removed after it (dolfinx's own tidy-up
+    missed the prefix: a duct's solve left 66 behind, and PETSc listed the unread ones
+    at exit), for the coupled solve and the decoupled one."""
+    from nonlocal_fem._dolfinx import PETSc
+    from nonlocal_fem.flows import StressField
+    from nonlocal_fem.solve import Problem, solve as solve_decoupled
+    before = set(PETSc.Options().getAll())
+    sol = solve(_duct(8))
+    solve_decoupled(Problem(sol.problem.domain, CLUSTER, StressField(mu=0.35, P=P),
+                            [ShearRate("left", 20.0)]))
+    assert len(sol.info["attempts"]) >= 3
+    assert set(PETSc.Options().getAll()) == before
+
