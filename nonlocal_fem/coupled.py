@@ -222,7 +222,8 @@ class CoupledOptions:
         degree: Lagrange degree of the three fields (1 or 2).
         I_reg: Regularisation [-], an inertial number (``coupled_forms``): the local law
             predicts I_reg at yield, and |grad w| is floored smoothly at I_reg/t0.
-        rtol: Newton tolerance on the residual norm, relative to the first iterate's.
+        rtol: Newton tolerance on the residual norm, relative to the larger of the first
+            iterate's and the residual at rest (w, gdot, mu = 0 but the boundary data).
         max_it: Newton iterations per attempt.
         continuation_steps: Initial number of steps of each continuation (0 disables it).
         linear_solver: "lu" (MUMPS) or "iterative": CG + GAMG for the local problem
@@ -664,10 +665,19 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     F0 = {}
 
     def atol_of(F, bcs):
-        # relative to the residual of the first iterate of each stage
+        # relative to the larger of the residual of the first iterate of each stage and
+        # the residual at rest (u = 0 but the Dirichlet data: the size of the load), so
+        # that a start that already solves the problem (a solution on the same mesh given
+        # as the initial) does not make the tolerance unreachable
         key = id(F)
         if key not in F0:
-            F0[key] = residual_norm(F, u, bcs)
+            saved = u.x.array.copy()
+            u.x.array[:] = 0.0
+            set_bcs(bcs)
+            at_rest = residual_norm(F, u, bcs)
+            u.x.array[:] = saved
+            u.x.scatter_forward()
+            F0[key] = max(residual_norm(F, u, bcs), at_rest)
         return max(options.rtol * F0[key], 1e-300)
 
     newton = _Newton(u, w_bcs + g_bcs, petsc_opts, atol_of)

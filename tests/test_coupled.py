@@ -631,3 +631,17 @@ def test_solves_leave_no_options_in_petscs_database():
     assert len(sol.info["attempts"]) >= 3
     assert set(PETSc.Options().getAll()) == before
 
+
+def test_a_converged_initial_on_the_same_mesh_is_kept():
+    """A solve from its own solution (same mesh, same data) takes no Newton step but the
+    final one. The tolerance is relative to the larger of the first residual and the
+    residual at rest: relative to the first alone, a converged start made it unreachable
+    (1e-9 of round-off), Newton failed there and the solve fell back to the local start."""
+    import warnings
+    sol = solve(_duct(8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)        # no fallback
+        again = solve(_duct(8), initial=sol)
+    kinds = [(a["kind"], a["iterations"]) for a in again.info["attempts"]]
+    assert kinds == [("nonlocal", 0), ("nonlocal_final", 1)], kinds
+    assert _relative_gap(again, sol) < 1e-10
