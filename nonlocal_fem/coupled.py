@@ -527,12 +527,16 @@ class _Newton:
     def _attempt(self, F, kind, bcs, max_it, stall, opts, force) -> tuple[bool, bool]:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
+        if self.bounds is not None:
+            # Newton with bounds (reduced-space VI): the type among the options, so that
+            # setFromOptions configures its line search with them (with the type set
+            # afterwards, the VI's line search did not take them: no monitor printed)
+            opts = opts | {"snes_type": "vinewtonrsls"}
         prefix = f"ap{self._count}_{kind}_"
         prob = dolfinx.fem.petsc.NonlinearProblem(F, self.u, bcs=bcs, petsc_options_prefix=prefix,
                                                   petsc_options=opts)
         snes = prob.solver
-        if self.bounds is not None:  # Newton with bounds (reduced-space VI)
-            snes.setType("vinewtonrsls")
+        if self.bounds is not None:
             snes.setVariableBounds(*self.bounds)
         snes.setConvergenceHistory()
         atol = self.atol_of(F, bcs)

@@ -617,6 +617,21 @@ def test_corner_locked_cells_are_reported():
     assert broken.sum() == 2 and np.all(mu[broken] < 1e-10), (broken.sum(), mu[broken])
 
 
+def test_petsc_options_reach_the_bounded_newton(capfd):
+    """User PETSc options configure the VI Newton's line search too. A solve from a
+    solution on the same mesh runs only bounded (VI) attempts, and the line-search
+    monitor prints at each of their steps. The VI type used to be set after dolfinx had
+    applied the options, and the monitor printed nothing there."""
+    sol = solve(_duct(8))
+    capfd.readouterr()
+    again = solve(_duct(8), CoupledOptions(petsc_options={"snes_linesearch_monitor": None}),
+                  initial=sol)
+    printed = capfd.readouterr().out.count("Line search:")
+    steps = sum(a["iterations"] for a in again.info["attempts"])
+    assert again.info["flow_rule"] == "complementarity" and steps > 0
+    assert printed >= steps, (printed, steps)
+
+
 def test_solves_leave_no_options_in_petscs_database():
     """Every Newton attempt's PETSc options are removed after it (dolfinx's own tidy-up
     missed the prefix: a duct's solve left 66 behind, and PETSc listed the unread ones
