@@ -8,8 +8,12 @@ stress field) on the same mesh, measured in the same run. Two coupled solves: ``
 (``coupled.solve`` on the mesh alone) and ``sequence`` (``coupled.solve_sequence`` on
 meshes of n/2^k cells a side down to 12 or more, then n; the time covers all of them).
 The ratio and the time per DOF are those of the sequence. The mixed Jacobian is solved
-with MUMPS (the saddle-point structure defeats CG + GAMG). Last columns: the local
-problem (``local=True``, mu eliminated, one P2 field) on the same mesh.
+with MUMPS (the saddle-point structure defeats CG + GAMG). Then the local problem
+(``local=True``, mu eliminated, one P2 field) on the same mesh, and what bounds the ratio
+from below: the numeric factorisations of the sequence's last mesh (PETSc's log: how
+many, and one in decoupled solves), and one linear solve of a P2 Poisson problem on the
+same mesh with CG + GAMG (rtol 1e-8), in decoupled solves: the cheapest linear solve a
+Newton step of the coupled problem could contain (its momentum block alone).
 
     .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e6] [--ranks 1 2]
         [--methods direct sequence]
@@ -30,7 +34,7 @@ SIDE = 20e-3
 
 
 def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
-    from nonlocal_fem._dolfinx import MPI
+    from nonlocal_fem._dolfinx import MPI, PETSc
     from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
     from nonlocal_fem.flows import StressField
     from nonlocal_fem.forms import ShearRate
@@ -40,6 +44,8 @@ def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
     from nonlocal_fem.solve import solve as solve_decoupled
 
     comm = MPI.COMM_WORLD
+    PETSc.Log.begin()
+    lu = PETSc.Log.Event("MatLUFactorNum")
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
     sides = ("left", "right", "bottom", "top")
 
@@ -78,10 +84,20 @@ def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
             while sizes[0] // 2 >= 12:
                 sizes.insert(0, sizes[0] // 2)
             meshes = [coupled(m)[0] for m in sizes[:-1]] + [prob]
+            mark = {}
+
+            def at_last_mesh(line, k=len(sizes) - 1):
+                if line.startswith(f"mesh {k}/") or k == 0:  # the last mesh starts now
+                    mark.setdefault("lu", dict(lu.getPerfInfo()))
+            at_last_mesh("")
             comm.Barrier()
             t = time.perf_counter()
-            sol = solve_sequence(meshes, CoupledOptions())
-            row |= {"sequence_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
+            sol = solve_sequence(meshes, CoupledOptions(), progress=at_last_mesh)
+            after = lu.getPerfInfo()
+            n_lu = after["count"] - mark["lu"]["count"]
+            row |= {"sequence_lu": n_lu, "sequence_lu_s": comm.allreduce(
+                        (after["time"] - mark["lu"]["time"]) / max(n_lu, 1), op=MPI.MAX),
+                    "sequence_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
                     "sequence_newton": sol.info["sequence"][-1]["newton_iterations"],
                     "sequence_sizes": sizes, "sequence_Q": sol.flow_rate(),
                     "sequence_attempts": [a["kind"] for a in sol.info["attempts"]]}
@@ -93,11 +109,34 @@ def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
         t = time.perf_counter()
         ref = solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu", lu_max_dofs=10**9))
         td = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-        rows.append(row | {"dofs": sol.info["ndofs"], "ranks": comm.size,
+        rows.append(row | {"poisson_s": _poisson_p2(dom, comm),
+                           "dofs": sol.info["ndofs"], "ranks": comm.size,
                            "local_s": tl, "local_newton": loc.info["newton_iterations"],
                            "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
                            "decoupled_newton": ref.info["newton_iterations"]})
     return rows
+
+
+def _poisson_p2(dom, comm) -> float:
+    """Seconds of one P2 Poisson solve (CG + GAMG, rtol 1e-8; the second of two, the
+    first compiles) on the domain's mesh, no-slip walls: the momentum block alone."""
+    import dolfinx.fem.petsc
+    from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
+    mesh = dom.mesh
+    V = dolfinx.fem.functionspace(mesh, ("Lagrange", 2))
+    mesh.topology.create_connectivity(1, 2)
+    walls = dolfinx.fem.locate_dofs_topological(V, 1, dolfinx.mesh.exterior_facet_indices(
+        mesh.topology))
+    w, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    lp = dolfinx.fem.petsc.LinearProblem(
+        ufl.inner(ufl.grad(w), ufl.grad(v)) * ufl.dx, v * ufl.dx,
+        bcs=[dolfinx.fem.dirichletbc(0.0, walls, V)], petsc_options_prefix="bench_p2_",
+        petsc_options={"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-8})
+    lp.solve()
+    comm.Barrier()
+    t = time.perf_counter()
+    lp.solve()
+    return comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
 
 
 def q_gap(r: dict) -> str:
@@ -126,7 +165,7 @@ def main() -> None:
           "solve (P1, MUMPS) on the same mesh; Newton: iterations on the finest mesh")
     print(f"{'ranks':>5} {'DOFs':>9} {'direct: Newton':>14} {'[s]':>7} {'sequence: Newton':>16} "
           f"{'[s]':>7} {'us/DOF':>7} {'decoupled [s]':>13} {'ratio':>6} {'local: Newton':>13} "
-          f"{'[s]':>7}")
+          f"{'[s]':>7} {'LUs':>4} {'1 LU/dec.':>9} {'P2 CG/dec.':>10}")
     for ranks in args.ranks:
         per = []
         for d in dofs:  # one mpiexec per size: a failure costs one row
@@ -143,7 +182,9 @@ def main() -> None:
                   f"{r.get('direct_s', float('nan')):>7.2f} {r.get('sequence_newton', '-'):>16} "
                   f"{r.get('sequence_s', float('nan')):>7.2f} {us:>7.2f} "
                   f"{r['decoupled_s']:>13.3f} {best / r['decoupled_s']:>6.1f} "
-                  f"{r['local_newton']:>13} {r['local_s']:>7.2f}{q_gap(r)}", flush=True)
+                  f"{r['local_newton']:>13} {r['local_s']:>7.2f} {r.get('sequence_lu', '-'):>4} "
+                  f"{r.get('sequence_lu_s', float('nan')) / r['decoupled_s']:>9.2f} "
+                  f"{r['poisson_s'] / r['decoupled_s']:>10.2f}{q_gap(r)}", flush=True)
         if per:
             print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
                   "(target <= 1.5)")
