@@ -669,19 +669,10 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
     F0 = {}
 
     def atol_of(F, bcs):
-        # relative to the larger of the residual of the first iterate of each stage and
-        # the residual at rest (u = 0 but the Dirichlet data: the size of the load), so
-        # that a start that already solves the problem (a solution on the same mesh given
-        # as the initial) does not make the tolerance unreachable
+        # relative to the first iterate of each stage, or to the load (_reference_residual)
         key = id(F)
         if key not in F0:
-            saved = u.x.array.copy()
-            u.x.array[:] = 0.0
-            set_bcs(bcs)
-            at_rest = residual_norm(F, u, bcs)
-            u.x.array[:] = saved
-            u.x.scatter_forward()
-            F0[key] = max(residual_norm(F, u, bcs), at_rest)
+            F0[key] = _reference_residual(F, u, bcs)
         return max(options.rtol * F0[key], 1e-300)
 
     newton = _Newton(u, w_bcs + g_bcs, petsc_opts, atol_of)
@@ -946,19 +937,10 @@ def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg
     ref = {}
 
     def atol_of(F_, bcs_):
-        # relative to the larger of the first residual and the residual at rest (w = 0
-        # but on the walls: the size of the load), so that a start that is already
-        # close, as Picard's, does not make the tolerance unreachable
+        # a start that is already close, as Picard's, must not make the tolerance
+        # unreachable (_reference_residual)
         if "F0" not in ref:
-            saved = wl.x.array.copy()
-            wl.x.array[:] = 0.0
-            for bc in bcs_:
-                bc.set(wl.x.array)
-            wl.x.scatter_forward()
-            at_rest = residual_norm(F_, wl, bcs_)
-            wl.x.array[:] = saved
-            wl.x.scatter_forward()
-            ref["F0"] = max(residual_norm(F_, wl, bcs_), at_rest)
+            ref["F0"] = _reference_residual(F_, wl, bcs_)
         return max(options.rtol * ref["F0"], 1e-300)
 
     newton_w = _Newton(wl, bcs, _petsc_options(options, spd=True), atol_of)
@@ -979,6 +961,22 @@ def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg
         u.x.array[map_] = vertex_average(expr, V_)
     u.x.array[map_w] = wl.x.array
     u.x.scatter_forward()
+
+
+def _reference_residual(F, u, bcs) -> float:
+    """What a stage's Newton tolerance is relative to: the larger of the residual norm at
+    ``u`` and at rest (``u = 0`` but the Dirichlet data: the size of the load), so that a
+    start that already solves the problem (a converged initial) does not make the
+    tolerance unreachable."""
+    saved = u.x.array.copy()
+    u.x.array[:] = 0.0
+    for bc in bcs:
+        bc.set(u.x.array)
+    u.x.scatter_forward()
+    at_rest = residual_norm(F, u, bcs)
+    u.x.array[:] = saved
+    u.x.scatter_forward()
+    return max(residual_norm(F, u, bcs), at_rest)
 
 
 def vertex_average(expr, V) -> np.ndarray:
