@@ -122,21 +122,25 @@ def _poisson_p2(dom, comm) -> float:
     first compiles) on the domain's mesh, no-slip walls: the momentum block alone."""
     import dolfinx.fem.petsc
     from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
+    from nonlocal_fem.solve import forget_options
     mesh = dom.mesh
     V = dolfinx.fem.functionspace(mesh, ("Lagrange", 2))
     mesh.topology.create_connectivity(1, 2)
     walls = dolfinx.fem.locate_dofs_topological(V, 1, dolfinx.mesh.exterior_facet_indices(
         mesh.topology))
     w, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    opts = {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-8}
     lp = dolfinx.fem.petsc.LinearProblem(
         ufl.inner(ufl.grad(w), ufl.grad(v)) * ufl.dx, v * ufl.dx,
         bcs=[dolfinx.fem.dirichletbc(0.0, walls, V)], petsc_options_prefix="bench_p2_",
-        petsc_options={"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-8})
+        petsc_options=opts)
     lp.solve()
     comm.Barrier()
     t = time.perf_counter()
     lp.solve()
-    return comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+    seconds = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.solve)
+    return seconds
 
 
 def q_gap(r: dict) -> str:

@@ -617,15 +617,20 @@ def test_corner_locked_cells_are_reported():
     assert broken.sum() == 2 and np.all(mu[broken] < 1e-10), (broken.sum(), mu[broken])
 
 
-def test_petsc_options_reach_the_bounded_newton(capfd):
+@pytest.fixture(scope="module")
+def duct8():
+    """The 8-cell duct's converged solution, the start of the restart tests."""
+    return solve(_duct(8))
+
+
+def test_petsc_options_reach_the_bounded_newton(capfd, duct8):
     """User PETSc options configure the VI Newton's line search too. A solve from a
     solution on the same mesh runs only bounded (VI) attempts, and the line-search
     monitor prints at each of their steps. The VI type used to be set after dolfinx had
     applied the options, and the monitor printed nothing there."""
-    sol = solve(_duct(8))
     capfd.readouterr()
     again = solve(_duct(8), CoupledOptions(petsc_options={"snes_linesearch_monitor": None}),
-                  initial=sol)
+                  initial=duct8)
     printed = capfd.readouterr().out.count("Line search:")
     steps = sum(a["iterations"] for a in again.info["attempts"])
     assert again.info["flow_rule"] == "complementarity" and steps > 0
@@ -638,7 +643,6 @@ def test_solves_leave_no_options_in_petscs_database():
     at exit), for the coupled solve and the decoupled one."""
     from nonlocal_fem._dolfinx import PETSc
     from nonlocal_fem.flows import StressField
-    from nonlocal_fem.solve import Problem, solve as solve_decoupled
     before = set(PETSc.Options().getAll())
     sol = solve(_duct(8))
     solve_decoupled(Problem(sol.problem.domain, CLUSTER, StressField(mu=0.35, P=P),
@@ -647,16 +651,15 @@ def test_solves_leave_no_options_in_petscs_database():
     assert set(PETSc.Options().getAll()) == before
 
 
-def test_a_converged_initial_on_the_same_mesh_is_kept():
+def test_a_converged_initial_on_the_same_mesh_is_kept(duct8):
     """A solve from its own solution (same mesh, same data) takes no Newton step but the
     final one. The tolerance is relative to the larger of the first residual and the
     residual at rest: relative to the first alone, a converged start made it unreachable
     (1e-9 of round-off), Newton failed there and the solve fell back to the local start."""
     import warnings
-    sol = solve(_duct(8))
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)        # no fallback
-        again = solve(_duct(8), initial=sol)
+        again = solve(_duct(8), initial=duct8)
     kinds = [(a["kind"], a["iterations"]) for a in again.info["attempts"]]
     assert kinds == [("nonlocal", 0), ("nonlocal_final", 1)], kinds
-    assert _relative_gap(again, sol) < 1e-10
+    assert _relative_gap(again, duct8) < 1e-10
