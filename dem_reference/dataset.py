@@ -46,7 +46,7 @@ from pathlib import Path
 
 from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
 
-__all__ = ["DatasetRun", "DATASET", "TINY", "TABLES", "command_of", "run_dataset", "pack"]
+__all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset", "pack"]
 
 
 @dataclass(frozen=True)
@@ -108,6 +108,36 @@ DATASET: tuple[DatasetRun, ...] = (
     _pois("pois_H60_g6.67", 3600, 6.67, 40.0, 205, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
 )
 
+# Dataset v2 (issue 16): 10,000 grains at every I <= 0.03 (2,500 saturate below I ~ 0.008 with
+# vertex-connected clusters), a system-size study at the two lowest I (2,500 / 10,000 / 40,000
+# grains), 2,500 grains above; the Poiseuille widths of v1 and one more driving force (mu_w ~ 0.6
+# at H = 40 d). dt = 0.02 t0 up to I = 0.008 (strain 1.6e-4 per step, inside the range where mu did
+# not depend on dt at I = 0.01). The large runs checkpoint every 0.5 strain (~15 min of wall time).
+# Ordered cheapest first, so that an interrupted campaign leaves complete runs behind.
+def _le2(name, n, I, strain, seed, purpose="mu(I), cluster law"):
+    return DatasetRun(name, RunSpec(PlaneShear(n_grains=n, inertial_number=I, strain=strain,
+                                               lees_edwards=True),
+                                    Numerics(snapshot_strain=0.25 if strain > 5 else 0.1,
+                                             checkpoint_strain=0.5 if n > 2500 else 2.0,
+                                             dt_t0=0.02 if I <= 0.008 else 0.01), seed),
+                      purpose)
+
+
+DATASET_V2: tuple[DatasetRun, ...] = (
+    *(_le2(f"ps_I{I:g}_N2500", 2500, I, s, 300 + k) for k, (I, s) in enumerate(
+        [(0.002, 12.0), (0.004, 15.0), (0.07, 20.0), (0.15, 20.0), (0.3, 40.0)])),
+    _pois("pois_H20_g25", 400, 25.0, 20.0, 401, purpose="A; H = 20 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H40_g12.5", 1600, 12.5, 50.0, 402, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H40_g10", 1600, 10.0, 25.0, 403, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),
+    _pois("pois_H40_g15", 1600, 15.0, 60.0, 404, purpose="A; H = 40 d, faster flow (mu_w ~ 0.6)"),
+    _pois("pois_H60_g8.33", 3600, 8.33, 90.0, 405, purpose="A; H = 60 d, flow (mu_w ~ 0.5)"),
+    _pois("pois_H60_g6.67", 3600, 6.67, 40.0, 406, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
+    *(_le2(f"ps_I{I:g}_N10000", 10000, I, s, 500 + k) for k, (I, s) in enumerate(
+        [(0.03, 20.0), (0.016, 20.0), (0.008, 20.0), (0.004, 15.0), (0.002, 8.0)])),
+    _le2("ps_I0.004_N40000", 40000, 0.004, 10.0, 601, "system size at the two lowest I"),
+    _le2("ps_I0.002_N40000", 40000, 0.002, 8.0, 602, "system size at the two lowest I"),
+)
+
 TINY: tuple[DatasetRun, ...] = (
     _le("ps_I0.01", 300, 0.01, 2.0, 11, "pipeline check"),
     _le("ps_I0.05", 300, 0.05, 2.0, 12, "pipeline check"),
@@ -116,7 +146,7 @@ TINY: tuple[DatasetRun, ...] = (
     _pois("pois_large", 500, 25.0, 2.0, 22, max_time_t0=3000.0, purpose="pipeline check"),
 )
 
-TABLES = {"full": DATASET, "tiny": TINY}
+TABLES = {"full": DATASET, "v2": DATASET_V2, "tiny": TINY}
 
 
 def _select(table, only) -> list[DatasetRun]:
