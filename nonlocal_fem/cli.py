@@ -10,104 +10,177 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["main", "run_case"]
+__all__ = ["main", "run_case", "say"]
 
 
-def run_case(case, out: Path, progress=print) -> dict:
-    """Solve a parsed case and write its results into ``out``; returns the summary."""
+def say(message: str) -> None:
+    """Print a progress or result line, on rank 0 only under MPI."""
+    from nonlocal_fem.parallel import on_rank0
+    if on_rank0():
+        print(message, flush=True)
+
+
+def run_case(case, out: Path, progress=say) -> dict:
+    """Solve a parsed case and write its results into ``out`` (all-or-nothing, through
+    :class:`nonlocal_fem.io.ResultDir`: ``out`` is checked before the mesh is built and
+    keeps its previous result until the new one is complete); returns the summary."""
     if getattr(case, "kind", None) == "anti-plane":  # coupled flows: nonlocal_fem.coupled
         from nonlocal_fem.coupled import run_case as run_coupled
         return run_coupled(case, out, progress)
-    from nonlocal_fem.io import SCHEMA_VERSION, versions, write_csv, write_json, write_vtx
+    from nonlocal_fem.io import (SCHEMA_VERSION, ResultDir, versions, write_csv, write_json,
+                                 write_vtx)
     from nonlocal_fem.plot import map_figure, profile_figure
     from nonlocal_fem.solve import solve
 
-    progress(f"building the mesh ({case.mesh_kind})")
-    problem = case.problem()
-    progress(f"solving ({'non-linear' if case.model.closure.nonlinear else 'linear'} closure)")
-    sol = solve(problem, case.options)
-    info = sol.info
-    progress(f"converged in {info['newton_iterations']} Newton iterations, "
-             f"{info['ndofs']} DOFs, {info['solve_seconds']:.3f} s")
-    rank0 = problem.domain.mesh.comm.rank == 0
-    files = []
-    if problem.domain.gdim == 1:
-        prof = sol.profile()
+    with ResultDir(out) as res:
+        stage = res.path
+        progress(f"building the mesh ({case.mesh_kind})")
+        problem = case.problem()
+        progress(f"solving ({'non-linear' if case.model.closure.nonlinear else 'linear'} closure)")
+        sol = solve(problem, case.options)
+        info = sol.info
+        progress(f"converged in {info['newton_iterations']} Newton iterations, "
+                 f"{info['ndofs']} DOFs, {info['solve_seconds']:.3f} s")
+        rank0 = problem.domain.mesh.comm.rank == 0
+        files = []
+        if problem.domain.gdim == 1:
+            prof = sol.profile()
+            if rank0:
+                write_csv(stage / "profile.csv", prof,
+                          {"case": case.source, "schema": SCHEMA_VERSION})
+                if case.output["figure"]:
+                    profile_figure(prof, stage / "profile.png", Path(case.source).stem,
+                                   d=case.model.grain.d)
+            files += ["profile.csv"] + (["profile.png"] if case.output["figure"] else [])
+        elif case.output["figure"]:
+            map_figure(sol.gdot, stage / "shear_rate.png", Path(case.source).stem)
+            files.append("shear_rate.png")
+        if case.output["vtx"]:
+            write_vtx(stage / "fields.bp", list(sol.fields().values()))
+            files.append("fields.bp")
+        summary = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
+                   "newton_iterations": info["newton_iterations"], "info": info,
+                   "units": {"lengths": "m", "shear_rate": "1/s", "pressure": "Pa",
+                             "density": "kg/m^3", "velocity": "m/s"},
+                   "parameters": case.parameters(), "versions": versions(), "files": files}
         if rank0:
-            write_csv(out / "profile.csv", prof, {"case": case.source, "schema": SCHEMA_VERSION})
-            if case.output["figure"]:
-                profile_figure(prof, out / "profile.png", Path(case.source).stem,
-                               d=case.model.grain.d)
-        files += ["profile.csv"] + (["profile.png"] if case.output["figure"] else [])
-    elif case.output["figure"]:
-        map_figure(sol.gdot, out / "shear_rate.png", Path(case.source).stem)
-        files.append("shear_rate.png")
-    if case.output["vtx"]:
-        write_vtx(out / "fields.bp", list(sol.fields().values()))
-        files.append("fields.bp")
-    summary = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
-               "newton_iterations": info["newton_iterations"], "info": info,
-               "units": {"lengths": "m", "shear_rate": "1/s", "pressure": "Pa",
-                         "density": "kg/m^3", "velocity": "m/s"},
-               "parameters": case.parameters(), "versions": versions(), "files": files}
-    if rank0:
-        write_json(out / "summary.json", summary)
+            write_json(stage / "summary.json", summary)
     return summary
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nonlocal-fem", description=__doc__.splitlines()[0])
+    p.add_argument("--debug", action="store_true",
+                   help="on an error, show the traceback (of the failing rank) too")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="on an error, show the traceback (of the failing rank) too")
     sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("solve", help="solve a TOML case")
+    s = sub.add_parser("solve", help="solve a TOML case", parents=[common])
     s.add_argument("case", type=Path)
-    s.add_argument("--out", type=Path, required=True, help="output directory")
+    s.add_argument("--out", type=Path, required=True,
+                   help="output directory (new, empty, or a previous result: replaced whole)")
     d = sub.add_parser("demo", help="the main job: verified solves of the canonical flows, "
-                                    "with figures")
+                                    "with figures", parents=[common])
     d.add_argument("--out", type=Path, default=Path("results/demo"))
     c = sub.add_parser("calibrate", help="fit mu0, b, the cluster law and A from DEM run "
-                                         "directories (plane shear and Poiseuille)")
+                                         "directories (plane shear and Poiseuille)",
+                       parents=[common])
     c.add_argument("runs", type=Path, nargs="+", help="dem_reference run directories")
     c.add_argument("--out", type=Path, required=True,
                    help="params.toml ([material], [law], [closure]; sidecar params.json)")
     v = sub.add_parser("validate", help="calibrate on a DEM dataset and compare the solver with "
-                                        "it (figures of the paper's Fig. 1b and 3, metrics.json)")
-    v.add_argument("--out", type=Path, required=True, help="output directory")
+                                        "it (figures of the paper's Fig. 1b and 3, metrics.json)",
+                       parents=[common])
+    v.add_argument("--out", type=Path, required=True,
+                   help="output directory (new, empty, or a previous result: replaced whole)")
     v.add_argument("--data", type=Path, default=None,
                    help="dataset directory of run directories (default: the bundled dataset)")
     return p
 
 
-def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    from nonlocal_fem.case import CaseError, load_case
-    from nonlocal_fem.solve import ConvergenceError
-
-    try:
-        if args.command == "solve":
-            case = load_case(args.case)
-            run_case(case, args.out)
-            print(f"results in {args.out}/")
-        elif args.command == "demo":
-            from nonlocal_fem.demo import run_demo
-            ok = run_demo(args.out)
-            return 0 if ok else 1
-        elif args.command == "calibrate":
-            from nonlocal_fem.dem_calibration import calibrate, format_calibration, write_params
-            cal = calibrate(args.runs)
-            print(format_calibration(cal))
+def _command(args) -> int:
+    if args.command == "solve":
+        from nonlocal_fem.case import load_case
+        case = load_case(args.case)
+        run_case(case, args.out)
+        say(f"results in {args.out}/")
+    elif args.command == "demo":
+        from nonlocal_fem.demo import run_demo
+        return 0 if run_demo(args.out, progress=say) else 1
+    elif args.command == "calibrate":
+        from nonlocal_fem.dem_calibration import calibrate, format_calibration, write_params
+        from nonlocal_fem.parallel import on_rank0
+        cal = calibrate(args.runs)
+        say(format_calibration(cal))
+        if on_rank0():
             toml, side = write_params(cal, args.out)
-            print(f"wrote {toml} and {side}")
-        elif args.command == "validate":
-            from nonlocal_fem.validate import validate
-            m = validate(args.out, args.data)
-            for name, w in m["widths"].items():
-                print(f"{name}: H = {w['H_over_d']:.1f} d, RMS non-local {w['rms_nonlocal']:.3g} m/s, "
-                      f"local {w['rms_local']:.3g} m/s")
-            print(f"best closure: {m['best_closure']}; results in {args.out}/")
-    except (CaseError, FileNotFoundError, ValueError, ConvergenceError) as exc:
-        print(f"nonlocal-fem: error: {exc}", file=sys.stderr)
-        return 2
+            say(f"wrote {toml} and {side}")
+    elif args.command == "validate":
+        from nonlocal_fem.io import ResultDir
+        from nonlocal_fem.validate import validate
+        with ResultDir(args.out, marker="metrics.json") as res:
+            m = validate(res.path, args.data, progress=say)
+        for name, w in m["widths"].items():
+            say(f"{name}: H = {w['H_over_d']:.1f} d, RMS non-local {w['rms_nonlocal']:.3g} m/s, "
+                f"local {w['rms_local']:.3g} m/s")
+        say(f"best closure: {m['best_closure']}; results in {args.out}/")
     return 0
+
+
+def _known_errors() -> tuple:
+    """Errors that are the user's (bad input, an unusable path, no convergence): reported
+    with their message; anything else is an internal error."""
+    from nonlocal_fem.case import CaseError
+    from nonlocal_fem.io import OutputError
+    from nonlocal_fem.solve import ConvergenceError
+    return (CaseError, ConvergenceError, OutputError, OSError, ValueError)
+
+
+def _report(kind: str, message: str, known: bool, rank: int = 0) -> str:
+    where = f" (rank {rank})" if rank else ""
+    if known:
+        return f"nonlocal-fem: error: {message}{where}"
+    return (f"nonlocal-fem: error: internal error: {kind}: {message}{where}"
+            " (run with --debug for the traceback)")
+
+
+def main(argv=None) -> int:
+    """Run one command; every error ends as one line on stderr (rank 0) and exit code 2
+    on every rank, whichever rank raised it (:mod:`nonlocal_fem.parallel`)."""
+    args = _parser().parse_args(argv)
+    import traceback
+
+    from nonlocal_fem.parallel import RemoteError, agree, on_rank0, one_line
+    try:
+        rc = _command(args)
+        agree(None)
+        return rc
+    except KeyboardInterrupt:
+        print("nonlocal-fem: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except RemoteError as exc:           # already agreed: another rank failed
+        if on_rank0():
+            print(_report(exc.kind, exc.message, exc.known, exc.rank), file=sys.stderr,
+                  flush=True)
+        return 2
+    except Exception as exc:             # this rank failed: agree, then report on rank 0
+        try:
+            known = isinstance(exc, _known_errors())
+        except Exception:                # the package itself does not import
+            known = False
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        try:
+            agree(exc, known=known)
+        except RemoteError:
+            pass
+        except Exception:
+            pass
+        if on_rank0():
+            print(_report(type(exc).__name__, one_line(exc), known), file=sys.stderr,
+                  flush=True)
+        return 2
 
 
 if __name__ == "__main__":

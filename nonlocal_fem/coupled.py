@@ -1180,8 +1180,11 @@ def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarr
     top at the mid x), the cut a 1D profile would be compared with."""
     x = solution.velocity.function_space.mesh.geometry.x
     comm = solution.velocity.function_space.mesh.comm
-    lo = comm.allreduce(x[:, :2].min(axis=0) if len(x) else np.full(2, np.inf), op=MPI.MIN)
-    hi = comm.allreduce(x[:, :2].max(axis=0) if len(x) else np.full(2, -np.inf), op=MPI.MAX)
+    lo, hi = np.empty(2), np.empty(2)   # buffer reductions (element-wise over ranks)
+    comm.Allreduce(np.ascontiguousarray(x[:, :2].min(axis=0) if len(x) else np.full(2, np.inf)),
+                   lo, op=MPI.MIN)
+    comm.Allreduce(np.ascontiguousarray(x[:, :2].max(axis=0) if len(x) else np.full(2, -np.inf)),
+                   hi, op=MPI.MAX)
     xm = 0.5 * (lo[0] + hi[0])
     eps = 1e-9 * (hi[1] - lo[1])
     c = solution.cut((xm, lo[1] + eps), (xm, hi[1] - eps), n)
@@ -1209,54 +1212,64 @@ def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Pat
     return save_figure(fig, ax, path, title)
 
 
-def run_case(case, out: Path, progress=print) -> dict:
+def run_case(case, out: Path, progress=None) -> dict:
     """Solve a parsed anti-plane case (``case.CoupledCase``) and write into ``out``:
     summary.json, fields.bp (VTX), velocity.png and shear_rate.png (maps), profile.csv
-    and profile.png (the vertical cut through the middle of the section)."""
-    from nonlocal_fem.io import SCHEMA_VERSION, versions, write_csv, write_json
+    and profile.png (the vertical cut through the middle of the section).
+
+    ``out`` is written all-or-nothing (:class:`nonlocal_fem.io.ResultDir`: checked before
+    the mesh is built, the previous result kept until the new one is complete).
+    ``progress`` (default: print on rank 0) receives the progress lines."""
+    from nonlocal_fem.io import SCHEMA_VERSION, ResultDir, versions, write_csv, write_json
     from nonlocal_fem.plot import map_figure
 
-    out = Path(out)
-    sequence = f", and {len(case.mesh_sequence)} coarser" if case.mesh_sequence else ""
-    progress(f"building the mesh ({case.mesh_kind}{sequence})")
-    problems = case.problems()
-    problem = problems[-1]
-    progress("solving the coupled anti-plane flow (momentum + "
-             f"{'local law' if problem.local else 'eq. 4'})")
-    sol = solve_sequence(problems, case.options, progress) if case.mesh_sequence else \
-        solve(problem, case.options)
-    info = sol.info
-    progress(f"converged in {info['newton_iterations']} Newton iterations, {info['ndofs']} DOFs, "
-             f"{info['solve_seconds']:.3f} s; flow rate {info['flow_rate']:.4g} m^3/s")
-    rank0 = problem.domain.mesh.comm.rank == 0
-    stem = Path(case.source).stem if case.source else "anti-plane"
-    files = []
-    cut = section_cut(sol)
-    if rank0:
-        write_csv(out / "profile.csv", {k: cut[k] for k in
-                                        ("y", "x", "velocity", "shear_rate", "local_shear_rate",
-                                         "stress_ratio", "inertial_number", "cluster_size")},
-                  {"case": case.source, "schema": SCHEMA_VERSION, "cut": "x = mid-section"})
-    files.append("profile.csv")
-    if case.output["figure"]:
-        map_figure(sol.velocity, out / "velocity.png", f"{stem}: velocity", "velocity w [m/s]")
-        map_figure(sol.shear_rate, out / "shear_rate.png", f"{stem}: shear rate")
+    if progress is None:
+        from nonlocal_fem.cli import say as progress
+    with ResultDir(out) as res:
+        stage = res.path
+        sequence = f", and {len(case.mesh_sequence)} coarser" if case.mesh_sequence else ""
+        progress(f"building the mesh ({case.mesh_kind}{sequence})")
+        problems = case.problems()
+        problem = problems[-1]
+        progress("solving the coupled anti-plane flow (momentum + "
+                 f"{'local law' if problem.local else 'eq. 4'})")
+        sol = solve_sequence(problems, case.options, progress) if case.mesh_sequence else \
+            solve(problem, case.options)
+        info = sol.info
+        progress(f"converged in {info['newton_iterations']} Newton iterations, "
+                 f"{info['ndofs']} DOFs, {info['solve_seconds']:.3f} s; "
+                 f"flow rate {info['flow_rate']:.4g} m^3/s")
+        rank0 = problem.domain.mesh.comm.rank == 0
+        stem = Path(case.source).stem if case.source else "anti-plane"
+        files = []
+        cut = section_cut(sol)
         if rank0:
-            cut_figure({stem: cut}, out / "profile.png", f"{stem}: cut at mid-section",
-                       d=case.model.grain.d)
-        files += ["velocity.png", "shear_rate.png", "profile.png"]
-    if case.output["vtx"]:
-        write_vtx(sol, out / "fields.bp")
-        files.append("fields.bp")
-    diag = {k: v for k, v in info.items() if k != "attempts"}
-    diag["attempts"] = [{k: v for k, v in a.items()} for a in info["attempts"]]
-    summary = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
-               "kind": "anti-plane", "newton_iterations": info["newton_iterations"],
-               "flow_rate": info["flow_rate"], "wall_forces": info["wall_forces"], "info": diag,
-               "units": {"lengths": "m", "velocity": "m/s", "flow_rate": "m^3/s",
-                         "shear_rate": "1/s", "pressure": "Pa", "body_force": "N/m^3",
-                         "force_per_length": "N/m", "mean_shear_stress": "Pa"},
-               "parameters": case.parameters(), "versions": versions(), "files": files}
-    if rank0:
-        write_json(out / "summary.json", summary)
+            write_csv(stage / "profile.csv",
+                      {k: cut[k] for k in ("y", "x", "velocity", "shear_rate", "local_shear_rate",
+                                           "stress_ratio", "inertial_number", "cluster_size")},
+                      {"case": case.source, "schema": SCHEMA_VERSION, "cut": "x = mid-section"})
+        files.append("profile.csv")
+        if case.output["figure"]:
+            map_figure(sol.velocity, stage / "velocity.png", f"{stem}: velocity",
+                       "velocity w [m/s]")
+            map_figure(sol.shear_rate, stage / "shear_rate.png", f"{stem}: shear rate")
+            if rank0:
+                cut_figure({stem: cut}, stage / "profile.png", f"{stem}: cut at mid-section",
+                           d=case.model.grain.d)
+            files += ["velocity.png", "shear_rate.png", "profile.png"]
+        if case.output["vtx"]:
+            write_vtx(sol, stage / "fields.bp")
+            files.append("fields.bp")
+        diag = {k: v for k, v in info.items() if k != "attempts"}
+        diag["attempts"] = [{k: v for k, v in a.items()} for a in info["attempts"]]
+        summary = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
+                   "kind": "anti-plane", "newton_iterations": info["newton_iterations"],
+                   "flow_rate": info["flow_rate"], "wall_forces": info["wall_forces"],
+                   "info": diag,
+                   "units": {"lengths": "m", "velocity": "m/s", "flow_rate": "m^3/s",
+                             "shear_rate": "1/s", "pressure": "Pa", "body_force": "N/m^3",
+                             "force_per_length": "N/m", "mean_shear_stress": "Pa"},
+                   "parameters": case.parameters(), "versions": versions(), "files": files}
+        if rank0:
+            write_json(stage / "summary.json", summary)
     return summary

@@ -73,7 +73,9 @@ def _poiseuille_check(out: Path) -> dict:
     for a in ax:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "poiseuille_validation.png", dpi=120)
+    from nonlocal_fem.parallel import on_rank0
+    if on_rank0():
+        fig.savefig(out / "poiseuille_validation.png", dpi=120)
     plt.close(fig)
     centre = float(np.interp(H / 2, p["y"], p["shear_rate"]))
     return {"fem_vs_solve_bvp_max_rel": err_bvp,
@@ -135,13 +137,25 @@ def _plane_shear_check() -> float:
 
 
 def run_demo(out: Path, progress=print) -> bool:
-    """Run the main job into ``out``; returns True when every check passes."""
+    """Run the main job into ``out``; returns True when every check passes.
+
+    ``out`` is written all-or-nothing (:class:`nonlocal_fem.io.ResultDir`, marker
+    ``validation.json``): a failure or a kill keeps the previous demo's results whole."""
+    from nonlocal_fem.io import ResultDir
+
+    out = Path(out)
+    with ResultDir(out, marker="validation.json") as res:
+        ok = _run_demo(res.path, progress)
+    progress(f"\nfigures and results in {out}/ ({'all checks passed' if ok else 'CHECKS FAILED'})")
+    return ok
+
+
+def _run_demo(out: Path, progress) -> bool:
     from nonlocal_fem.case import load_case
     from nonlocal_fem.cli import run_case
     from nonlocal_fem.io import SCHEMA_VERSION, versions, write_json
+    from nonlocal_fem.parallel import on_rank0
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cases = {}
     for path in sorted(EXAMPLES.glob("*.toml")):
         progress(f"[case] {path.name}")
@@ -166,7 +180,8 @@ def run_demo(out: Path, progress=print) -> bool:
     result = {"schema_version": SCHEMA_VERSION, "passed": ok, "dem": dem,
               "checks": {k: {"value": v, "tolerance": t, "passed": v <= t} for k, (v, t) in checks.items()},
               "poiseuille": pois, "cases": cases, "versions": versions()}
-    write_json(out / "validation.json", result)
+    if on_rank0():
+        write_json(out / "validation.json", result)
     progress("")
     for name, (v, tol) in checks.items():
         progress(f"  {name:<34} {v:.2e}  (tolerance {tol:.0e})  {'ok' if v <= tol else 'FAILED'}")
@@ -177,5 +192,4 @@ def run_demo(out: Path, progress=print) -> bool:
              f"{pois['flow_rate_local']:.4g} m^2/s")
     if dem is not None:
         progress(_dem_lines(dem))
-    progress(f"\nfigures and results in {out}/ ({'all checks passed' if ok else 'CHECKS FAILED'})")
     return ok

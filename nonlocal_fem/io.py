@@ -1,8 +1,15 @@
-"""Result files, written atomically (temporary file + ``os.replace``) with their metadata.
+"""Result files and result directories, written all-or-nothing with their metadata.
 
 A solve directory holds ``summary.json`` (schema version, parameters with units,
 diagnostics, package versions), ``profile.csv`` in 1D and ``fields.bp`` (VTX, for
-ParaView) in any dimension.
+ParaView) in any dimension, and figures.
+
+A result directory is written through :class:`ResultDir`: every file goes into a
+temporary sibling ``.NAME.tmp-PID`` and the whole directory is swapped in at the end, so
+a reader (or a kill at any instant) sees either the previous result, intact, or the new
+one, complete; stale files of a previous result are never mixed in. A single file
+outside a result directory is written by :func:`atomic_write` (temporary file +
+``os.replace``). Files get the user's umask (mode ``0666 & ~umask``).
 """
 
 from __future__ import annotations
@@ -12,13 +19,14 @@ import json
 import os
 import platform
 import shutil
+import signal
 import tempfile
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SCHEMA_VERSION", "atomic_write", "write_json", "write_csv", "read_csv",
+__all__ = ["SCHEMA_VERSION", "OutputError", "ResultDir", "atomic_write", "write_json", "write_csv", "read_csv",
            "write_vtx", "versions", "to_jsonable"]
 
 SCHEMA_VERSION = 1
@@ -27,12 +35,28 @@ UNITS = {"y": "m", "shear_rate": "1/s", "local_shear_rate": "1/s", "inertial_num
          "cluster_size": "m", "stress_ratio": "-", "pressure": "Pa", "velocity": "m/s"}
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux allows."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path, data: str | bytes) -> Path:
-    """Write a file so that readers see either the old or the whole new content."""
+    """Write a file so that readers see either the old or the whole new content
+    (mode ``0666 & ~umask``, as ``open`` would give)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)
             f.flush()
@@ -96,22 +120,17 @@ def read_csv(path) -> dict[str, np.ndarray]:
 
 
 def write_vtx(path, functions: list) -> Path:
-    """Write Functions to a VTX (.bp) folder for ParaView, atomically (folder rename)."""
+    """Write Functions to a VTX (.bp) folder for ParaView (collective).
+
+    Written in place: call it inside a :class:`ResultDir` (``res.path / "fields.bp"``),
+    which makes the folder appear whole or not at all.
+    """
     from nonlocal_fem._dolfinx import dolfinx
 
     path = Path(path)
     comm = functions[0].function_space.mesh.comm
-    tmp = path.with_name(f".{path.name}.tmp")
-    if comm.rank == 0:
-        shutil.rmtree(tmp, ignore_errors=True)
-    comm.Barrier()
-    with dolfinx.io.VTXWriter(comm, str(tmp), functions, engine="BP4") as w:
+    with dolfinx.io.VTXWriter(comm, str(path), functions, engine="BP4") as w:
         w.write(0.0)
-    comm.Barrier()
-    if comm.rank == 0:
-        shutil.rmtree(path, ignore_errors=True)
-        os.replace(tmp, path)
-    comm.Barrier()
     return path
 
 
@@ -125,3 +144,211 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             pass
     return out
+
+
+class OutputError(Exception):
+    """The output directory cannot be used (named with the reason)."""
+
+
+_KILL_HOOK = "NONLOCAL_FEM_TEST_KILL_AT"   # test hook: SIGKILL this process at a named point
+_RENAME_MODE = "NONLOCAL_FEM_TEST_RENAME"  # test hook: "plain" forces the two-rename swap
+
+
+def _hook(point: str) -> None:
+    if os.environ.get(_KILL_HOOK) == point:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two directory entries atomically (Linux ``renameat2(RENAME_EXCHANGE)``);
+    False when the platform or file system does not support it."""
+    if os.environ.get(_RENAME_MODE) == "plain":
+        return False
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    import errno
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class ResultDir:
+    """A result directory written all-or-nothing (collective under MPI).
+
+    ``with ResultDir(out) as res:`` checks ``out`` and creates the staging directory
+    ``res.path`` (``.NAME.tmp-PID`` next to ``out``, PID of rank 0) before any work;
+    every file of the result is written into ``res.path``. Leaving the block normally
+    swaps the staging directory in whole: ``renameat2(RENAME_EXCHANGE)`` exchanges it
+    with the previous result atomically (no instant without a complete result), then
+    the previous result is deleted. Where the exchange is not supported the previous
+    result is renamed aside (``.NAME.old-PID``) and the new one renamed in; a kill
+    between these two renames is the one window without ``out``, and the next
+    ``ResultDir`` on the same ``out`` renames the previous result back. Leaving the
+    block by an exception deletes the staging directory; the previous result stays.
+    Orphans of killed runs (``.NAME.tmp-PID``, ``.NAME.old-PID`` of dead processes)
+    are removed when ``out`` is next opened.
+
+    ``out`` must be absent, an empty directory or a previous result (holding
+    ``marker``); a file, a non-empty foreign directory or an unwritable parent raise
+    :class:`OutputError` on every rank.
+
+    Under MPI rank 0 checks, creates and swaps; all ranks write into ``res.path`` and
+    the outcome of the writing and of the swap is agreed on by all ranks
+    (:func:`nonlocal_fem.parallel.agree`), so an error on one rank is raised on all.
+    """
+
+    def __init__(self, out, marker: str = "summary.json", comm=None):
+        self.out = Path(os.path.abspath(Path(out).expanduser()))
+        self.marker = marker
+        self._comm = comm
+        self.path: Path | None = None
+
+    @property
+    def comm(self):
+        if self._comm is None:
+            from nonlocal_fem.parallel import world
+            self._comm = world()
+        return self._comm
+
+    # -- rank 0 ---------------------------------------------------------------------
+    def _siblings(self, kind: str):
+        parent, name = self.out.parent, self.out.name
+        for p in parent.glob(f".{name}.{kind}-*"):
+            pid = p.name.rsplit("-", 1)[-1]
+            if pid.isdigit():
+                yield p, int(pid)
+
+    def _open(self) -> Path:
+        out, parent = self.out, self.out.parent
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"output directory {out} exists and is not a directory; "
+                              "give a new directory or a previous result directory")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(f"output directory {out}: cannot create its parent {parent}: "
+                              f"{e.strerror or e}") from None
+        if not out.exists():  # a kill inside the two-rename swap: restore the previous result
+            for old, pid in sorted(self._siblings("old"), key=lambda t: -t[0].stat().st_mtime):
+                if not _alive(pid) and (old / self.marker).exists():
+                    os.rename(old, out)
+                    break
+        for kind in ("tmp", "old"):
+            for p, pid in self._siblings(kind):
+                if not _alive(pid):
+                    shutil.rmtree(p, ignore_errors=True)
+        if out.is_dir() and any(out.iterdir()) and not (out / self.marker).is_file():
+            raise OutputError(f"output directory {out} is not empty and holds no {self.marker} "
+                              "(not a previous result, and it would be replaced); give a new "
+                              "or empty directory")
+        stage = parent / f".{out.name}.tmp-{os.getpid()}"
+        shutil.rmtree(stage, ignore_errors=True)
+        try:
+            os.mkdir(stage)
+            probe = stage / ".probe"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as e:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise OutputError(f"output directory {out}: cannot write in {parent}: "
+                              f"{e.strerror or e}") from None
+        _hook("open")
+        return stage
+
+    def _swap(self) -> None:
+        out, stage = self.out, self.path
+        _hook("staged")
+        if out.exists():
+            if _exchange(stage, out):
+                _hook("exchanged")
+                shutil.rmtree(stage, ignore_errors=True)    # now the previous result
+            else:
+                aside = out.parent / f".{out.name}.old-{os.getpid()}"
+                shutil.rmtree(aside, ignore_errors=True)
+                os.rename(out, aside)
+                _hook("aside")
+                try:
+                    os.rename(stage, out)
+                except OSError:
+                    os.rename(aside, out)
+                    raise
+                _hook("renamed")
+                shutil.rmtree(aside, ignore_errors=True)
+        else:
+            os.rename(stage, out)
+        _fsync_dir(out.parent)
+
+    # -- all ranks ------------------------------------------------------------------
+    def __enter__(self) -> "ResultDir":
+        comm = self.comm
+        err, stage = None, None
+        if comm.rank == 0:
+            try:
+                stage = str(self._open())
+            except OutputError as e:
+                err = str(e)
+        if comm.size > 1:
+            err, stage = comm.bcast((err, stage), root=0)
+        if err is not None:
+            raise OutputError(err)
+        self.path = Path(stage)
+        return self
+
+    def __exit__(self, etype, exc, tb) -> bool:
+        if exc is None:
+            self.commit()
+        elif self.comm.rank == 0 and self.path is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+        return False
+
+    def commit(self) -> None:
+        """Swap the staging directory in (collective; called on leaving the block)."""
+        from nonlocal_fem.parallel import agree
+        comm = self.comm
+        try:
+            agree(None, comm)                # every rank has written its part
+        except BaseException:
+            if comm.rank == 0:
+                shutil.rmtree(self.path, ignore_errors=True)
+            raise
+        err = None
+        if comm.rank == 0:
+            try:
+                self._swap()
+            except OSError as e:
+                shutil.rmtree(self.path, ignore_errors=True)
+                err = OutputError(f"output directory {self.out}: cannot move the new result in: "
+                                  f"{e.strerror or e}; the previous result is unchanged")
+        agree(err, comm)

@@ -1,0 +1,135 @@
+"""Collective error handling under MPI, written once.
+
+Rules (every command of the CLI follows them):
+
+1. A check that depends on rank-local data is decided on all ranks: :func:`any_rank`
+   (an ``allreduce`` of a flag) before raising, so every rank raises the same error.
+2. An exception raised on some ranks only is made collective at the next agreement
+   point, :func:`agree`: every rank passes its outcome (None or the exception), and
+   every rank learns whether some rank failed. Ranks that did not fail raise
+   :class:`RemoteError` with the failing rank's message, so that all ranks leave the
+   command together. The exchange runs on a private duplicate of the communicator, so
+   it can never be matched with a collective of the solver.
+3. A rank that failed while the others are stuck inside a collective of the solver
+   (they will never reach :func:`agree`) waits ``timeout`` seconds (environment
+   variable ``NONLOCAL_FEM_MPI_TIMEOUT``, default 10 s) for them, then prints its
+   message and aborts the communicator (``comm.Abort(2)``): the job ends, it never
+   hangs. This is the path ``python -m mpi4py`` takes for an uncaught exception; the
+   CLI's own catch goes through :func:`agree`, so it never swallows an exception on one
+   rank only.
+
+On one rank every function is a plain pass-through (no communication).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+__all__ = ["RemoteError", "world", "any_rank", "agree", "abort", "one_line", "on_rank0"]
+
+_PRIVATE = {}
+
+
+class RemoteError(RuntimeError):
+    """Raised on the ranks that did not fail when another rank failed.
+
+    ``rank`` is the first failing rank, ``kind`` its exception's type name and
+    ``message`` its one-line message; ``str()`` is the message.
+    """
+
+    def __init__(self, rank: int, kind: str, message: str, known: bool):
+        super().__init__(message)
+        self.rank, self.kind, self.message, self.known = rank, kind, message, known
+
+
+def world():
+    """``MPI.COMM_WORLD`` (mpi4py, imported through :mod:`nonlocal_fem._dolfinx`'s order)."""
+    from nonlocal_fem._dolfinx import MPI
+    return MPI.COMM_WORLD
+
+
+def on_rank0(comm=None) -> bool:
+    return (comm or world()).rank == 0
+
+
+def any_rank(flag: bool, comm=None) -> bool:
+    """True on every rank when ``flag`` is true on some rank (collective)."""
+    comm = comm or world()
+    if comm.size == 1:
+        return bool(flag)
+    from nonlocal_fem._dolfinx import MPI
+    return bool(comm.allreduce(bool(flag), op=MPI.LOR))
+
+
+def one_line(exc: BaseException) -> str:
+    """The exception's message on one line (whitespace runs collapsed)."""
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def _private(comm):
+    key = comm.py2f() if hasattr(comm, "py2f") else id(comm)
+    if key not in _PRIVATE:
+        _PRIVATE[key] = comm.Dup()
+    return _PRIVATE[key]
+
+
+def _timeout() -> float:
+    try:
+        return float(os.environ.get("NONLOCAL_FEM_MPI_TIMEOUT", "10"))
+    except ValueError:
+        return 10.0
+
+
+def abort(message: str, comm=None, code: int = 2) -> None:
+    """Print ``message`` (one line, stderr) and abort every rank of ``comm`` with ``code``."""
+    print(message, file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    (comm or world()).Abort(code)
+
+
+def agree(exc: BaseException | None = None, comm=None, known: bool = True,
+          timeout: float | None = None) -> None:
+    """Agreement point: every rank of ``comm`` calls it with its outcome.
+
+    Args:
+        exc: None when this rank succeeded, else its exception.
+        known: Whether ``exc`` is an expected (user-facing) error; carried to the other
+            ranks in :class:`RemoteError`.
+        timeout: Seconds a failed rank waits for the others before aborting the job
+            (default ``NONLOCAL_FEM_MPI_TIMEOUT`` or 10 s). Ranks that succeeded wait
+            without limit: a failed rank either arrives or aborts.
+
+    Returns None when no rank failed. Otherwise raises on every rank: ``exc`` itself on
+    a failed rank, :class:`RemoteError` (the lowest failing rank's message) on the others.
+    """
+    comm = comm or world()
+    if comm.size == 1:
+        if exc is not None:
+            raise exc
+        return
+    import numpy as np
+
+    from nonlocal_fem._dolfinx import MPI
+    pcomm = _private(comm)
+    send = np.array([0 if exc is None else 1], dtype=np.int32)
+    recv = np.zeros(1, dtype=np.int32)
+    req = pcomm.Iallreduce(send, recv, op=MPI.SUM)
+    limit = None if exc is None else time.monotonic() + (timeout if timeout is not None
+                                                          else _timeout())
+    delay = 1e-4
+    while not req.Test():
+        if limit is not None and time.monotonic() > limit:
+            abort(f"nonlocal-fem: error: {one_line(exc)} (rank {comm.rank}; the other ranks "
+                  "did not reach the error check: aborting the job)", comm)
+        time.sleep(delay)
+        delay = min(2 * delay, 0.02)
+    if recv[0] == 0:
+        return
+    info = None if exc is None else (comm.rank, type(exc).__name__, one_line(exc), known)
+    failures = [f for f in pcomm.allgather(info) if f is not None]
+    if exc is not None:
+        raise exc
+    raise RemoteError(*failures[0])
