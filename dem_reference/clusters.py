@@ -11,22 +11,38 @@ Pipeline of :func:`find_clusters`, on plain arrays:
    imaged region, so the result is the true periodic Delaunay triangulation.
 2. Per edge ``(i, j)``: ``dv_ij = (v_j - v_i) . n_ij``, ``n_ij`` the unit vector from i
    to j, with image positions and image velocities.
-3. A triangle is jammed when its three ``|dv|`` are all below the threshold: the mean
-   ``|dv|`` over all edges of the system (default) or over the edges of its horizontal
-   layer (``layer_edges`` given; edges belong to the layer of their midpoint, triangles
-   to the layer of their centroid). ``|dv| <= rtol * max|v|`` counts as zero, so that a
-   rigid body, whose ``dv`` is round-off, is jammed.
-4. Clusters are connected sets of jammed triangles that share an edge
-   (``scipy.sparse.csgraph.connected_components``); ``n`` is the number of distinct real
-   grains (images folded back), ``ell = sqrt(n) d``.
+3. A triangle is jammed when its three ``|dv|`` are all below the threshold
+   ``threshold_factor * <|dv|>``: the mean ``|dv|`` over all edges of the system
+   (``threshold_scope="system"``) or over the edges of its horizontal layer
+   (``"layer"``, with ``layer_edges``; edges belong to the layer of their midpoint,
+   triangles to the layer of their centroid). ``|dv| <= rtol * max|v|`` counts as zero,
+   so that a rigid body, whose ``dv`` is round-off, is jammed.
+4. Clusters (``scipy.sparse.csgraph.connected_components``), by ``connectivity``:
 
-Wall grains (``kind == WALL``) are excluded by default: triangles touching one are never
-jammed and edges touching one do not enter the mean.
+   * ``"vertex"``: clusters of grains. Two grains are in one cluster when a chain of
+     jammed triangles, consecutive ones sharing at least one grain, joins them; every
+     grain of a jammed triangle is in exactly one cluster.
+   * ``"edge"``: connected sets of jammed triangles that share an edge; a grain where
+     two such sets touch only at that grain belongs to both.
+
+   ``n`` is the number of distinct real grains of a cluster (images folded back),
+   ``ell = sqrt(n) d`` with ``d`` the mean included diameter.
+
+The measurement's free choices are the fields of :class:`ClusterProtocol`; every result
+(:class:`Clusters`, :class:`ClusterStats`, :class:`ClusterProfile`) records the protocol
+it was made with. Wall grains (``kind == WALL``) are excluded by default: triangles
+touching one are never jammed and edges touching one do not enter the mean.
+
+The random floor (``shuffle_seed``, :func:`shuffle_fluctuations`): the velocity
+fluctuations about the mean velocity profile are permuted among the grains of each
+layer, the mean profile kept; clusters measured on that field come from uncorrelated
+kinematics alone.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from numbers import Real
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -36,8 +52,85 @@ from scipy.spatial import Delaunay
 from dem_reference.measure import as_array
 from dem_reference.snapshot import FLOWING, Box, Snapshot
 
-__all__ = ["Clusters", "find_clusters", "snapshot_clusters", "ClusterStats", "cluster_stats", "stack_stats",
+__all__ = ["ClusterProtocol", "PAPER_HOMOGENEOUS", "PAPER_PROFILE", "CONNECTIVITIES", "THRESHOLD_SCOPES",
+           "Clusters", "find_clusters", "shuffle_fluctuations", "snapshot_clusters", "ClusterStats", "cluster_stats", "stack_stats",
            "ClusterProfile", "cluster_profile", "synthetic_shear"]
+
+CONNECTIVITIES = ("vertex", "edge")
+"""Allowed :attr:`ClusterProtocol.connectivity` values."""
+THRESHOLD_SCOPES = ("system", "layer")
+"""Allowed :attr:`ClusterProtocol.threshold_scope` values."""
+
+
+@dataclass(frozen=True)
+class ClusterProtocol:
+    """The free choices of the jammed-cluster measurement (validated, immutable).
+
+    The default is the paper's literal reading (Kharel & Rognon, section 2) for
+    homogeneous shear: a triplet is jammed when its three relative normal velocities are
+    smaller than "the average relative normal velocity between all pair of neighbouring
+    grains in the full system" (``threshold_factor = 1``, ``threshold_scope =
+    "system"``), and the paper counts "the number of grains in each cluster", i.e.
+    clusters of grains joined through jammed triplets, so two jammed triangles sharing
+    one grain are one cluster (``connectivity = "vertex"``). For the Poiseuille profiles
+    ell_m(y) the paper measures "the average relative velocity for each horizontal
+    layer across the flow": the same protocol with ``threshold_scope = "layer"``
+    (:data:`PAPER_PROFILE`). Edge connectivity (triangles sharing an edge) is a
+    stricter, rigidity-minded variant the paper does not use.
+
+    Attributes:
+        connectivity: ``"vertex"`` (clusters of grains joined through jammed triangles
+            sharing a grain) or ``"edge"`` (jammed triangles sharing an edge).
+        threshold_factor: A triangle is jammed when its three ``|dv|`` are below
+            ``threshold_factor * <|dv|>`` [-], finite and > 0 (paper: 1).
+        threshold_scope: Where ``<|dv|>`` is averaged: ``"system"`` (all included edges)
+            or ``"layer"`` (the edges of the triangle's horizontal layer; needs
+            ``layer_edges``).
+
+    Raises:
+        ValueError: a connectivity or scope outside the allowed values, or a threshold
+            factor that is not a finite number > 0, naming the value and what is allowed.
+    """
+
+    connectivity: str = "vertex"
+    threshold_factor: float = 1.0
+    threshold_scope: str = "system"
+
+    def __post_init__(self) -> None:
+        if self.connectivity not in CONNECTIVITIES:
+            raise ValueError(f"connectivity must be one of {CONNECTIVITIES}, got {self.connectivity!r}")
+        if self.threshold_scope not in THRESHOLD_SCOPES:
+            raise ValueError(f"threshold_scope must be one of {THRESHOLD_SCOPES}, got {self.threshold_scope!r}")
+        f = self.threshold_factor
+        if isinstance(f, bool) or not isinstance(f, Real) or not (np.isfinite(f) and f > 0):
+            raise ValueError(f"threshold_factor must be a finite number > 0, got {f!r}")
+        object.__setattr__(self, "threshold_factor", float(f))
+
+    def to_dict(self) -> dict:
+        """JSON-able ``{"connectivity", "threshold_factor", "threshold_scope"}``."""
+        return {"connectivity": self.connectivity, "threshold_factor": self.threshold_factor,
+                "threshold_scope": self.threshold_scope}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ClusterProtocol":
+        """Inverse of :meth:`to_dict` (unknown keys raise ``ValueError`` naming them)."""
+        extra = set(d) - {f.name for f in fields(cls)}
+        if extra:
+            raise ValueError(f"unknown ClusterProtocol keys {sorted(extra)}; allowed: "
+                             f"{[f.name for f in fields(cls)]}")
+        return cls(**d)
+
+    @property
+    def label(self) -> str:
+        """Short human-readable name, e.g. ``"vertex, 1 x mean |dv| (system)"``."""
+        return f"{self.connectivity}, {self.threshold_factor:g} x mean |dv| ({self.threshold_scope})"
+
+
+PAPER_HOMOGENEOUS = ClusterProtocol()
+"""The paper's protocol for homogeneous shear: vertex, 1 x the system mean."""
+PAPER_PROFILE = ClusterProtocol(threshold_scope="layer")
+"""The paper's protocol for profiles ell_m(y): vertex, 1 x the layer mean."""
+
 
 
 @dataclass(frozen=True)
@@ -45,8 +138,9 @@ class Clusters:
     """Triangulation, jammed triangles and clusters of one snapshot.
 
     K extended points (real grains then images), T triangles, E edges, C clusters,
-    P (grain, cluster) memberships (a grain can belong to several clusters that touch it
-    only at that grain).
+    P (grain, cluster) memberships (with edge connectivity a grain can belong to several
+    clusters that touch it only at that grain; with vertex connectivity each cluster
+    grain belongs to exactly one).
 
     Attributes:
         box: The cell.
@@ -66,6 +160,8 @@ class Clusters:
         sizes: (C,) grains per cluster, largest first (cluster 0 is the largest).
         member_grain: (P,) grain of each membership.
         member_cluster: (P,) cluster of each membership.
+        protocol: The :class:`ClusterProtocol` used.
+        shuffle_seed: The seed of the random-floor shuffle, or None (measured velocities).
     """
 
     box: Box
@@ -85,6 +181,8 @@ class Clusters:
     sizes: np.ndarray
     member_grain: np.ndarray
     member_cluster: np.ndarray
+    protocol: ClusterProtocol = PAPER_HOMOGENEOUS
+    shuffle_seed: int | None = None
 
     @property
     def ell(self) -> np.ndarray:
@@ -185,9 +283,119 @@ def _layer_of(y, edges, box: Box):
     return np.clip(np.searchsorted(edges, y, side="right") - 1, 0, len(edges) - 2)
 
 
+def _fold_count(pos, box: Box):
+    """Periods ``k`` that :func:`_fold` removes along y (zeros when not y-periodic)."""
+    if not box.periodic_y:
+        return np.zeros(len(pos))
+    return np.floor((pos[:, 1] - box.y0) / box.ly)
+
+
+def _profile_layers(y, box: Box, width: float) -> np.ndarray:
+    """Layer edges of about ``width`` for the mean profile: the cell when y-periodic,
+    else the span of ``y``."""
+    lo, hi = (box.y0, box.y0 + box.ly) if box.periodic_y else (float(y.min()), float(y.max()))
+    n_l = max(1, int(round((hi - lo) / width)))
+    return np.linspace(lo, hi if hi > lo else lo + width, n_l + 1)
+
+
+def _mean_profile(y, v, edges, box: Box):
+    """Mean velocity profile at ``y``: the number-mean ``v`` of each layer placed at the
+    layer's mean grain height, linear between those nodes, extrapolated linearly beyond
+    the end nodes; y-periodic cells get the neighbouring periods' nodes (Lees-Edwards:
+    ``+-shear_rate * ly`` along x). An affine field is reproduced exactly."""
+    nl = len(edges) - 1
+    lay = _layer_of(y, edges, box)
+    cnt = np.bincount(lay, minlength=nl)
+    ok = cnt > 0
+    yn = (np.bincount(lay, y, minlength=nl) / np.maximum(cnt, 1))[ok]
+    vn = np.column_stack([np.bincount(lay, v[:, k], minlength=nl) / np.maximum(cnt, 1) for k in (0, 1)])[ok]
+    if box.periodic_y:
+        jump = np.array([box.shear_rate * box.ly, 0.0])
+        yn = np.concatenate([[yn[-1] - box.ly], yn, [yn[0] + box.ly]])
+        vn = np.vstack([vn[-1] - jump, vn, vn[0] + jump])
+    if len(yn) == 1:
+        return np.broadcast_to(vn[0], v.shape).copy()
+    j = np.clip(np.searchsorted(yn, y), 1, len(yn) - 1)
+    t = (y - yn[j - 1]) / (yn[j] - yn[j - 1])
+    return vn[j - 1] + t[:, None] * (vn[j] - vn[j - 1])
+
+
+def shuffle_fluctuations(positions, velocities, box: Box, *, seed: int, layer_width: float,
+                         included=None) -> np.ndarray:
+    """The random-floor velocity field: fluctuations about the mean profile, permuted.
+
+    With ``<v>(y)`` the mean velocity profile of the included grains (the number-mean
+    velocity of horizontal layers of about ``layer_width``, at each layer's mean grain
+    height, linear in between; y-periodic cells use the neighbouring periods' layers,
+    Lees-Edwards ones with the image velocity ``+-shear_rate * ly``) and
+    ``dv_i = v_i - <v>(y_i)`` the fluctuations, the result is
+
+        ``v'_i = <v>(y_i) + dv_{pi(i)}``
+
+    with ``pi`` a uniformly random permutation of the included grains *within each
+    layer* (``np.random.default_rng(seed)``). Each layer keeps its set of fluctuations
+    and its mean velocity (to round-off); which grain carries which fluctuation, and so
+    every correlation between neighbours, is random. (A permutation over the whole
+    system would change each layer's mean by the mean of the fluctuations it receives.)
+    An affine velocity field, such as exact simple shear, has no fluctuations and is
+    returned unchanged. Excluded grains keep their velocities.
+
+    Args:
+        positions: (N, 2) grain centres [m] (any period; folded internally).
+        velocities: (N, 2) velocities [m/s], in the same frame as ``positions``.
+        box: The cell.
+        seed: Seed of the permutation.
+        layer_width: Profile layer height [m], > 0 (:func:`find_clusters` uses the mean
+            included diameter).
+        included: Optional (N,) bool, the grains taking part (default all).
+
+    Returns:
+        (N, 2) velocities [m/s] in the frame of the input.
+    """
+    if not isinstance(box, Box):
+        raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
+    pos = as_array("positions", positions, (None, 2))
+    n = len(pos)
+    vel = as_array("velocities", velocities, (n, 2))
+    if not (np.isfinite(layer_width) and layer_width > 0):
+        raise ValueError(f"layer_width must be a finite number > 0 [m], got {layer_width!r}")
+    inc = np.ones(n, bool) if included is None else as_array("included", included, (n,), dtype=bool)
+    k = _fold_count(pos, box)
+    fpos, fvel = _fold(pos, vel, box)
+    sel = np.flatnonzero(inc)
+    out = vel.copy()
+    if len(sel) == 0:
+        return out
+    y, v = fpos[sel, 1], fvel[sel]
+    edges = _profile_layers(y, box, layer_width)
+    prof = _mean_profile(y, v, edges, box)
+    lay = _layer_of(y, edges, box)
+    dest = np.argsort(lay, kind="stable")
+    src = np.lexsort((np.random.default_rng(seed).random(len(sel)), lay))
+    new = prof.copy()
+    new[dest] += (v - prof)[src]
+    new[:, 0] += k[sel] * box.shear_rate * box.ly
+    out[sel] = new
+    return out
+
+
+def _resolve_protocol(protocol, layer_edges) -> ClusterProtocol:
+    if protocol is None:
+        return PAPER_HOMOGENEOUS if layer_edges is None else PAPER_PROFILE
+    if not isinstance(protocol, ClusterProtocol):
+        raise TypeError(f"protocol must be a ClusterProtocol or None, got {type(protocol).__name__}")
+    if protocol.threshold_scope == "layer" and layer_edges is None:
+        raise ValueError("protocol.threshold_scope='layer' needs layer_edges (the layers of the "
+                         "threshold), got None")
+    if protocol.threshold_scope == "system" and layer_edges is not None:
+        raise ValueError("layer_edges given but protocol.threshold_scope='system'; allowed: "
+                         "layer_edges=None for 'system', or threshold_scope='layer'")
+    return protocol
+
+
 def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_walls: bool = False,
                   layer_edges=None, shuffle_seed: int | None = None, rtol: float = 1e-9,
-                  margin: float | None = None) -> Clusters:
+                  margin: float | None = None, protocol: ClusterProtocol | None = None) -> Clusters:
     """Jammed triangles and clusters of one snapshot (module docstring).
 
     Args:
@@ -197,22 +405,28 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         box: The cell (periodicity, Lees-Edwards offset and shear rate).
         kind: Optional (N,) ``FLOWING``/``WALL``; default all flowing.
         include_walls: Let wall grains take part like flowing ones.
-        layer_edges: Optional (L + 1,) increasing y edges [m]: compare each triangle
-            with the mean ``|dv|`` of its layer instead of the whole system.
-        shuffle_seed: If given, first permute the velocities randomly among the included
-            grains (``np.random.default_rng(shuffle_seed)``): the random-floor baseline.
+        layer_edges: Optional (L + 1,) increasing y edges [m] of the threshold layers
+            (``threshold_scope = "layer"``).
+        shuffle_seed: If given, measure the random floor instead: the velocity
+            fluctuations about the mean profile are first permuted among the included
+            grains of each layer of one mean diameter (:func:`shuffle_fluctuations`).
         rtol: ``|dv| <= rtol * max|v|`` counts as zero (round-off of rigid motion).
         margin: Initial image margin [m]; default 2 maximum diameters (doubled as needed).
+        protocol: The :class:`ClusterProtocol`. Default: the paper's,
+            :data:`PAPER_HOMOGENEOUS` without ``layer_edges`` and :data:`PAPER_PROFILE`
+            with them.
 
     Returns:
         :class:`Clusters`.
 
     Raises:
         ValueError: bad shapes, non-finite values, radii <= 0, fewer than 3 grains, a
-            bad ``kind`` or ``layer_edges``.
+            bad ``kind`` or ``layer_edges``, or ``layer_edges`` that do not match the
+            protocol's threshold scope.
     """
     if not isinstance(box, Box):
         raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
+    protocol = _resolve_protocol(protocol, layer_edges)
     pos = as_array("positions", positions, (None, 2))
     n = len(pos)
     if n < 3:
@@ -227,10 +441,9 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         layer_edges = as_array("layer_edges", layer_edges, (None,))
         if len(layer_edges) < 2 or np.any(np.diff(layer_edges) <= 0):
             raise ValueError(f"layer_edges must be >= 2 strictly increasing values [m], got {layer_edges!r}")
+    d = float(2 * rad[included].mean())
     if shuffle_seed is not None:
-        sel = np.flatnonzero(included)
-        vel = vel.copy()
-        vel[sel] = vel[np.random.default_rng(shuffle_seed).permutation(sel)]
+        vel = shuffle_fluctuations(pos, vel, box, seed=shuffle_seed, layer_width=d, included=included)
     pos, vel = _fold(pos, vel, box)
     margin = 4.0 * float(rad.max()) if margin is None else float(margin)
     pts, real, kx, ky, tri = _periodic_delaunay(pos, box, margin)
@@ -252,30 +465,49 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
         mean_l = np.bincount(le, adv[e_inc], minlength=nl) / np.maximum(cnt, 1)
         mean_l[cnt == 0] = adv[e_inc].mean()
         thr = mean_l[_layer_of(pts[tri, 1].mean(axis=1), layer_edges, box)]
+    thr = protocol.threshold_factor * thr
     floor = rtol * float(np.abs(vel[included]).max(initial=0.0) + abs(box.shear_rate) * box.ly * box.periodic_y)
     small = adv[tri_edges]
     jammed = t_inc & ((small < thr[:, None]) | (small <= floor)).all(axis=1)
 
     jt = np.flatnonzero(jammed)
-    inc_e = tri_edges[jt].ravel()
-    inc_t = np.repeat(np.arange(len(jt)), 3)
-    order = np.argsort(inc_e, kind="stable")
-    inc_e, inc_t = inc_e[order], inc_t[order]
-    shared = np.flatnonzero(inc_e[1:] == inc_e[:-1])
-    graph = coo_matrix((np.ones(len(shared)), (inc_t[shared], inc_t[shared + 1])), shape=(len(jt), len(jt)))
-    n_c, lab = connected_components(graph, directed=False)
-    codes = np.unique(np.repeat(lab, 3).astype(np.int64) * n + real[tri[jt]].ravel())
-    m_cluster, m_grain = codes // n, codes % n
-    sizes = np.bincount(m_cluster, minlength=n_c)
-    rank = np.empty(n_c, np.int64)
-    rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
     tri_cluster = np.full(len(tri), -1, np.int64)
-    tri_cluster[jt] = rank[lab]
-    return Clusters(box=box, positions=pos, included=included, d=float(2 * rad[included].mean()),
+    if protocol.connectivity == "edge":
+        inc_e = tri_edges[jt].ravel()
+        inc_t = np.repeat(np.arange(len(jt)), 3)
+        order = np.argsort(inc_e, kind="stable")
+        inc_e, inc_t = inc_e[order], inc_t[order]
+        shared = np.flatnonzero(inc_e[1:] == inc_e[:-1])
+        graph = coo_matrix((np.ones(len(shared)), (inc_t[shared], inc_t[shared + 1])), shape=(len(jt), len(jt)))
+        n_c, lab = connected_components(graph, directed=False)
+        codes = np.unique(np.repeat(lab, 3).astype(np.int64) * n + real[tri[jt]].ravel())
+        m_cluster, m_grain = codes // n, codes % n
+        sizes = np.bincount(m_cluster, minlength=n_c)
+        rank = np.empty(n_c, np.int64)
+        rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
+        tri_cluster[jt] = rank[lab]
+    else:
+        # grain graph: the three grains of a jammed triangle are joined (a path suffices)
+        g = real[tri[jt]]
+        graph = coo_matrix((np.ones(2 * len(jt)), (np.concatenate([g[:, 0], g[:, 1]]),
+                                                  np.concatenate([g[:, 1], g[:, 2]]))), shape=(n, n))
+        _, comp = connected_components(graph, directed=False)
+        m_grain = np.unique(g)
+        _, m_cluster = np.unique(comp[m_grain], return_inverse=True)
+        n_c = int(m_cluster.max(initial=-1)) + 1
+        sizes = np.bincount(m_cluster, minlength=n_c)
+        rank = np.empty(n_c, np.int64)
+        rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
+        grain_cluster = np.full(n, -1, np.int64)
+        grain_cluster[m_grain] = m_cluster
+        if len(jt):
+            tri_cluster[jt] = rank[grain_cluster[g[:, 0]]]
+    return Clusters(box=box, positions=pos, included=included, d=d,
                     points=pts, real_index=real, triangles=tri, edges=edges, edge_dv=dv,
                     edge_included=e_inc, triangle_edges=tri_edges, threshold=thr, jammed=jammed,
                     triangle_cluster=tri_cluster, sizes=np.sort(sizes)[::-1].copy(),
-                    member_grain=m_grain, member_cluster=rank[m_cluster])
+                    member_grain=m_grain, member_cluster=rank[m_cluster], protocol=protocol,
+                    shuffle_seed=shuffle_seed)
 
 
 def snapshot_clusters(snap: Snapshot, **kwargs) -> Clusters:
@@ -305,6 +537,11 @@ class ClusterStats:
             cluster spanning the cell has the cell length).
         jammed_fraction: Jammed triangles / included triangles [-].
         d: Diameter used [m].
+        largest_fraction: ``largest_n`` / number of included grains [-] (0 without
+            clusters): the share of the system in the largest cluster.
+        protocol: :attr:`ClusterProtocol.label` of the measurement, with
+            ``", shuffled floor"`` appended for the random floor (the seed is
+            :attr:`Clusters.shuffle_seed`).
     """
 
     n_clusters: int
@@ -320,6 +557,8 @@ class ClusterStats:
     largest_extent: np.ndarray
     jammed_fraction: float
     d: float
+    largest_fraction: float = float("nan")
+    protocol: str = ""
 
 
 def stack_stats(stats) -> dict[str, np.ndarray]:
@@ -329,13 +568,21 @@ def stack_stats(stats) -> dict[str, np.ndarray]:
         stats: Sequence of S :class:`ClusterStats` (one per snapshot).
 
     Returns:
-        Dict field name -> (S,) array ((S, 2) for ``largest_extent``); feed a column to
+        Dict field name -> (S,) array ((S, 2) for ``largest_extent``) for every numeric
+        field (not ``protocol``, which must be the same for all); feed a column to
         :func:`dem_reference.measure.block_average` for the mean and its error bar.
+
+    Raises:
+        ValueError: no stats, or stats of different protocols.
     """
     stats = list(stats)
     if not stats:
         raise ValueError("stats must be a non-empty sequence of ClusterStats, got 0")
-    return {f.name: np.array([getattr(s, f.name) for s in stats]) for f in fields(ClusterStats)}
+    labels = sorted({s.protocol for s in stats})
+    if len(labels) > 1:
+        raise ValueError(f"stats must share one protocol, got {labels}")
+    return {f.name: np.array([getattr(s, f.name) for s in stats]) for f in fields(ClusterStats)
+            if f.name != "protocol"}
 
 
 def _span(x, length: float, periodic: bool) -> float:
@@ -363,9 +610,10 @@ def cluster_stats(c: Clusters) -> ClusterStats:
     n = c.sizes.astype(float)
     t_inc = c.included[c.real_index[c.triangles]].all(axis=1)
     frac = float(c.jammed.sum() / max(t_inc.sum(), 1))
+    label = _label(c)
     if len(n) == 0:
         nan = float("nan")
-        return ClusterStats(0, nan, nan, nan, nan, nan, nan, nan, nan, 0, np.zeros(2), frac, c.d)
+        return ClusterStats(0, nan, nan, nan, nan, nan, nan, nan, nan, 0, np.zeros(2), frac, c.d, 0.0, label)
     ell = np.sqrt(n) * c.d
     p = c.positions[c.member_grain[c.member_cluster == 0]]
     box = c.box
@@ -373,7 +621,11 @@ def cluster_stats(c: Clusters) -> ClusterStats:
                        _span(p[:, 1] - box.y0, box.ly, box.periodic_y)])
     return ClusterStats(len(n), float(n.mean()), float(n.std()), *_weighted_mean_std(n, n),
                         float(ell.mean()), float(ell.std()), *_weighted_mean_std(ell, n),
-                        int(n[0]), extent, frac, c.d)
+                        int(n[0]), extent, frac, c.d, float(n[0] / c.included.sum()), label)
+
+
+def _label(c: Clusters) -> str:
+    return c.protocol.label + ("" if c.shuffle_seed is None else ", shuffled floor")
 
 
 @dataclass(frozen=True)
@@ -387,6 +639,7 @@ class ClusterProfile:
             cluster grains of the layer belong to [m] (NaN for a layer with none).
         n_m: (L,) the same average of ``n`` [grains].
         members: (L,) number of (grain, cluster) memberships in the layer.
+        protocol: Label of the measurement (as :attr:`ClusterStats.protocol`).
     """
 
     y: np.ndarray
@@ -394,6 +647,7 @@ class ClusterProfile:
     ell_m: np.ndarray
     n_m: np.ndarray
     members: np.ndarray
+    protocol: str = ""
 
 
 def cluster_profile(c: Clusters, edges) -> ClusterProfile:
@@ -403,7 +657,8 @@ def cluster_profile(c: Clusters, edges) -> ClusterProfile:
     weighted equally: ``ell_m = sum_c m_c sqrt(n_c) d / sum_c m_c`` with ``m_c`` the
     number of grains of cluster ``c`` in the layer. Over the whole cell this is the
     grain-weighted mean of :func:`cluster_stats`. Pass ``layer_edges`` to
-    :func:`find_clusters` as well for the paper's per-layer jammed criterion.
+    :func:`find_clusters` as well for the paper's per-layer jammed criterion
+    (:data:`PAPER_PROFILE`).
 
     Args:
         c: Result of :func:`find_clusters`.
@@ -421,7 +676,8 @@ def cluster_profile(c: Clusters, edges) -> ClusterProfile:
     with np.errstate(invalid="ignore", divide="ignore"):
         n_m = np.bincount(layer, n, minlength=len(e) - 1) / cnt
         ell_m = np.bincount(layer, np.sqrt(n) * c.d, minlength=len(e) - 1) / cnt
-    return ClusterProfile(y=0.5 * (e[1:] + e[:-1]), edges=e, ell_m=ell_m, n_m=n_m, members=cnt)
+    return ClusterProfile(y=0.5 * (e[1:] + e[:-1]), edges=e, ell_m=ell_m, n_m=n_m, members=cnt,
+                          protocol=_label(c))
 
 
 def synthetic_shear(nx: int, ny: int, *, d: float = 1e-3, shear_rate: float = 1.0,

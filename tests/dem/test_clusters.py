@@ -5,8 +5,10 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from dem_reference.clusters import (cluster_profile, cluster_stats, find_clusters,
+from dem_reference.clusters import (ClusterProtocol, cluster_profile, cluster_stats, find_clusters,
                                     snapshot_clusters, stack_stats, synthetic_shear)
+
+EDGE = ClusterProtocol(connectivity="edge")
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 
@@ -160,8 +162,9 @@ def test_patch_straddling_a_seam_is_one_cluster(seam):
 
 
 def test_clusters_match_a_plain_python_flood_fill():
+    """Edge connectivity (the vertex flood fill is in test_cluster_protocol.py)."""
     p, v, r, box = synthetic_shear(16, 16, d=1.0, seed=11, x_offset=4.1)
-    c = find_clusters(p, v, r, box)
+    c = find_clusters(p, v, r, box, protocol=EDGE)
     by_edge = defaultdict(list)
     for t in np.flatnonzero(c.jammed):
         for e in c.triangle_edges[t]:
@@ -223,16 +226,20 @@ def test_walls_excluded_by_default():
 
 
 def test_shuffled_velocities_give_the_random_floor():
+    """A rigid patch (a minority of every layer) in a random rest: shuffling the
+    fluctuations within layers scatters the patch's velocity, and its cluster goes.
+    Edge connectivity: vertex clusters of uncorrelated kinematics on 1,600 grains are
+    already comparable to the patch."""
     rng = np.random.default_rng(5)
-    p, _, r, b = synthetic_shear(30, 30, d=1.0, jitter=0.1, seed=3)
+    p, _, r, b = synthetic_shear(40, 40, d=1.0, jitter=0.1, seed=3)
     box = Box(b.lx, b.ly, periodic_x=False)
     v = rng.normal(0, 1.0, p.shape)
-    big = np.hypot(*(p - [b.lx / 2, b.ly / 2]).T) < 10
+    big = np.hypot(*(p - [b.lx / 2, b.ly / 2]).T) < 8
     v[big] = [0.3, 0.1]
-    c = find_clusters(p, v, r, box)
-    s1, s1b, s2 = (find_clusters(p, v, r, box, shuffle_seed=k) for k in (1, 1, 2))
+    c = find_clusters(p, v, r, box, protocol=EDGE)
+    s1, s1b, s2 = (find_clusters(p, v, r, box, shuffle_seed=k, protocol=EDGE) for k in (1, 1, 2))
     assert c.sizes[0] >= 0.9 * big.sum()
-    assert s1.sizes[0] < 0.2 * c.sizes[0]
+    assert s1.sizes[0] < 0.3 * c.sizes[0] and s2.sizes[0] < 0.3 * c.sizes[0]
     np.testing.assert_array_equal(s1.sizes, s1b.sizes)
     assert not np.array_equal(s1.edge_dv, s2.edge_dv)
     assert np.sort(np.abs(s1.edge_dv)).sum() > 0
