@@ -325,8 +325,9 @@ def shuffle_fluctuations(positions, velocities, box: Box, *, seed: int, layer_wi
     """The random-floor velocity field: fluctuations about the mean profile, permuted.
 
     With ``<v>(y)`` the mean velocity profile of the included grains (the number-mean
-    velocity of horizontal layers of about ``layer_width``, at each layer's mean grain
-    height, linear in between; y-periodic cells use the neighbouring periods' layers,
+    velocity of ``round(L / layer_width)`` equal horizontal layers spanning the cell,
+    ``L = ly``, when y-periodic, else the included grains' y range, placed at each
+    layer's mean grain height, linear in between and extrapolated linearly beyond; y-periodic cells use the neighbouring periods' layers,
     Lees-Edwards ones with the image velocity ``+-shear_rate * ly``) and
     ``dv_i = v_i - <v>(y_i)`` the fluctuations, the result is
 
