@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.reference import Wall, check_grid
 
 __all__ = ["plane_shear", "exponential_creep", "power_law_creep", "poiseuille", "poiseuille_bulk"]
@@ -39,10 +40,9 @@ def _sh(x, m):
 def _coords(y, H):
     if not (np.isfinite(H) and H > 0):
         raise ValueError(f"H must be a finite number > 0, got {H!r}")
-    y = np.asarray(y, dtype=float)
-    if np.any((y < -1e-12 * H) | (y > H * (1 + 1e-12))):
-        raise ValueError(f"y must lie in the layer [0, H] = [0, {H}], got [{y.min()!r}, {y.max()!r}]")
-    return y
+    # coordinates of mesh nodes carry round-off of the size H: clipped into [0, H]
+    return clip_to_range(y, "y", lower=0.0, upper=H, unit=" m",
+                         range_name=f"the layer [0, H] = [0, {H:.6g}] m")
 
 
 def plane_shear(y, H: float, gdot_b: float, ell: float, left: Wall, right: Wall,
@@ -89,8 +89,7 @@ def exponential_creep(y, gdot_w: float, ell: float, c: float = 1.0 / 24.0) -> np
     y, lam = np.asarray(y, float), _lam(ell, c)
     if not (np.isfinite(gdot_w) and gdot_w >= 0):
         raise ValueError(f"gdot_w must be >= 0, got {gdot_w!r}")
-    if np.any(y < 0):
-        raise ValueError(f"y must be >= 0 (distance from the wall), got min {y.min()!r}")
+    y = clip_to_range(y, "y (the distance from the wall)", lower=0.0, unit=" m")
     return gdot_w * np.exp(-y / lam)
 
 
@@ -116,8 +115,7 @@ def power_law_creep(y, gdot_w: float, t0: float, A: float, d: float,
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     y = np.asarray(y, float)
-    if np.any(y < 0):
-        raise ValueError(f"y must be >= 0 (distance from the wall), got min {y.min()!r}")
+    y = clip_to_range(y, "y (the distance from the wall)", lower=0.0, unit=" m")
     K = 6 * c * (A * d) ** 2
     y0 = np.sqrt(K / (gdot_w * t0))
     return K / (y + y0) ** 2 / t0

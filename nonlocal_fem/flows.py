@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.rheology import _positive
 
 __all__ = ["PlaneShear", "Poiseuille", "Incline", "Annular", "StressField"]
@@ -198,14 +199,20 @@ class StressField:
     radial: bool = False
 
     def stress(self, x, gdim):
+        """mu and P at the points x; mu checked >= 0 with its round-off clipped
+        (:func:`nonlocal_fem.checks.clip_to_range`)."""
+        mu, P = self.evaluate(x)
+        return clip_to_range(mu, "StressField.mu (the stress ratio)", lower=0.0), P
+
+    def evaluate(self, x):
+        """mu and P at the points x as given, unchecked: (n,) arrays each (the solver
+        checks them over all ranks)."""
         n = x.shape[1]
         out = []
         for name in ("mu", "P"):
             f = getattr(self, name)
             val = np.broadcast_to(np.asarray(f(x) if callable(f) else f, dtype=float), (n,))
             out.append(np.array(val))
-        if np.any(out[0] < 0):
-            raise ValueError(f"StressField.mu must be >= 0, got min {out[0].min():.4g}")
         return tuple(out)
 
     def shear_sign(self, x, gdim):

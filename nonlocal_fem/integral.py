@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
+from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.reference import (Problem1D, Profile, Wall, check_branch, check_grid,
                                     dinv_ell2, solve_reference, start, velocity)
 
@@ -56,9 +57,7 @@ def _windows(y, ell, left: Wall, right: Wall):
     if ell.shape not in ((), y.shape):
         raise ValueError(f"ell must be a number or have the shape of y {y.shape}, got {ell.shape}")
     ell = np.broadcast_to(ell, y.shape)
-    if np.any(np.isnan(ell)) or np.any(ell < 0):
-        bad = float(ell[np.isnan(ell) | (ell < 0)][0])
-        raise ValueError(f"ell must be >= 0 (inf allowed), got {bad!r} m")
+    ell = clip_to_range(ell, "ell", lower=0.0, unit=" m")  # inf allowed
     ell = np.minimum(ell, _BIG * (y[-1] - y[0]))
     lo, hi = y - ell / 2, y + ell / 2
     a, b = np.maximum(lo, y[0]), np.minimum(hi, y[-1])
@@ -190,7 +189,7 @@ def solve_integral(problem: Problem1D, y, *, guess=None, tol: float = 1e-10,
     history = [float(np.max(np.abs(R)) / S)]
     for it in range(1, maxiter + 1):
         if history[-1] < tol:
-            check_branch(problem, g, S, "solve_integral")
+            g = check_branch(problem, g, S, "solve_integral")
             return Profile(y, g, {"method": "integral", "residuals": history,
                                   "iterations": it - 1, "ell": ell})
         inv = np.asarray(problem.inv_ell2(g, y), float)

@@ -31,6 +31,7 @@ from scipy.integrate import solve_bvp
 from scipy.sparse import diags_array
 from scipy.sparse.linalg import spsolve
 
+from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.rheology import local_shear_rate
 
 __all__ = ["Wall", "Problem1D", "Profile", "problem_from_model", "solve_reference", "solve_fd",
@@ -209,14 +210,16 @@ def dinv_ell2(problem: Problem1D, g: np.ndarray, y: np.ndarray, scale: float) ->
     return (problem.inv_ell2(g + dg, y) - problem.inv_ell2(g - dg, y)) / (2 * dg)
 
 
-def check_branch(problem: Problem1D, g: np.ndarray, scale: float, method: str) -> None:
-    """Raise if a solution is negative or the jammed root ``gdot = 0`` while data drive flow."""
+def check_branch(problem: Problem1D, g: np.ndarray, scale: float, method: str) -> np.ndarray:
+    """Raise if a solution is negative (below ``-1e-6 scale``: the solvers' accuracy) or
+    the jammed root ``gdot = 0`` while data drive flow; return g with its undershoot
+    within that tolerance clipped to 0 [1/s]."""
     if scale > 0 and np.max(g) < 1e-8 * scale:
         raise RuntimeError(f"{method} returned the jammed root gdot = 0 (max {np.max(g):.3g} 1/s) "
                            f"although the data drive flow (rate scale {scale:.3g} 1/s); "
                            "give a positive guess")
-    if np.min(g) < -1e-6 * scale:
-        raise RuntimeError(f"{method} returned a negative shear rate, min {np.min(g):.3g} 1/s")
+    return clip_to_range(g, f"the shear rate {method} returned", lower=0.0, scale=scale,
+                         tol=1e-6, unit=" 1/s", error=RuntimeError)
 
 
 def velocity(y, gdot, sign=1.0, v0: float = 0.0) -> np.ndarray:
@@ -292,7 +295,7 @@ def solve_reference(problem: Problem1D, y, *, guess=None, tol: float = 1e-6,
                            f"residual {res:.3g} (tol {tol:g}) on {sol.x.size} nodes")
     u = sol.sol(Y)
     g = S * u[0]
-    check_branch(problem, g, S, "solve_bvp")
+    g = check_branch(problem, g, S, "solve_bvp")
     return Profile(y, g, {"method": "solve_bvp", "dgdot": S / H * u[1], "max_rms_residual": res,
                           "nodes": int(sol.x.size), "sol": sol,
                           "gdot_at": lambda z: S * sol.sol((np.asarray(z, float) - a) / H)[0]})
@@ -365,7 +368,7 @@ def solve_fd(problem: Problem1D, y, *, guess=None, tol: float = 1e-10,
         g, R = g + step * dg, R_new
         history.append(float(np.max(np.abs(R)) / S))
         if np.max(np.abs(step * dg)) < tol * S and history[-1] < 1e-6:
-            check_branch(problem, g, S, "solve_fd")
+            g = check_branch(problem, g, S, "solve_fd")
             return Profile(y, g, {"method": "fd", "residuals": history, "iterations": it})
     raise RuntimeError(f"solve_fd: Newton did not converge in {maxiter} iterations; scaled "
                        f"residual history {[f'{r:.2e}' for r in history]}")

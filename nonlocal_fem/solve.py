@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.forms import Flux, Robin, ShearRate, nonlocal_residual
 from nonlocal_fem.flows import StressField
 from nonlocal_fem.mesh import Domain
@@ -86,6 +87,9 @@ class SolverOptions:
             raise ValueError(f"linear_solver must be auto, lu, cg-gamg or gmres-gamg, got "
                              f"{self.linear_solver!r}")
         check_newton_options(self)
+        if not (np.isfinite(self.negative_tol) and 0 <= self.negative_tol < 1):
+            raise ValueError(f"negative_tol must be a finite number in [0, 1), got "
+                             f"{self.negative_tol!r}")
 
 
 @dataclass(frozen=True)
@@ -320,11 +324,17 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
 
     gmin = comm.allreduce(float(np.min(g.x.array, initial=np.inf)), op=MPI.MIN)
     gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
-    if gmin < -options.negative_tol * scale:
-        raise ConvergenceError(
-            f"Newton converged to a field with negative shear rate (min {gmin:.3e} 1/s, scale "
-            f"{scale:.3e} 1/s): an unphysical root. Refine the mesh or check the boundary data.",
+
+    def negative_root(message):
+        return ConvergenceError(
+            f"Newton converged to a field with negative shear rate, an unphysical root ("
+            f"{message}). Refine the mesh or check the boundary data.",
             attempts[-1]["residuals"], attempts[-1]["reason"])
+
+    # a magnitude: undershoot within negative_tol of the drive's scale is clipped to 0
+    g.x.array[:] = clip_to_range(g.x.array, "the shear rate", lower=0.0, scale=scale,
+                                 tol=options.negative_tol, unit=" 1/s", comm=comm,
+                                 error=negative_root)
     if gmax < 1e-6 * scale:
         raise ConvergenceError(
             f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the data "
@@ -344,7 +354,7 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
             "attempts": attempts, "ndofs": int(ndofs), "ranks": comm.size,
             "linear_solver": petsc_opts.get("pc_factor_mat_solver_type", petsc_opts["ksp_type"]),
             "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
-            "shear_rate_min": gmin, "shear_rate_max": gmax}
+            "shear_rate_min": gmin, "shear_rate_max": gmax}  # min: before clipping
     return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
 
 
@@ -379,11 +389,15 @@ def _stress_functions(flow, V, gdim):
         x = V.tabulate_dof_coordinates().T
         if isinstance(flow, StressField):  # evaluate only the non-Function entries
             flow = StressField(*[1.0 if isinstance(f, dolfinx.fem.Function) else f for f in given])
-        for f, vals in zip(out, flow.stress(x, gdim)):
+            values = flow.evaluate(x)  # checked below, on all ranks at once
+        else:
+            values = flow.stress(x, gdim)
+        for f, vals in zip(out, values):
             f.x.array[:] = vals
     for f, g in zip(out, given):
         if isinstance(g, dolfinx.fem.Function):
             f.interpolate(g)
-    if np.any(out[0].x.array < 0):
-        raise ValueError(f"the stress ratio must be >= 0, got min {out[0].x.array.min():.4g}")
+    # interpolation (e.g. of |y - H/2| from P2 onto P1) leaves round-off below 0
+    out[0].x.array[:] = clip_to_range(out[0].x.array, "the stress ratio", lower=0.0,
+                                      comm=V.mesh.comm)
     return out
