@@ -155,9 +155,12 @@ def main(argv=None) -> int:
     except (ValueError, TypeError) as exc:
         print(f"dem-reference: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("dem-reference: interrupted; continue with --resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        from dem_reference.runs import RunTerminated
+        term = isinstance(exc, RunTerminated)
+        print(f"dem-reference: {'terminated (SIGTERM)' if term else 'interrupted'}; the run is marked "
+              "'interrupted' with its last checkpoint intact: continue with --resume", file=sys.stderr)
+        return 143 if term else 130
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ def small_spec(lees_edwards=False, **kw) -> RunSpec:
 def _files(d):
     out = {}
     for p in sorted(d.rglob("*")):
-        if p.is_file() and p.name != runs.METADATA:
+        if p.is_file() and p.suffix == ".npz":
             with np.load(p) as z:
                 out[str(p.relative_to(d))] = {k: z[k] for k in z.files}
     return out
