@@ -151,14 +151,15 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     import traceback
 
-    from nonlocal_fem.parallel import RemoteError, agree, on_rank0, one_line
+    from nonlocal_fem.parallel import RemoteError, agree, on_rank0, one_line, prepare
+    prepare()
     try:
         rc = _command(args)
         agree(None)
         return rc
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:        # one rank's interrupt: the mpi4py runner aborts the rest
         print("nonlocal-fem: interrupted", file=sys.stderr, flush=True)
-        return 130
+        raise SystemExit(130) from None
     except RemoteError as exc:           # already agreed: another rank failed
         if on_rank0():
             print(_report(exc.kind, exc.message, exc.known, exc.rank), file=sys.stderr,
@@ -184,4 +185,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from nonlocal_fem.parallel import exit_agreed
+    exit_agreed(main())

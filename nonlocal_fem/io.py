@@ -312,7 +312,9 @@ class ResultDir:
 
     # -- all ranks ------------------------------------------------------------------
     def __enter__(self) -> "ResultDir":
+        from nonlocal_fem.parallel import prepare
         comm = self.comm
+        prepare(comm)
         err, stage = None, None
         if comm.rank == 0:
             try:

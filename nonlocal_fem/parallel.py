@@ -27,7 +27,8 @@ import os
 import sys
 import time
 
-__all__ = ["RemoteError", "world", "any_rank", "agree", "abort", "one_line", "on_rank0"]
+__all__ = ["RemoteError", "world", "prepare", "any_rank", "agree", "abort", "exit_agreed",
+           "one_line", "on_rank0"]
 
 _PRIVATE = {}
 
@@ -69,11 +70,21 @@ def one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
+def _key(comm):
+    return comm.py2f() if hasattr(comm, "py2f") else id(comm)
+
+
+def prepare(comm=None) -> None:
+    """Create the private communicator of ``comm`` used by :func:`agree` (collective:
+    call it where every rank is known to arrive, e.g. at the start of a command;
+    :class:`nonlocal_fem.io.ResultDir` calls it on entering)."""
+    comm = comm or world()
+    if comm.size > 1 and _key(comm) not in _PRIVATE:
+        _PRIVATE[_key(comm)] = comm.Dup()
+
+
 def _private(comm):
-    key = comm.py2f() if hasattr(comm, "py2f") else id(comm)
-    if key not in _PRIVATE:
-        _PRIVATE[key] = comm.Dup()
-    return _PRIVATE[key]
+    return _PRIVATE.get(_key(comm))
 
 
 def _timeout() -> float:
@@ -114,6 +125,12 @@ def agree(exc: BaseException | None = None, comm=None, known: bool = True,
 
     from nonlocal_fem._dolfinx import MPI
     pcomm = _private(comm)
+    if pcomm is None:
+        if exc is not None:   # creating it is collective: the others may never come
+            abort(f"nonlocal-fem: error: {one_line(exc)} (rank {comm.rank}; aborting the job)",
+                  comm)
+        prepare(comm)
+        pcomm = _private(comm)
     send = np.array([0 if exc is None else 1], dtype=np.int32)
     recv = np.zeros(1, dtype=np.int32)
     req = pcomm.Iallreduce(send, recv, op=MPI.SUM)
@@ -133,3 +150,24 @@ def agree(exc: BaseException | None = None, comm=None, known: bool = True,
     if exc is not None:
         raise exc
     raise RemoteError(*failures[0])
+
+
+def exit_agreed(code: int, comm=None) -> None:
+    """End the process with ``code`` once every rank has agreed on the outcome.
+
+    Under ``python -m mpi4py`` a non-zero ``SystemExit`` makes the runner call
+    ``MPI_Abort`` at exit (and MPI print an abort banner), which is meant for an exception
+    on one rank only. An agreed failure needs no abort: every rank flushes, finalizes MPI
+    and exits with ``code``. On one rank, or with ``code == 0``, this is ``sys.exit``.
+    """
+    comm = comm or world()
+    if code == 0 or comm.size == 1:
+        sys.exit(code)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    from nonlocal_fem._dolfinx import MPI
+    try:
+        comm.Barrier()
+        MPI.Finalize()
+    finally:
+        os._exit(code)
