@@ -53,7 +53,8 @@ from dem_reference.measure import as_array
 from dem_reference.snapshot import FLOWING, Box, Snapshot
 
 __all__ = ["ClusterProtocol", "PAPER_HOMOGENEOUS", "PAPER_PROFILE", "CONNECTIVITIES", "THRESHOLD_SCOPES",
-           "Clusters", "find_clusters", "shuffle_fluctuations", "snapshot_clusters", "ClusterStats", "cluster_stats", "stack_stats",
+           "Clusters", "find_clusters", "shuffle_fluctuations", "snapshot_clusters", "ClusterStats",
+           "cluster_stats", "stack_stats",
            "ClusterProfile", "cluster_profile", "synthetic_shear"]
 
 CONNECTIVITIES = ("vertex", "edge")
@@ -324,19 +325,20 @@ def shuffle_fluctuations(positions, velocities, box: Box, *, seed: int, layer_wi
                          included=None) -> np.ndarray:
     """The random-floor velocity field: fluctuations about the mean profile, permuted.
 
-    With ``<v>(y)`` the mean velocity profile of the included grains (the number-mean
-    velocity of ``round(L / layer_width)`` equal horizontal layers spanning the cell,
-    ``L = ly``, when y-periodic, else the included grains' y range, placed at each
-    layer's mean grain height, linear in between and extrapolated linearly beyond; y-periodic cells use the neighbouring periods' layers,
-    Lees-Edwards ones with the image velocity ``+-shear_rate * ly``) and
+    With ``<v>(y)`` the mean velocity profile of the included grains and
     ``dv_i = v_i - <v>(y_i)`` the fluctuations, the result is
 
         ``v'_i = <v>(y_i) + dv_{pi(i)}``
 
     with ``pi`` a uniformly random permutation of the included grains *within each
-    layer* (``np.random.default_rng(seed)``). Each layer keeps its set of fluctuations
-    and its mean velocity (to round-off); which grain carries which fluctuation, and so
-    every correlation between neighbours, is random. (A permutation over the whole
+    layer* (``np.random.default_rng(seed)``). The layers are ``round(L / layer_width)``
+    equal horizontal layers spanning the cell (``L = ly``) when y-periodic, else the
+    included grains' y range; ``<v>(y)`` is each layer's number-mean velocity placed at
+    the layer's mean grain height, linear in between and extrapolated linearly beyond
+    the end layers; y-periodic cells also use the neighbouring periods' layers
+    (Lees-Edwards: their velocity shifted by ``+-shear_rate * ly`` along x). Each layer
+    keeps its set of fluctuations and its mean velocity (to round-off); which grain
+    carries which fluctuation, and so every correlation between neighbours, is random. (A permutation over the whole
     system would change each layer's mean by the mean of the fluctuations it receives.)
     An affine velocity field, such as exact simple shear, has no fluctuations and is
     returned unchanged. Excluded grains keep their velocities.
