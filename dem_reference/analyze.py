@@ -20,6 +20,19 @@ Definitions used in the summary:
   mean flowing-grain velocity in Poiseuille flow (whose central mu is ~0 in the plug
   from the start while the plug accelerates over hundreds of t0); means and standard errors are block averages over
   the snapshots after it (:func:`~dem_reference.measure.block_average`).
+
+Broken runs (:func:`check_run`) are refused with a :class:`~dem_reference.runs.RunError`
+(a ``ValueError``) naming the run directory and the problem: damaged metadata, missing,
+damaged or unreadable snapshots, snapshots missing in the middle or listed in
+``checksums.json`` but absent, a missing or unreadable time series. A run that is not
+completed (``"running"``: killed or still going; ``"interrupted"``) is analysed with a
+:class:`~dem_reference.runs.RunWarning`, and its ``status`` is in the summary.
+
+Outputs: ``summary.json`` and, with plots, ``profiles.png`` and ``snapshot.png``. By
+default they are the run's own derived files, written into the run directory (the
+dataset runner, :mod:`dem_reference.dataset`, keeps them there, next to
+``calibration.json``); with ``out`` they go to that directory instead and the run
+directory is only read.
 """
 
 from __future__ import annotations
@@ -34,11 +47,13 @@ from dem_reference.clusters import cluster_profile, cluster_stats, snapshot_clus
 from dem_reference.measure import (block_average, layer_edges, layer_profiles, love_weber_stress,
                                    steady_state_start)
 from dem_reference.params import PlaneShear, Poiseuille
-from dem_reference.runs import (atomic_write_json, load_metadata, load_snapshot, load_spec,
-                                load_timeseries, snapshot_paths, RunError)
+from dem_reference.runs import (CHECKPOINT, SNAPDIR, TIMESERIES, RunError, RunWarning,
+                                atomic_write_json, load_checksums, load_metadata, load_snapshot,
+                                load_spec, load_timeseries, snapshot_index, snapshot_paths,
+                                verify_snapshot)
 from dem_reference.snapshot import FLOWING
 
-__all__ = ["analyze", "format_summary", "band_of", "shear_rate_of", "snapshot_measures",
+__all__ = ["analyze", "check_run", "format_summary", "band_of", "shear_rate_of", "snapshot_measures",
            "steady_start"]
 
 
@@ -104,30 +119,83 @@ def steady_start(signal) -> tuple[int, bool]:
     return lead + ss.start, bool(ss.reached)
 
 
-def analyze(run_dir, *, plots: bool = True) -> dict:
-    """Summarise a run directory and (optionally) write its figures.
+def check_run(run_dir) -> tuple[object, dict, list, list[str]]:
+    """Check a run directory before its analysis: (spec, metadata, snapshot paths, warnings).
 
-    Writes ``summary.json`` and, with ``plots``, ``profiles.png`` and ``snapshot.png`` into
-    the run directory.
-
-    Args:
-        run_dir: The run directory.
-        plots: Write the figures.
-
-    Returns:
-        The summary (JSON-able dict; SI units, listed under ``units``).
+    Raises:
+        RunError: the run cannot be analysed (the message names the run directory and
+            what is wrong).
     """
     run_dir = Path(run_dir)
     spec = load_spec(run_dir)
     meta = load_metadata(run_dir)
     paths = snapshot_paths(run_dir)
+    have = {snapshot_index(p): p for p in paths}
+    gaps = sorted(set(range(max(have) + 1)) - set(have)) if have else []
+    if gaps:
+        raise RunError(f"run {run_dir!s} is damaged: snapshots missing in the middle: "
+                       + ", ".join(f"snap_{i:05d}.npz" for i in gaps[:10])
+                       + (f" and {len(gaps) - 10} more" if len(gaps) > 10 else "")
+                       + f" (it has {len(paths)} in {run_dir / SNAPDIR})")
+    sums = (load_checksums(run_dir) or {}).get("snapshots") or {}
+    bad = []
+    for name, sha in sorted(sums.items()):
+        what = verify_snapshot(run_dir / SNAPDIR / name, sha)
+        if what is not None:
+            bad.append(f"{name} ({what})")
+    if bad:
+        raise RunError(f"run {run_dir!s} is damaged: snapshots " + ", ".join(bad))
     if len(paths) < 2:
-        raise RunError(f"{run_dir!s} has {len(paths)} snapshot(s); the analysis needs at least 2")
+        raise RunError(f"run {run_dir!s} has {len(paths)} snapshot(s); the analysis needs at least 2")
+    ts = load_timeseries(run_dir)
+    if "strain" not in ts or not len(ts["strain"]):
+        raise RunError(f"run {run_dir!s} is damaged: {TIMESERIES} has no strain samples")
+    warn = []
+    status = meta.get("status")
+    if status != "completed":
+        warn.append(f"run {run_dir!s} is not completed (status {status!r}"
+                    + ("" if (run_dir / CHECKPOINT).is_file() or status != "running" else ", no checkpoint")
+                    + f"): the summary covers its strain up to {float(ts['strain'][-1]):.4g} of "
+                    f"{spec.flow.strain:g}")
+    return spec, meta, paths, warn
+
+
+def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dict:
+    """Summarise a run directory and (optionally) write its figures.
+
+    Writes ``summary.json`` and, with ``plots``, ``profiles.png`` and ``snapshot.png``:
+    by default into the run directory, as the run's own derived files; into ``out``
+    when given (created; the run directory is then only read); nowhere with
+    ``write=False``.
+
+    Args:
+        run_dir: The run directory.
+        plots: Write the figures.
+        out: Directory of the outputs (default: the run directory).
+        write: Write the outputs at all (``False``: only return the summary).
+
+    Returns:
+        The summary (JSON-able dict; SI units, listed under ``units``; ``status`` the
+        run's, ``warnings`` what was found wrong but not fatal).
+
+    Raises:
+        RunError: a broken run (:func:`check_run`), or ``out`` is not a directory.
+    """
+    run_dir = Path(run_dir)
+    spec, meta, paths, warn = check_run(run_dir)
+    dest = None
+    if write:
+        dest = run_dir if out is None else Path(out)
+        if dest.exists() and not dest.is_dir():
+            raise RunError(f"--out {dest!s} exists and is not a directory")
+        dest.mkdir(parents=True, exist_ok=True)
+    for w in warn:
+        warnings.warn(w, RunWarning, stacklevel=2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return _analyze(run_dir, spec, meta, paths, plots)
+        return _analyze(run_dir, spec, meta, paths, plots and dest is not None, dest, warn)
 
 
-def _analyze(run_dir, spec, meta, paths, plots) -> dict:
+def _analyze(run_dir, spec, meta, paths, plots, dest, warn) -> dict:
     flow = spec.flow
     le = isinstance(flow, PlaneShear) and flow.lees_edwards
     poiseuille = isinstance(flow, Poiseuille)
@@ -151,7 +219,7 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     ell_w = np.array([s.ell_weighted for s in stats]) / d
     summary = {
         "run": str(run_dir), "flow": flow.kind, "lees_edwards": bool(le), "n_grains": flow.n_grains,
-        "seed": spec.seed, "status": meta.get("status"),
+        "seed": spec.seed, "status": meta.get("status"), "warnings": list(warn),
         "n_snapshots": len(paths), "n_snapshots_used": len(mu) - start,
         "steady_state": {"start_strain": float(strains[start]), "detected": detected,
                          "signal": "mean flowing-grain v_x" if poiseuille else "mu"},
@@ -169,14 +237,11 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
     }
     if isinstance(flow, PlaneShear) and not le:
         summary["imposed_inertial_number"] = flow.inertial_number
-    try:
-        ts = load_timeseries(run_dir)
-        keep = ts["strain"] >= strains[start]
-        if "top_fy" in ts and keep.sum() >= 4:
-            summary["wall_mu"] = _stat(np.abs(ts["top_fx"][keep]) / ts["top_fy"][keep])
-            summary["top_wall_force_over_P_lx"] = _stat(ts["top_fy_mean"][keep] / (flow.pressure * meta["derived"]["lx"]))
-    except RunError:
-        pass
+    ts = load_timeseries(run_dir)
+    keep = ts["strain"] >= strains[start]
+    if "top_fy" in ts and keep.sum() >= 4:
+        summary["wall_mu"] = _stat(np.abs(ts["top_fx"][keep]) / ts["top_fy"][keep])
+        summary["top_wall_force_over_P_lx"] = _stat(ts["top_fy_mean"][keep] / (flow.pressure * meta["derived"]["lx"]))
     steady = snaps[start:]
     y0 = float(np.mean([s.box.y0 for s in steady]))
     # y-periodic: the layers may span at most the smallest period of the snapshots
@@ -202,10 +267,11 @@ def _analyze(run_dir, spec, meta, paths, plots) -> dict:
                  + (f"I = {summary['inertial_number']['mean']:.3g}, mu = {summary['mu']['mean']:.3g}"
                     if not poiseuille else f"g = {flow.body_force} m/s^2"))
         band = None if le else band_of(steady[-1], le)
-        plot_profiles(prof, ell_m, run_dir / "profiles.png", title=label, d=d, band=band)
-        plot_snapshot(snaps[-1], clus[-1], run_dir / "snapshot.png", title=label)
+        plot_profiles(prof, ell_m, dest / "profiles.png", title=label, d=d, band=band)
+        plot_snapshot(snaps[-1], clus[-1], dest / "snapshot.png", title=label)
         summary["figures"] = ["profiles.png", "snapshot.png"]
-    atomic_write_json(run_dir / "summary.json", _clean(summary))
+    if dest is not None:
+        atomic_write_json(dest / "summary.json", _clean(summary))
     return _clean(summary)
 
 
@@ -247,4 +313,6 @@ def format_summary(s: dict) -> str:
         lines.append(f"walls          mu_wall {pm('wall_mu')}, F_top/(P lx) {pm('top_wall_force_over_P_lx')}")
     if s.get("figures"):
         lines.append("figures        " + ", ".join(s["figures"]))
+    for w in s.get("warnings") or []:
+        lines.append("warning        " + w)
     return "\n".join(lines)

@@ -9,7 +9,12 @@ are not passed, so the dataclass default applies)::
     dem-reference run poiseuille --grains 1000 --body-force 12 --strain 5 --out RUN
     dem-reference run plane-shear --lees-edwards --engine lammps --engine-option kappa=1e-4 --out RUN
     dem-reference run ... --out RUN --resume
-    dem-reference analyze RUN [--json]
+    dem-reference analyze RUN [--out DIR] [--json]
+
+``run`` is resumable after any interruption (``--resume``; see :mod:`dem_reference.runs`);
+SIGINT and SIGTERM mark the run ``"interrupted"`` (exit 130 and 143). ``analyze`` writes
+``summary.json`` and its figures into the run directory as the run's own derived files,
+or into ``--out``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import warnings
 
 from dem_reference.engines import ENGINE_OPTIONS, option_fields, parse_engine_options
 from dem_reference.params import Grain, Numerics, PlaneShear, Poiseuille, RunSpec
@@ -83,8 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="run directory (new or empty, or an existing run with --resume)")
     r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    a = sub.add_parser("analyze", help="summarise a run and write its figures")
+    a = sub.add_parser(
+        "analyze", help="summarise a run and write its figures",
+        description="Summarise a run directory: summary.json and the figures profiles.png and "
+                    "snapshot.png are the run's own derived files, written into RUN, unless --out "
+                    "names another directory (then RUN is only read). A broken run (damaged or "
+                    "missing snapshots or time series) is refused (exit 2); an unfinished one is "
+                    "analysed with a warning and its status recorded in the summary.")
     a.add_argument("run_dir", metavar="RUN")
+    a.add_argument("--out", default=None, metavar="DIR",
+                   help="write summary.json and the figures into DIR instead of RUN")
     a.add_argument("--json", action="store_true", help="print the summary as JSON")
     a.add_argument("--no-plots", action="store_true", help="do not write figures")
     return p
@@ -142,17 +156,23 @@ def _run(args) -> int:
 
 def _analyze(args) -> int:
     from dem_reference.analyze import analyze, format_summary
-    summary = analyze(args.run_dir, plots=not args.no_plots)
+    summary = analyze(args.run_dir, plots=not args.no_plots, out=args.out)
     print(json.dumps(summary, indent=2, sort_keys=True) if args.json else format_summary(summary))
     return 0
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"dem-reference: warning: {message}", file=sys.stderr if file is None else file)
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return _run(args) if args.command == "run" else _analyze(args)
-    except (ValueError, TypeError) as exc:
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return _run(args) if args.command == "run" else _analyze(args)
+    except (ValueError, TypeError, OSError) as exc:
         print(f"dem-reference: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
