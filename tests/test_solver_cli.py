@@ -1,6 +1,7 @@
 """The command line: `nonlocal-fem solve CASE --out DIR` and the main job."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -35,7 +36,7 @@ def test_every_example_case_solves(case, tmp_path):
     assert prof["shear_rate"].min() >= 0
     if case.stem == "poiseuille":
         assert abs(prof["velocity"][-1]) < 1e-3 * prof["velocity"].max()
-    assert not list(tmp_path.glob(".*.tmp")), "temporary files left behind"
+    assert not list(tmp_path.parent.glob(f".{tmp_path.name}.*")), "temporaries left behind"
 
 
 def test_bad_case_gives_a_clear_error_and_writes_nothing(tmp_path):
@@ -59,3 +60,54 @@ def test_main_job_passes_its_checks(tmp_path):
     # the non-local model creeps on the centre line, where the local law predicts none
     assert val["poiseuille"]["centre_shear_rate_eq4"] > 0.05
     assert (tmp_path / "poiseuille_validation.png").stat().st_size > 2e4
+
+
+def test_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
+    from nonlocal_fem import cli as cli_mod
+
+    def boom(args):
+        raise TypeError("unsupported operand\nsecond line")
+    monkeypatch.setattr(cli_mod, "_command", boom)
+    assert cli_mod.main(["solve", "x.toml", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("nonlocal-fem: error: internal error: TypeError: unsupported operand second "
+                   "line (run with --debug for the traceback)\n")
+    for argv in (["--debug", "solve", "x.toml", "--out", "o"],
+                 ["solve", "x.toml", "--out", "o", "--debug"]):
+        assert cli_mod.main(argv) == 2
+        err = capsys.readouterr().err
+        assert "Traceback (most recent call last)" in err and 'raise TypeError' in err
+        assert err.rstrip().splitlines()[-1].startswith("nonlocal-fem: error: internal error")
+
+
+def test_out_is_checked_before_the_mesh_is_built(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    res = cli("solve", ROOT / "examples" / "plane_shear.toml", "--out", afile)
+    assert res.returncode == 2 and "building the mesh" not in res.stdout
+    assert res.stderr.splitlines() == [f"nonlocal-fem: error: output directory {afile} exists "
+                                       "and is not a directory; give a new directory or a "
+                                       "previous result directory"]
+    assert afile.read_text() == "keep"
+
+
+def test_a_second_solve_replaces_the_first_result_whole(tmp_path):
+    """No stale file of the previous case: the 1D case's profile.png is gone after a case
+    without figure was solved into the same --out."""
+    out = tmp_path / "out"
+    assert cli("solve", ROOT / "examples" / "plane_shear.toml", "--out", out).returncode == 0
+    assert (out / "profile.png").exists()
+    case = tmp_path / "nofig.toml"
+    case.write_text((ROOT / "examples" / "poiseuille.toml").read_text()
+                    + "\n[output]\nfigure = false\nvtx = false\n")
+    res = cli("solve", case, "--out", out)
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["profile.csv", "summary.json"]
+    assert json.loads((out / "summary.json").read_text())["case"] == str(case)
+    assert oct((out / "profile.csv").stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask():
+    m = os.umask(0)
+    os.umask(m)
+    return m
