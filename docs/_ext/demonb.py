@@ -1,0 +1,111 @@
+"""The demos (jupytext percent scripts in ``demos/``) as notebooks for MyST-NB.
+
+Before Sphinx reads the sources, each ``demos/NAME.py`` becomes ``docs/demos/NAME.ipynb``
+(generated, ignored by git), which MyST-NB renders with ``nb_execution_mode = "off"``:
+
+* ``demo_execution = "cache"`` (the default, ``make docs``): executed with nbclient in
+  the repository root (the demos use paths relative to it, as ``tests/test_demos.py``
+  runs them), with the inline matplotlib backend; the executed notebook is kept in
+  ``docs/_build/.demo-cache/`` under the SHA-256 of the demo's source, so a demo runs
+  again only when its source changes (as jupyter-cache keys on code cells;
+  ``demo_execution = "force"`` runs them all again, e.g. after a change of the library);
+* ``"off"`` (the fast mode of ``tests/test_docs.py``): the notebooks without outputs.
+
+In the fast mode a note under the title says that the outputs are missing, so that a
+page without figures is never mistaken for a broken demo.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from pathlib import Path
+
+MODES = ("cache", "force", "off")
+_NOISE = re.compile(r"^(Info|Warning)\s*:.*\n?", re.MULTILINE)  # gmsh's logger on the fd
+
+
+def _clean(nb) -> None:
+    """Drop gmsh's progress lines (written to the process's stdout) from stream outputs."""
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        outputs = []
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "stream":
+                out["text"] = _NOISE.sub("", "".join(out["text"]))
+                if not out["text"].strip():
+                    continue
+            outputs.append(out)
+        cell["outputs"] = outputs
+
+
+def _execute(nb, root: Path, timeout: int):
+    from nbclient import NotebookClient
+
+    env_backend = os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend shows figures
+    try:
+        NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                       resources={"metadata": {"path": str(root)}}).execute()
+    finally:
+        if env_backend is not None:
+            os.environ["MPLBACKEND"] = env_backend
+    return nb
+
+
+def build(srcdir: Path, root: Path, mode: str, cache: Path, timeout: int = 1200, log=print):
+    import jupytext
+    import nbformat
+
+    if mode not in MODES:
+        raise ValueError(f"demo_execution must be one of {MODES}, got {mode!r}")
+    out_dir = srcdir / "demos"
+    out_dir.mkdir(exist_ok=True)
+    cache.mkdir(parents=True, exist_ok=True)
+    for demo in sorted((root / "demos").glob("*.py")):
+        target = out_dir / f"{demo.stem}.ipynb"
+        source = demo.read_bytes()
+        key = hashlib.sha256(source).hexdigest()[:16]
+        if mode == "off":
+            nb = jupytext.reads(source.decode(), fmt="py:percent")
+            nb.cells.insert(1, nbformat.v4.new_markdown_cell(
+                "```{note}\nThis page was built in the fast mode: the demo's code without its "
+                "outputs. `make docs` executes it.\n```"))
+        else:
+            cached = cache / f"{demo.stem}-{key}.ipynb"
+            if mode == "cache" and cached.exists():
+                nb = nbformat.read(cached, as_version=4)
+            else:
+                log(f"[demonb] executing demos/{demo.name} ...")
+                nb = _execute(jupytext.reads(source.decode(), fmt="py:percent"), root, timeout)
+                _clean(nb)
+                for old in cache.glob(f"{demo.stem}-*.ipynb"):
+                    old.unlink()
+                nbformat.write(nb, cached)
+        nb.metadata.setdefault("kernelspec", {"name": "python3", "display_name": "Python 3",
+                                              "language": "python"})
+        nb.metadata["nonlocal_fem_docs"] = {"execution": mode, "source": f"demos/{demo.name}",
+                                            "sha256": key}
+        text = nbformat.writes(nb)
+        if not target.exists() or target.read_text() != text:  # unchanged: no rebuild
+            target.write_text(text)
+    # notebooks of demos that no longer exist
+    names = {d.stem for d in (root / "demos").glob("*.py")}
+    for nb_file in out_dir.glob("*.ipynb"):
+        if nb_file.stem not in names:
+            nb_file.unlink()
+
+
+def _config_inited(app, config):
+    from sphinx.util import logging
+
+    srcdir = Path(app.srcdir)
+    build(srcdir, srcdir.parent, config.demo_execution, Path(app.outdir).parent / ".demo-cache",
+          log=logging.getLogger(__name__).info)
+
+
+def setup(app):
+    app.add_config_value("demo_execution", os.environ.get("NONLOCAL_DOCS_DEMOS", "cache"), "env")
+    app.connect("config-inited", _config_inited)
+    return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
