@@ -30,7 +30,7 @@ import numpy as np
 
 from nonlocal_fem.calibrate import (Fit, VelocityProfile, cluster_fit_mask, fit_closure,
                                     fit_jop_law, fit_linear_law, fit_power_law)
-from nonlocal_fem.dem_data import check_same_grains, load_runs, plane_shear_arrays
+from nonlocal_fem.dem_data import check_run_set, check_same_grains, load_runs, plane_shear_arrays
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
            "velocity_profiles", "fit_A", "model_of", "law_of", "nominal_groups", "local_exponents", "write_params"]
@@ -254,8 +254,13 @@ def fit_A(profiles, model, closure: str = "cluster") -> Fit:
 
 
 def calibrate_runs(runs: Sequence) -> Calibration:
-    """The chain on loaded runs (:func:`nonlocal_fem.dem_data.load_runs`)."""
-    check_same_grains(runs)
+    """The chain on loaded runs (:func:`nonlocal_fem.dem_data.load_runs`).
+
+    Raises:
+        ValueError: runs that cannot be calibrated together
+            (:func:`~nonlocal_fem.dem_data.check_run_set`) or too few of a kind.
+    """
+    check_run_set(runs)
     plane = [r for r in runs if r.kind == "plane-shear"]
     pois = [r for r in runs if r.kind == "poiseuille"]
     if len(plane) < 3:
@@ -266,7 +271,8 @@ def calibrate_runs(runs: Sequence) -> Calibration:
         raise ValueError(f"calibrate needs at least 1 Poiseuille run (A), got none among "
                          f"{[r.name for r in runs]}")
     lin, jop, notes = fit_local_laws(plane)
-    unsteady = [r.name for r in runs if not steady_state_detected(r.path)]
+    unsteady = [r.name for r in runs
+                if not (r.steady if getattr(r, "steady", None) is not None else steady_state_detected(r.path))]
     if unsteady:
         notes.append(f"no steady state detected in runs {unsteady}: their averages are over the "
                      f"second half of the run and may carry the transient (run them longer)")
@@ -285,7 +291,9 @@ def calibrate_runs(runs: Sequence) -> Calibration:
 
 
 def calibrate(paths: Sequence) -> Calibration:
-    """Load run directories and run the chain (module docstring)."""
+    """Load run directories and run the chain (module docstring). The run directories
+    are only read (:func:`nonlocal_fem.dem_data.load_runs`, which also refuses duplicated,
+    unfinished and mixed run sets)."""
     return calibrate_runs(load_runs(paths))
 
 

@@ -1,10 +1,18 @@
 """DEM run directories (``dem_reference``) -> plain arrays for the calibration chain.
 
-:func:`extract` reads a run's snapshots once (after the steady state of its
-``summary.json``, made by :func:`dem_reference.analyze.analyze`) and writes
-``calibration.json`` next to them: the arrays below, SI units. :func:`load_run` reads
-``summary.json`` + ``calibration.json`` (so a packed bundle without most snapshots is
-enough) into :class:`PlaneShearData` or :class:`PoiseuilleData`.
+:func:`measure` reads a run's snapshots once (after the steady state of its summary,
+:func:`dem_reference.analyze.analyze`) and returns the arrays below, SI units;
+:func:`extract` writes them as ``calibration.json``, a derived file of the run made by
+the dataset runner (:mod:`dem_reference.dataset`) next to ``summary.json``.
+:func:`load_run` reads ``summary.json`` + ``calibration.json`` (so a packed bundle
+without most snapshots is enough) into :class:`PlaneShearData` or
+:class:`PoiseuilleData`; when they are missing it computes them in memory: loading
+never writes into a run directory.
+
+:func:`load_runs` reads a set of runs for a calibration and refuses (``ValueError``
+naming the runs) a path given twice, the same run under two names (same seed and
+parameters in ``metadata.json``), runs that are not completed, plane-shear runs with
+walls mixed with Lees-Edwards ones, and grain parameters that differ.
 
 Measurements (all over the steady snapshots; errors are one-sigma block-average
 standard errors, :func:`dem_reference.measure.block_average`, or the naive standard
@@ -42,8 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PlaneShearData", "PoiseuilleData", "extract", "load_run", "load_runs",
-           "plane_shear_arrays", "check_same_grains", "CALIBRATION_FILE"]
+__all__ = ["PlaneShearData", "PoiseuilleData", "measure", "extract", "load_run", "load_runs",
+           "plane_shear_arrays", "check_same_grains", "check_run_set", "CALIBRATION_FILE"]
 
 CALIBRATION_FILE = "calibration.json"
 FORMAT = "nonlocal-fem calibration arrays"
@@ -67,6 +75,7 @@ class PlaneShearData:
         ell_n, ell_n_err: Number-mean cluster size [m].
         floor_w, floor_w_err: Grain-weighted size with shuffled velocities [m].
         largest_n, largest_n_err: Grains in the largest cluster.
+        steady: Whether the analysis detected the steady state (None: not known).
     """
 
     name: str
@@ -90,6 +99,7 @@ class PlaneShearData:
     floor_w_err: float
     largest_n: float
     largest_n_err: float
+    steady: bool | None = None
     kind = "plane-shear"
 
 
@@ -110,6 +120,7 @@ class PoiseuilleData:
         phi: Mean solid fraction of the gap [-].
         P: Imposed wall pressure [N/m]; P_measured the interior mean sigma_yy.
         wall_window: Distance from a surface of the grains of the wall fit [m].
+        steady: As in :class:`PlaneShearData`.
     """
 
     name: str
@@ -138,6 +149,7 @@ class PoiseuilleData:
     P_measured: float
     wall_window: float
     extra: dict = field(default_factory=dict)
+    steady: bool | None = None
     kind = "poiseuille"
 
     @property
@@ -190,25 +202,25 @@ def _steady_snapshots(run_dir: Path, summary: dict):
     return out
 
 
-def extract(run_dir, *, wall_window_d: float = 2.0) -> dict:
-    """Measure the calibration arrays of an analysed run and write ``calibration.json``.
+def measure(run_dir, summary: dict | None = None, *, wall_window_d: float = 2.0) -> dict:
+    """The calibration arrays of a run (the content of ``calibration.json``); writes nothing.
 
     Args:
-        run_dir: A run directory with ``summary.json`` (runs :func:`dem_reference.analyze.analyze`
-            first if it has none) and its snapshots.
+        run_dir: A run directory with its snapshots.
+        summary: Its summary (default: its ``summary.json``, else
+            :func:`dem_reference.analyze.analyze` computed in memory).
         wall_window_d: Poiseuille wall fits use the grains within this many d of a wall.
-
-    Returns:
-        The JSON-able content written.
     """
-    from dem_reference.runs import atomic_write_json, load_spec
+    from dem_reference.runs import load_spec
 
     run_dir = Path(run_dir)
     spec = load_spec(run_dir)
-    if not (run_dir / "summary.json").is_file():
-        from dem_reference.analyze import analyze
-        analyze(run_dir, plots=False)
-    summary = json.loads((run_dir / "summary.json").read_text())
+    if summary is None:
+        if (run_dir / "summary.json").is_file():
+            summary = json.loads((run_dir / "summary.json").read_text())
+        else:
+            from dem_reference.analyze import analyze
+            summary = analyze(run_dir, plots=False, write=False)
     snaps = _steady_snapshots(run_dir, summary)
     flow = spec.flow
     d = flow.grain.diameter
@@ -216,8 +228,29 @@ def extract(run_dir, *, wall_window_d: float = 2.0) -> dict:
         out = _extract_plane_shear(snaps, d)
     else:
         out = _extract_poiseuille(snaps, summary, d, wall_window_d * d)
-    out = {"format": FORMAT, "version": VERSION, "run": run_dir.name, "kind": flow.kind,
-           "n_snapshots": len(snaps), "units": "SI (m, m/s, 1/s, N/m)", **out}
+    return {"format": FORMAT, "version": VERSION, "run": run_dir.name, "kind": flow.kind,
+            "n_snapshots": len(snaps), "units": "SI (m, m/s, 1/s, N/m)", **out}
+
+
+def extract(run_dir, *, wall_window_d: float = 2.0) -> dict:
+    """Measure the calibration arrays of an analysed run and write them as the run's
+    derived file ``calibration.json`` (the dataset runner's step after the analysis).
+
+    Args:
+        run_dir: A run directory with ``summary.json`` (runs :func:`dem_reference.analyze.analyze`
+            first, writing it, if it has none) and its snapshots.
+        wall_window_d: Poiseuille wall fits use the grains within this many d of a wall.
+
+    Returns:
+        The JSON-able content written.
+    """
+    from dem_reference.runs import atomic_write_json
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "summary.json").is_file():
+        from dem_reference.analyze import analyze
+        analyze(run_dir, plots=False)
+    out = measure(run_dir, wall_window_d=wall_window_d)
     atomic_write_json(run_dir / CALIBRATION_FILE, out)
     return out
 
@@ -290,11 +323,13 @@ def load_run(run_dir, *, extract_missing: bool = True):
 
     Args:
         run_dir: Run directory with ``metadata.json``; ``summary.json`` and
-            ``calibration.json`` are made when missing (needs the snapshots).
-        extract_missing: Make the missing files (otherwise ValueError).
+            ``calibration.json`` are computed in memory when missing (needs the
+            snapshots); nothing is written into the run directory.
+        extract_missing: Compute the missing files (otherwise ValueError).
 
     Raises:
-        ValueError: not a run directory, or files missing (the message names the run).
+        ValueError: not a run directory, a broken run, or files missing (the message
+            names the run).
     """
     from dem_reference.runs import RunError, load_spec
 
@@ -303,22 +338,30 @@ def load_run(run_dir, *, extract_missing: bool = True):
         spec = load_spec(run_dir)
     except RunError as exc:
         raise ValueError(f"run {run_dir.name!r}: {exc}") from exc
-    cal_path = run_dir / CALIBRATION_FILE
-    if not cal_path.is_file() or not (run_dir / "summary.json").is_file():
+    cal_path, sum_path = run_dir / CALIBRATION_FILE, run_dir / "summary.json"
+    if not cal_path.is_file() or not sum_path.is_file():
         if not extract_missing:
             raise ValueError(f"run {run_dir.name!r} ({run_dir!s}) has no {CALIBRATION_FILE}; "
                              f"call nonlocal_fem.dem_data.extract on it")
-        if not (run_dir / "summary.json").is_file():
+        if sum_path.is_file():
+            s = json.loads(sum_path.read_text())
+        else:
+            import warnings
+
             from dem_reference.analyze import analyze
-            analyze(run_dir, plots=False)
-        extract(run_dir)
-    s = json.loads((run_dir / "summary.json").read_text())
-    c = json.loads(cal_path.read_text())
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")     # unfinished runs: refused by load_runs
+                s = analyze(run_dir, plots=False, write=False)
+        c = measure(run_dir, s)
+    else:
+        s = json.loads(sum_path.read_text())
+        c = json.loads(cal_path.read_text())
     flow = spec.flow
     grain = {k: getattr(flow.grain, k) for k in ("diameter", "density", "friction", "restitution",
                                                   "polydispersity")}
     d, rho = flow.grain.diameter, flow.grain.density
-    common = dict(name=run_dir.name, path=run_dir, grain=grain, n_grains=flow.n_grains, d=d, rho=rho)
+    common = dict(name=run_dir.name, path=run_dir, grain=grain, n_grains=flow.n_grains, d=d, rho=rho,
+                  steady=bool(s.get("steady_state", {}).get("detected")))
     st = lambda k: (_num(s[k]["mean"]), _num(s[k]["stderr"]))  # noqa: E731
     if flow.kind == "plane-shear":
         return PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
@@ -364,9 +407,59 @@ def check_same_grains(runs: Sequence) -> None:
         raise ValueError(f"runs with different grain parameters cannot be calibrated together: {desc}")
 
 
+def check_run_set(runs: Sequence) -> None:
+    """Raise ValueError naming the runs when loaded runs cannot be calibrated together:
+    plane-shear runs with walls among Lees-Edwards ones, or different grain parameters."""
+    plane = [r for r in runs if r.kind == "plane-shear"]
+    walled = [r.name for r in plane if not r.lees_edwards]
+    le = [r.name for r in plane if r.lees_edwards]
+    if walled and le:
+        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
+                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
+                         "the walled runs out")
+    check_same_grains(runs)
+
+
+def _check_metadata_set(paths: list[Path]) -> None:
+    """Checks on the runs' metadata before anything is loaded (see :func:`load_runs`)."""
+    from dem_reference.runs import RunError, load_metadata
+    metas = {}
+    for p in paths:
+        try:
+            metas[p] = load_metadata(p)
+        except RunError as exc:
+            raise ValueError(f"run {p.name!r}: {exc}") from exc
+    unfinished = [f"{p.name} (status {m.get('status')!r})" for p, m in metas.items()
+                  if m.get("status") != "completed"]
+    if unfinished:
+        raise ValueError(f"runs not completed cannot be calibrated on (resume them to the end "
+                         f"first): {', '.join(unfinished)}")
+    same: dict = {}
+    for p, m in metas.items():
+        key = json.dumps({"seed": m.get("seed"), "parameters": m["parameters"]}, sort_keys=True)
+        same.setdefault(key, []).append(p)
+    dups = [v for v in same.values() if len(v) > 1]
+    if dups:
+        desc = "; ".join(" and ".join(f"{p.name!r} ({p})" for p in v) for v in dups)
+        raise ValueError(f"the same run given under different names (same seed and parameters in "
+                         f"metadata.json): {desc}")
+    kinds = {p: (m["parameters"].get("flow") or {}) for p, m in metas.items()}
+    walled = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and not f.get("lees_edwards")]
+    le = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and f.get("lees_edwards")]
+    if walled and le:
+        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
+                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
+                         "the walled runs out")
+
+
 def load_runs(paths: Sequence) -> list:
-    """:func:`load_run` on each path; ValueError when grain parameters differ or a path
-    is given twice."""
+    """:func:`load_run` on each path of a calibration's run set; nothing is written.
+
+    Raises:
+        ValueError: a path given twice, the same run under two names (same seed and
+            parameters), a run not completed, walled plane-shear runs among Lees-Edwards
+            ones, or different grain parameters (the message names the runs).
+    """
     paths = [Path(p) for p in paths]
     if not paths:
         raise ValueError("no runs given")
@@ -374,8 +467,9 @@ def load_runs(paths: Sequence) -> list:
     dup = sorted({str(p) for p in paths if seen.count(p.resolve()) > 1})
     if dup:
         raise ValueError(f"runs given more than once: {dup}")
+    _check_metadata_set(paths)
     runs = [load_run(p) for p in paths]
-    check_same_grains(runs)
+    check_run_set(runs)
     return runs
 
 

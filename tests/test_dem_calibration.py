@@ -28,10 +28,12 @@ SPECS = {
 def dem_runs(tmp_path_factory):
     from dem_reference.analyze import analyze
     from dem_reference.runs import run
+    from nonlocal_fem.dem_data import extract
     root = tmp_path_factory.mktemp("dem_runs")
-    for name, spec in SPECS.items():
+    for name, spec in SPECS.items():        # as the dataset runner does
         run(spec, root / name)
         analyze(root / name, plots=False)
+        extract(root / name)
     return root
 
 
@@ -161,3 +163,71 @@ def test_dataset_runner_progress_lines_are_throttled_and_estimate_the_time_left(
     assert len(lines) == 3, lines                  # at t = 0, 70 and 140 s only
     # at t = 70 s: 2 strain in 70 s, 8 left -> 280 s ~ 5 min
     assert lines[1].startswith("run: strain 2.00/10.00") and "~5 min left" in lines[1], lines
+
+
+def _tree(d):
+    return {p: p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _copy(src, dst, **meta_change):
+    import shutil
+    shutil.copytree(src, dst)
+    if meta_change:
+        m = json.loads((dst / "metadata.json").read_text())
+        for k, v in meta_change.items():
+            if k == "lees_edwards":
+                m["parameters"]["flow"]["lees_edwards"] = v
+            else:
+                m[k] = v
+        (dst / "metadata.json").write_text(json.dumps(m))
+    return dst
+
+
+def test_calibrate_reads_the_runs_without_writing_into_them(dem_runs, tmp_path):
+    """Runs without summary.json and calibration.json: computed in memory, the same
+    numbers as from the files, and the run directories are left byte for byte."""
+    from nonlocal_fem.cli import main
+    bare = []
+    for name in SPECS:
+        d = _copy(dem_runs / name, tmp_path / "runs" / name)
+        for f in ("summary.json", "calibration.json"):
+            (d / f).unlink()
+        bare.append(d)
+    before = _tree(tmp_path / "runs")
+    runs = load_runs(bare)
+    assert _tree(tmp_path / "runs") == before
+    ref = {r.name: r for r in load_runs(sorted(dem_runs.iterdir()))}
+    for r in runs:
+        if r.kind == "plane-shear":
+            assert (r.mu, r.I, r.ell_w, r.ell_n, r.floor_w) == (ref[r.name].mu, ref[r.name].I, ref[r.name].ell_w,
+                                                                ref[r.name].ell_n, ref[r.name].floor_w)
+        else:
+            assert np.array_equal(r.v, ref[r.name].v) and r.wall_rates.tolist() == ref[r.name].wall_rates.tolist()
+        assert r.steady == ref[r.name].steady
+    out = tmp_path / "out" / "params.toml"
+    out.parent.mkdir()
+    assert main(["calibrate", *map(str, bare), "--out", str(out)]) == 0
+    assert _tree(tmp_path / "runs") == before and out.is_file()
+
+
+def test_duplicated_mixed_and_unfinished_run_sets_are_refused(dem_runs, tmp_path, capsys):
+    from nonlocal_fem import dem_calibration as dc
+    from nonlocal_fem.cli import main
+    good = [dem_runs / n for n in SPECS]
+    twin = _copy(dem_runs / "ps_a", tmp_path / "ps_a_again")
+    with pytest.raises(ValueError, match=r"same run given under different names .*'ps_a' .* and 'ps_a_again'"):
+        load_runs(good + [twin])
+    assert main(["calibrate", *map(str, good + [twin]), "--out", str(tmp_path / "p.toml")]) == 2
+    assert "ps_a_again" in capsys.readouterr().err and not (tmp_path / "p.toml").exists()
+    walled = _copy(dem_runs / "ps_c", tmp_path / "ps_walls", lees_edwards=False, seed=99)
+    with pytest.raises(ValueError, match=r"plane-shear runs with walls \['ps_walls'\] among Lees-Edwards runs "
+                                         r"\['ps_a', 'ps_b', 'ps_c'\]"):
+        load_runs(good + [walled])
+    runs = load_runs(good)
+    w = dataclasses.replace(runs[2], name="w", lees_edwards=False)
+    with pytest.raises(ValueError, match=r"plane-shear runs with walls \['w'\] among Lees-Edwards"):
+        dc.calibrate_runs(runs + [w])
+    for status in ("interrupted", "running"):
+        part = _copy(dem_runs / "ps_b", tmp_path / f"ps_b_{status}", status=status, seed=50)
+        with pytest.raises(ValueError, match=rf"runs not completed .*: ps_b_{status} \(status '{status}'\)$"):
+            load_runs([dem_runs / "ps_a", part, dem_runs / "ps_c", dem_runs / "pois"])

@@ -73,7 +73,7 @@ def _child(target, *args) -> int:
                 r = target(*args)
             code = r if isinstance(r, int) else 0
         except runs.RunTerminated:
-            code = 143
+            code = 99
         except BaseException:
             code = 3
         os._exit(code)
@@ -174,9 +174,9 @@ def test_snapshots_are_verified_and_later_ones_rewritten(reference, tmp_path):
     ref, _ = reference
     out = _interrupted(tmp_path)
     n_snap = runs.load_checksums(out)["checkpoints"][runs.CHECKPOINT]["n_snap"]
-    # a snapshot written after the checkpoint (kept when stopped) is deleted and rewritten
-    extra = out / runs.SNAPDIR / f"snap_{n_snap:05d}.npz"
-    extra.write_bytes(b"junk")
+    # snapshots numbered from the checkpoint's count on are stale: deleted (and rewritten)
+    for i in (n_snap, 40):
+        (out / runs.SNAPDIR / f"snap_{i:05d}.npz").write_bytes(b"junk")
     runs.run(SPEC, out, resume=True)
     assert_same_run(ref, out)
     # a damaged or missing snapshot before the checkpoint: refused with its name
@@ -224,7 +224,7 @@ def test_sigterm_marks_the_run_interrupted_and_resumes(reference, tmp_path):
     out = tmp_path / "term"
     status = _child(lambda: (os.environ.__setitem__(runs.KILL_ENV, f"{n_points // 2}:TERM"),
                              main(CLI_ARGS + ["--out", str(out)]))[1])
-    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 143, status
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 143, status      # the CLI's exit code
     assert runs.load_metadata(out)["status"] == "interrupted"
     assert not list(out.rglob(".tmp-*"))                          # the write in progress: removed
     runs._select_checkpoint(out)                                  # checkpoints intact (raises otherwise)
