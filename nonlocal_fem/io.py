@@ -321,6 +321,8 @@ class ResultDir:
                 stage = str(self._open())
             except OutputError as e:
                 err = str(e)
+            except OSError as e:         # reported on every rank, not on rank 0 only
+                err = f"output directory {self.out}: {e.strerror or e}"
         if comm.size > 1:
             err, stage = comm.bcast((err, stage), root=0)
         if err is not None:
