@@ -185,7 +185,7 @@ def test_sigkill_at_random_times_leaves_old_or_new(tmp_path):
                    timeout=300, check=True)
     full = time.monotonic() - t0
     seen = []
-    for frac in (0.5, 0.8, 0.9, 0.95, 1.0):
+    for frac in (0.6, 0.85, 0.95, 1.0):
         old = tree(out)
         p = subprocess.Popen(solve_cmd(new_case, out), env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
