@@ -145,3 +145,18 @@ def test_lees_edwards_box_without_walls_accepts_fewer_grains():
     PlaneShear(n_grains=60, lees_edwards=True)
     with pytest.raises(ValueError, match="box too small for the periodic images"):
         PlaneShear(n_grains=10, lees_edwards=True)
+
+
+def test_only_rank_zero_writes(tmp_path, monkeypatch):
+    """Under MPI every rank runs the same loop (the engine's collective calls) and only
+    rank 0 writes: a rank other than 0 leaves no file, even resuming."""
+    spec = small_spec()
+    monkeypatch.setattr(runs, "_rank", lambda engine: 1)
+    runs.run(spec, tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+    monkeypatch.undo()
+    part = runs.run(spec, tmp_path / "part", stop_after_checkpoints=1)
+    before = {p: p.read_bytes() for p in part.rglob("*") if p.is_file()}
+    monkeypatch.setattr(runs, "_rank", lambda engine: 1)
+    runs.run(spec, part, resume=True)
+    assert {p: p.read_bytes() for p in part.rglob("*") if p.is_file()} == before
