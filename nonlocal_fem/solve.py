@@ -9,11 +9,26 @@ Strategy: Newton (``newtonls`` with a backtracking line search) started from the
 solution ``gdot_b`` lifted by the wall data. If that fails for the non-linear closure,
 continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2``, from the
 linear problem at s = 0 (ell_0 the closure evaluated on the initial guess).
+
+Convergence (:func:`load_norm`, :func:`absolute_test`): ``|F| <= rtol |L|``, with
+``|F|`` the Euclidean norm of the assembled residual (Dirichlet rows excluded) and
+``L`` the load, the assembled source ``(1/(c ell^2)) gdot_b v`` of the local solution
+(of the initial guess where gdot_b = 0 everywhere) plus the boundary data. Both vectors scale alike with the mesh (each row is an
+integral over the row's support), so rtol means the same on any mesh; a tolerance
+relative to the first residual does not: that residual is dominated by the mismatch
+between the wall values and the guess next to them, ``~ gdot_w/h``, which grows as the
+mesh is refined. The test also accepts a residual at its round-off floor
+``eps |diag(J)| |gdot|`` (J the Jacobian), below which no iteration can go.
+
+Resolution (:func:`resolution`): a ``ResolutionWarning`` when the DOF spacing exceeds
+ell/2 in a cell where the non-local correction matters (``|gdot - gdot_b| >= 1 %`` of
+the rate scale); see :data:`MIN_DOFS_PER_ELL`.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,7 +40,25 @@ from nonlocal_fem.flows import StressField
 from nonlocal_fem.mesh import Domain
 from nonlocal_fem.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
-__all__ = ["Problem", "SolverOptions", "Solution", "ConvergenceError", "solve"]
+__all__ = ["Problem", "SolverOptions", "Solution", "ConvergenceError", "ResolutionWarning",
+           "solve", "MIN_DOFS_PER_ELL"]
+
+# Fewer DOF intervals than this per smallest cluster size ell (where the non-local term
+# matters) triggers a ResolutionWarning. Measured L2 errors of the P1 shear rate against a
+# 20000-cell solve (1D, cluster closure, A = 0.55, d = 1 mm; constant ell = 4 mm) at
+# h = ell_min/2: 4.6 % (Poiseuille, wall rate 40 1/s), 16 % (creep below yield from one
+# wall), 3.6 % (plane shear, constant ell); they fall as h^2 (1.3 %, 4.9 %, 1.0 % at
+# ell_min/4), and exceed 10 % at h = ell_min. ell/2 is 2.4 decay lengths sqrt(c) ell of
+# a wall layer (c = 1/24).
+MIN_DOFS_PER_ELL = 2.0
+# Cells count for the resolution check where |gdot - gdot_b| exceeds this fraction of the
+# rate scale: elsewhere the non-local correction, and so its discretisation error, is
+# below 1 % of the scale.
+NONLOCAL_FRACTION = 1e-2
+
+
+class ResolutionWarning(UserWarning):
+    """The mesh does not resolve the cluster size ell where the non-local term acts."""
 
 
 class ConvergenceError(RuntimeError):
@@ -60,7 +93,8 @@ class SolverOptions:
 
     Attributes:
         degree: Lagrange degree of the shear-rate space (1 or 2).
-        rtol: Newton relative tolerance on the residual norm.
+        rtol: Newton tolerance on the residual norm, relative to the load of the problem
+            (:func:`load_norm`), the same on every mesh.
         max_it: Newton iterations per attempt.
         linear_solver: "auto" (LU below ``lu_max_dofs``, else CG + GAMG), "lu", "cg-gamg"
             or "gmres-gamg".
@@ -168,7 +202,8 @@ class Solution:
 
 
 def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
-    base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": opts.rtol,
+    # snes_rtol (relative to the first residual) off: absolute_test decides convergence
+    base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": 0.0,
             "snes_max_it": opts.max_it, "snes_stol": 0.0}
     kind = opts.linear_solver
     if kind == "auto":
@@ -264,11 +299,16 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
     petsc_opts = _petsc_options(options, ndofs)
     attempts = []
     reset()
-    # Convergence is judged against the residual of the initial guess, also in the
-    # continuation that may follow.
-    F0 = residual_norm(nonlocal_residual(g, v, inv_of(g), gb, model.c, weight, boundary_terms),
-                        g, dirichlet)
-    atol = max(options.rtol * F0, 1e-300)
+    # Convergence is judged against the load, also in the continuation that may follow:
+    # that of the local solution gdot_b, or, where the local law predicts no flow at all
+    # (creep driven by the walls), that of the initial guess (the wall data lifted).
+    load = load_norm(gb, v, inv_of(gb), model.c, weight, boundary_terms, dirichlet)
+    if not load > 0:
+        load = load_norm(g, v, inv_of(g), model.c, weight, boundary_terms, dirichlet)
+    if not (np.isfinite(load) and load > 0):
+        raise ValueError(f"the load of the problem (the norm of its reaction term and boundary "
+                         f"data) must be a finite number > 0, got {load!r}")
+    atol = max(options.rtol * load, 1e-300)
 
     def newton(inv_ell2, prefix, linear=False):
         F = nonlocal_residual(g, v, inv_ell2, gb, model.c, weight, boundary_terms)
@@ -280,6 +320,7 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         snes = prob.solver
         snes.setConvergenceHistory()
         snes.setTolerances(atol=atol)
+        snes.setConvergenceTest(absolute_test(atol, options.max_it))
         prob.solve()
         forget_options(prefix, opts)
         reason = snes.getConvergedReason()
@@ -350,7 +391,16 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         inv = np.asarray(closure.inv_ell2(g.x.array, t0_f.x.array, model.grain), dtype=float)
     with np.errstate(divide="ignore"):
         ell_f.x.array[:] = np.minimum(1.0 / np.sqrt(inv), 1e30)
+    dofs_per_ell = resolution(V, g, gb, ell_f, scale)
+    if dofs_per_ell < MIN_DOFS_PER_ELL:
+        warnings.warn(
+            f"the mesh does not resolve the cluster size: {dofs_per_ell:.3g} DOF intervals per "
+            f"smallest ell where the non-local term acts (need >= {MIN_DOFS_PER_ELL:g}: h <= "
+            f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(_global_min(ell_f.x.array, comm)):.3g} m"
+            f"); the shear rate may be wrong by 5-20 % or more. Refine the mesh near the walls.",
+            ResolutionWarning, stacklevel=2)
     info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in attempts),
+            "load_norm": load, "atol": atol, "dofs_per_ell": dofs_per_ell,
             "attempts": attempts, "ndofs": int(ndofs), "ranks": comm.size,
             "linear_solver": petsc_opts.get("pc_factor_mat_solver_type", petsc_opts["ksp_type"]),
             "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
@@ -366,6 +416,87 @@ def forget_options(prefix: str, options) -> None:
     database = PETSc.Options(prefix)
     for key in options:
         database.delValue(key)
+
+
+def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) -> float:
+    """An absolute scale of the non-local residual: the norm of the assembled load
+    ``Int (inv_ell2/c) g v w dx + Int |q| v w ds`` (the reaction term of eq. 4 at the
+    field g, e.g. the local solution, whose source ``gdot_b/(c ell^2)`` drives the flow;
+    and the boundary data q: Flux values, Robin ``alpha value``), Dirichlet rows
+    excluded: a vector of the residual's kind (rows integrated over their supports), so
+    that ``|F| <= rtol |L|`` means the same on every mesh."""
+    L = (inv_ell2 / c) * g * v * weight * ufl.dx
+    for ds, bc in boundary_terms:
+        q = abs(bc.value) if isinstance(bc, Flux) else abs(bc.alpha * bc.value)
+        L = L + q * v * weight * ds
+    return residual_norm(L, g, dirichlet)
+
+
+def absolute_test(atol: float, max_it: int):
+    """SNES convergence test: converged when ``|F| <= atol`` (CONVERGED_FNORM_ABS), or
+    when ``|F|`` is at its round-off floor ``eps |diag(J)| |x|`` (the rounding of the
+    row sums of the stiffness terms, J the last Jacobian; 600000 cells, wall rate 1e4
+    1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10 of the load 1.8e-5);
+    fails on a NaN/inf residual and after ``max_it`` iterations."""
+    R = PETSc.SNES.ConvergedReason
+    eps = np.finfo(float).eps
+
+    def floor(snes):
+        J = snes.getJacobian()[0]
+        d = J.getDiagonal()
+        d.pointwiseMult(d, snes.getSolution())
+        d.abs()
+        out = eps * d.norm()
+        d.destroy()
+        return out
+
+    def test(snes, it, norms):
+        fnorm = norms[2]
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FUNCTION_NANORINF
+        if fnorm <= atol:
+            return R.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= floor(snes):
+            return R.CONVERGED_FNORM_ABS
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        return R.CONVERGED_ITERATING
+
+    return test
+
+
+def _global_min(a, comm) -> float:
+    return comm.allreduce(float(np.min(a, initial=np.inf)), op=MPI.MIN)
+
+
+def resolution(V, g, gb, ell, scale: float) -> float:
+    """DOF intervals per cluster size in the worst-resolved cell: the smallest
+    ``ell / (h / degree)`` over the cells where ``|gdot - gdot_b| >= NONLOCAL_FRACTION
+    scale`` at some DOF, with ell the smallest at the cell's DOFs and h the cell's extent
+    along grad(gdot) at its midpoint (the cell length in 1D; the diameter where the
+    gradient vanishes): a channel's cells long along the flow resolve a profile across
+    it as well as their width does. inf when there is no such cell. The same on all
+    ranks."""
+    mesh = V.mesh
+    tdim, gdim = mesh.topology.dim, mesh.geometry.dim
+    n_cells = mesh.topology.index_map(tdim).size_local
+    cells = np.arange(n_cells, dtype=np.int32)
+    dofs = V.dofmap.list[:n_cells]
+    h = dolfinx.cpp.mesh.h(mesh._cpp_object, tdim, cells)
+    if tdim > 1 and n_cells:
+        import basix
+        mid = basix.geometry(mesh.basix_cell()).mean(axis=0, keepdims=True)
+        grad = dolfinx.fem.Expression(ufl.grad(g), mid).eval(mesh, cells)
+        grad = np.asarray(grad).reshape(n_cells, -1)[:, :gdim]
+        norm = np.linalg.norm(grad, axis=1)
+        n = grad / np.where(norm > 0, norm, 1.0)[:, None]
+        x = mesh.geometry.x[mesh.geometry.dofmaps[0][:n_cells]][:, :, :gdim]
+        proj = np.einsum("cvk,ck->cv", x, n)
+        h = np.where(norm > 0, proj.max(axis=1) - proj.min(axis=1), h)
+    h = h / V.element.basix_element.degree
+    active = (np.abs(g.x.array - gb.x.array)[dofs] >= NONLOCAL_FRACTION * scale).any(axis=1)
+    ratio = ell.x.array[dofs].min(axis=1) / h
+    return _global_min(ratio[active], mesh.comm)
 
 
 def residual_norm(F, g, dirichlet) -> float:
