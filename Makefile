@@ -7,7 +7,12 @@ PY := $(VENV)/bin/python
 export XDG_CACHE_HOME := $(CURDIR)/.cache
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test test-slow bench clean
+# pytest arguments for test-latest (default: the whole suite, as `make test`)
+PYTEST_ARGS ?=
+# a separate venv with the newest versions pyproject.toml allows (no constraints.txt)
+LATEST := .venv-latest
+
+.PHONY: setup demo test test-slow test-latest latest-venv lock bench clean
 
 setup:
 	@tools/setup-venv
@@ -21,8 +26,27 @@ test: setup
 test-slow: setup
 	$(PY) -m pytest -m slow
 
+# The newest versions on purpose: $(LATEST) made afresh without constraints.txt, then pytest
+# (`make test-latest PYTEST_ARGS=tests/test_solver.py` for a part of the suite).
+test-latest: latest-venv
+	$(LATEST)/bin/python -m pytest $(PYTEST_ARGS)
+
+latest-venv:
+	rm -rf $(LATEST)
+	VENV=$(LATEST) CONSTRAINTS= tools/setup-venv
+
+# Refresh constraints.txt from a fresh resolve of the newest versions:
+#   rm -rf .venv-latest && VENV=.venv-latest CONSTRAINTS= tools/setup-venv
+#   .venv-latest/bin/python -m pip freeze --exclude-editable   (header comment kept)
+# then `make test` (tools/setup-venv re-installs .venv: constraints.txt is newer than its stamp)
+# and commit constraints.txt with the test results.
+lock: latest-venv
+	{ grep '^#' constraints.txt; $(LATEST)/bin/python -m pip freeze --exclude-editable; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	@echo "lock: constraints.txt refreshed from $(LATEST); run make test, then commit it"
+
 bench: setup
 	$(PY) benchmarks/bench_solver.py
 
 clean:
-	rm -rf results .pytest_cache
+	rm -rf results .pytest_cache $(LATEST)
