@@ -40,6 +40,7 @@ Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled`) on a 2D
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import tomllib
 import typing
@@ -74,6 +75,118 @@ TABLES = ("mesh", "material", "law", "closure", "flow", "bc", "solver", "output"
 OUTPUT_KEYS = {"vtx": True, "figure": True}
 
 
+# --- number ranges: every number a case sets is checked against one of these -------
+
+
+@dataclass(frozen=True)
+class Range:
+    """Allowed values of a number: finite, in [lo, hi] (ends open or closed), an
+    integer if ``integer``; ``unit`` for the message."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+
+    def contains(self, v) -> bool:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        if self.integer and not isinstance(v, int):
+            return False
+        if not np.isfinite(v):
+            return False
+        above = v > self.lo if self.lo_open else v >= self.lo
+        below = v < self.hi if self.hi_open else v <= self.hi
+        return above and below
+
+    def __str__(self) -> str:
+        what = "an integer" if self.integer else "a number"
+        lo, hi = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+        return f"{what} in {lo}{self.lo:g}, {self.hi:g}{hi}" + (f" {self.unit}" if self.unit else "")
+
+
+def _open(lo, hi, unit=""):
+    return Range(lo, hi, unit, lo_open=True)
+
+
+# Physical bounds, wide enough for any laboratory or field granular flow, narrow enough
+# that no product of them overflows (t0 = d sqrt(rho/P), I = gdot t0, ...).
+LENGTH = Range(1e-9, 1e3, "m")  # as mesh.MIN_LENGTH, mesh.MAX_LENGTH
+COORDINATE = Range(-1e3, 1e3, "m")
+PRESSURE = Range(1e-6, 1e10, "Pa")
+DENSITY = Range(1.0, 1e5, "kg/m^3")
+STRESS_RATIO = Range(0.0, 10.0)
+ACCELERATION = _open(0.0, 1e4, "m/s^2")
+FRACTION = _open(0.0, 1.0)
+SHEAR_RATE = Range(0.0, 1e6, "1/s")
+VELOCITY = Range(-1e3, 1e3, "m/s")
+GRAIN_SIZE = Range(1e-6, 1.0, "m")
+RTOL = Range(1e-15, 1.0, hi_open=True)
+ITERATIONS = Range(1, 10_000, integer=True)
+STEPS = Range(0, 1000, integer=True)
+NEG_TOL = Range(0.0, 1.0, hi_open=True)
+# the grain must be much smaller than the domain (see check_scale_separation)
+MIN_GRAINS_ACROSS = 10
+
+
+def _solver_ranges(options_cls) -> dict:
+    return {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS,
+            "negative_tol": NEG_TOL, "lu_max_dofs": Range(0, 10**9, integer=True),
+            "I_reg": Range(0.0, 1.0, lo_open=True, hi_open=True)}
+
+
+@functools.lru_cache(maxsize=1)
+def _ranges() -> dict:
+    """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py)."""
+    from nonlocal_fem import coupled
+    from nonlocal_fem.solve import SolverOptions
+    unit_open = Range(0.0, 1.0, lo_open=True, hi_open=True)
+    return {
+        rheology.Grain: {"d": GRAIN_SIZE, "rho": DENSITY},
+        rheology.LinearLaw: {"mu0": unit_open, "b": Range(1e-3, 1e3)},
+        rheology.JopLaw: {"mu_s": unit_open, "mu_2": _open(0.0, 10.0), "I0": Range(1e-6, 1e3)},
+        rheology.ClusterLength: {"A": Range(1e-3, 100.0), "ell_max": LENGTH},
+        rheology.ConstantLength: {"ell": LENGTH},
+        rheology.ProfileLength: {"s": COORDINATE, "ell": LENGTH,
+                                 "axis": Range(0, 2, integer=True)},
+        flows.PlaneShear: {"mu": STRESS_RATIO, "P": PRESSURE},
+        flows.Poiseuille: {"H": LENGTH, "P": PRESSURE, "g": ACCELERATION, "rho": DENSITY,
+                           "phi": FRACTION, "y0": COORDINATE},
+        flows.Incline: {"angle_deg": Range(0.0, 90.0, "degree", True, True), "h": LENGTH,
+                        "g": ACCELERATION, "rho": DENSITY, "phi": FRACTION,
+                        "surface_pressure": PRESSURE},
+        flows.Annular: {"mu_in": _open(0.0, 10.0), "R_in": LENGTH, "P": PRESSURE},
+        flows.StressField: {"mu": STRESS_RATIO, "P": PRESSURE},
+        forms.ShearRate: {"value": SHEAR_RATE},
+        forms.Flux: {"value": Range(-1e9, 1e9, "1/(s m)")},
+        forms.Robin: {"alpha": Range(0.0, 1e9, "1/m"), "value": SHEAR_RATE},
+        SolverOptions: _solver_ranges(SolverOptions),
+        coupled.CoupledOptions: _solver_ranges(coupled.CoupledOptions),
+        coupled.UniformPressure: {"P": PRESSURE},
+        coupled.HydrostaticPressure: {"weight": _open(0.0, 1e8, "Pa/m"),
+                                      "surface_pressure": PRESSURE, "level": COORDINATE,
+                                      "axis": Range(0, 1, integer=True)},
+    }
+
+
+def _number(table: str, key: str, value, allowed: Range | None = None) -> float:
+    """A number of the case, checked against ``allowed`` (default: any finite number)."""
+    allowed = allowed or Range(-np.inf, np.inf)
+    if not allowed.contains(value):
+        raise CaseError(f"[{table}]: {key} = {_show(value)} must be {allowed}")
+    return value if allowed.integer else float(value)
+
+
+def _show(value) -> str:
+    """A value as the case file writes it (nan, inf rather than Python's spellings)."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return "nan" if np.isnan(value) else ("inf" if value > 0 else "-inf")
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _allowed_types(annotation) -> tuple:
     """Python types a TOML value may have for a parameter annotation."""
     text = str(annotation)
@@ -105,14 +218,26 @@ def _parameters(target) -> dict[str, tuple]:
     return {n: _allowed_types(p.annotation) for n, p in sig.parameters.items() if n != "comm"}
 
 
+def _required(target) -> list[str]:
+    """Parameters without a default."""
+    if dataclasses.is_dataclass(target):
+        return [f.name for f in dataclasses.fields(target) if f.init
+                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    return [n for n, p in inspect.signature(target).parameters.items()
+            if p.default is inspect.Parameter.empty and n != "comm"]
+
+
 def _check(table: str, values: dict, target, skip=("kind",)) -> dict:
+    """The keys of a table as keyword arguments of ``target``: known keys, allowed
+    types, required keys present, numbers finite and within their :class:`Range`."""
     params = _parameters(target)
+    ranges = _ranges().get(target, {})
     kwargs = {}
     for key, value in values.items():
         if key in skip:
             continue
         if key not in params:
-            raise CaseError(f"[{table}]: unknown key {key!r} = {value!r}; allowed keys: "
+            raise CaseError(f"[{table}]: unknown key {key!r} = {_show(value)}; allowed keys: "
                             f"{', '.join(sorted(params))}")
         allowed = params[key]
         if isinstance(value, bool) and bool not in allowed:
@@ -120,16 +245,40 @@ def _check(table: str, values: dict, target, skip=("kind",)) -> dict:
         else:
             ok = object in allowed or isinstance(value, allowed)
         if not ok:
-            raise CaseError(f"[{table}]: {key} = {value!r} has type {type(value).__name__}; "
+            raise CaseError(f"[{table}]: {key} = {_show(value)} has type {type(value).__name__}; "
                             f"allowed: {', '.join(t.__name__ for t in allowed)}")
+        if key in ranges and value is not None:
+            if isinstance(value, list):
+                for i, v in enumerate(value):
+                    _number(table, f"{key}[{i}]", v, ranges[key])
+            else:
+                _number(table, key, value, ranges[key])
+        if isinstance(value, float) and not np.isfinite(value):
+            raise CaseError(f"[{table}]: {key} = {_show(value)} must be a finite number")
         kwargs[key] = value
+    missing = [k for k in _required(target) if k not in kwargs and k not in skip]
+    if missing:
+        raise CaseError(f"[{table}]: missing key{'s' if len(missing) > 1 else ''} "
+                        f"{', '.join(missing)} (required: {', '.join(_required(target))})")
     return kwargs
+
+
+def _table(data: dict, name: str, default=None) -> dict:
+    """A table of the case (a copy), or ``default`` when it is absent."""
+    if name not in data:
+        if default is None:
+            raise CaseError(f"missing table [{name}]")
+        return dict(default)
+    value = data[name]
+    if not isinstance(value, dict):
+        raise CaseError(f"[{name}] must be a table of keys, got {name} = {_show(value)}")
+    return dict(value)
 
 
 def _kind(table: str, values: dict, choices) -> str:
     kind = values.get("kind")
-    if kind not in choices:
-        raise CaseError(f"[{table}]: kind = {kind!r}; allowed: {', '.join(choices)}")
+    if not isinstance(kind, str) or kind not in choices:
+        raise CaseError(f"[{table}]: kind = {_show(kind)}; allowed: {', '.join(choices)}")
     return kind
 
 
@@ -140,19 +289,177 @@ def _make(table, cls, kwargs):
         raise CaseError(f"[{table}]: {exc}") from exc
 
 
+def _petsc_types() -> dict:
+    """{option suffix: PETSc's known type names} for the ``*_type`` options."""
+    from nonlocal_fem._dolfinx import PETSc
+
+    def names(t):
+        return {v for k, v in vars(t).items() if k.isupper() and isinstance(v, str)}
+    return {"snes_type": names(PETSc.SNES.Type), "ksp_type": names(PETSc.KSP.Type),
+            "pc_type": names(PETSc.PC.Type), "snes_linesearch_type": names(PETSc.SNESLineSearch.Type),
+            "pc_factor_mat_solver_type": names(PETSc.Mat.SolverType)}
+
+
+def _petsc_options(table: str, options) -> dict:
+    """[solver] petsc_options: option names to strings, finite numbers or booleans; the
+    ``*_type`` options (snes, ksp, pc, line search, factorisation package) must name a
+    type PETSc knows. Other option names cannot be checked before PETSc reads them."""
+    if not isinstance(options, dict):
+        raise CaseError(f"[{table}]: petsc_options = {_show(options)} must be a table "
+                        "{option = value}")
+    types = _petsc_types()
+    for key, value in options.items():
+        name = f"petsc_options.{key}"
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            _number(table, name, value)
+        elif not isinstance(value, (str, bool)):
+            raise CaseError(f"[{table}]: {name} = {_show(value)} must be a string, a number or "
+                            "a boolean")
+        for suffix, known in types.items():
+            if key.lstrip("-").endswith(suffix) and not (suffix == "snes_type" and key.endswith(
+                    "linesearch_type")) and value not in known:
+                raise CaseError(f"[{table}]: {name} = {_show(value)} is not a PETSc {suffix}; "
+                                f"known: {', '.join(sorted(known))}")
+    return options
+
+
+def _solver(table: str, values: dict, options_cls):
+    kw = _check(table, values, options_cls)
+    if "petsc_options" in kw:
+        _petsc_options(table, kw["petsc_options"])
+    return _make(table, options_cls, kw)
+
+
+def _output(data: dict) -> dict:
+    out = dict(OUTPUT_KEYS)
+    for k, v in _table(data, "output", {}).items():
+        if k not in OUTPUT_KEYS or not isinstance(v, bool):
+            raise CaseError(f"[output]: {k} = {_show(v)}; allowed: vtx, figure (true/false)")
+        out[k] = v
+    return out
+
+
 def _bcs(data: dict) -> list:
     """The [[bc]] blocks as boundary-condition objects."""
     bcs = []
     bc_list = data.get("bc", [])
-    if not isinstance(bc_list, list):
-        raise CaseError("[[bc]] must be an array of tables ([[bc]] blocks)")
+    if not isinstance(bc_list, list) or not all(isinstance(b, dict) for b in bc_list):
+        raise CaseError(f"[[bc]] must be an array of tables ([[bc]] blocks), got bc = "
+                        f"{_show(bc_list)}")
     for i, b in enumerate(bc_list):
         b = dict(b)
         btype = b.pop("type", None)
-        if btype not in BCS:
-            raise CaseError(f"[[bc]] #{i + 1}: type = {btype!r}; allowed: {', '.join(BCS)}")
+        if not isinstance(btype, str) or btype not in BCS:
+            raise CaseError(f"[bc #{i + 1}]: type = {_show(btype)}; allowed: {', '.join(BCS)}")
         bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
     return bcs
+
+
+# --- consistency of the case with its domain ------------------------------------------
+
+
+def check_scale_separation(d: float, extent: float, what: str) -> None:
+    """The grain must be much smaller than the domain: ``d <= extent/10``.
+
+    Eq. 4 is a continuum relation: its bulk shear rate, cluster size ell = A d/sqrt(I)
+    >= A d and the wall layers (a few ell wide) need a domain many grains across; the
+    DEM data it is calibrated on (dem_reference) have 20 to 40 grains across. Below 10
+    grains the boundary layers fill the domain and the model is outside its validity.
+    """
+    if not d * MIN_GRAINS_ACROSS <= extent:
+        raise CaseError(f"[material]: d = {d:g} m is not much smaller than the domain ({what} "
+                        f"{extent:.4g} m): the continuum model needs at least "
+                        f"{MIN_GRAINS_ACROSS} grains across (d <= {extent / MIN_GRAINS_ACROSS:.4g} m)")
+
+
+def check_flow_geometry(flow, lo: float, hi: float, gdim: int, r_min: float | None = None,
+                        mesh: str = "the mesh") -> None:
+    """The stress field must match the domain: a Poiseuille channel's walls are the
+    domain's sides (``[flow] y0, H`` = the transverse extent [lo, hi]); an incline's
+    layer 0 <= y <= h contains the domain; an annulus' domain lies outside R_in (to 2 %,
+    as :class:`flows.Annular`; ``r_min`` the smallest radius of the domain)."""
+    tol = 1e-6 * (hi - lo)
+    axis = "x" if gdim == 1 else "y"
+    if isinstance(flow, flows.Poiseuille):
+        if abs(flow.y0 - lo) > tol or abs(flow.y0 + flow.H - hi) > tol:
+            raise CaseError(f"[flow]: H = {flow.H:g}, y0 = {flow.y0:g} put the walls at {axis} = "
+                            f"{flow.y0:g} and {flow.y0 + flow.H:g} m, but {mesh} spans {axis} in "
+                            f"[{lo:g}, {hi:g}] m: the walls must be the mesh's sides (allowed: "
+                            f"H = {hi - lo:g}, y0 = {lo:g})")
+    elif isinstance(flow, flows.Incline):
+        if lo < -tol or hi > flow.h + tol:
+            raise CaseError(f"[flow]: h = {flow.h:g}: the layer 0 <= {axis} <= h must contain the "
+                            f"mesh: {mesh} spans {axis} in [{lo:g}, {hi:g}] m (allowed: h >= {hi:g} "
+                            f"and the mesh above {axis} = 0)")
+    elif isinstance(flow, flows.Annular) and r_min is not None:
+        if r_min < 0.98 * flow.R_in:
+            raise CaseError(f"[flow]: R_in = {flow.R_in:g} m, but {mesh} reaches r = {r_min:.4g} m "
+                            f"inside the inner wall (allowed: R_in <= {r_min / 0.98:.4g} m; in 1D the "
+                            "coordinate is r, so [mesh] y0 >= R_in)")
+
+
+def _domain_extent(domain) -> tuple:
+    """(lower, upper) corners of the mesh's bounding box (on every rank)."""
+    from nonlocal_fem._dolfinx import MPI
+    x = domain.mesh.geometry.x[:, :domain.gdim]
+    comm = domain.mesh.comm
+    lo = np.full(domain.gdim, np.inf) if len(x) == 0 else x.min(axis=0)
+    hi = np.full(domain.gdim, -np.inf) if len(x) == 0 else x.max(axis=0)
+    return comm.allreduce(lo, op=MPI.MIN), comm.allreduce(hi, op=MPI.MAX)
+
+
+def _r_min(domain) -> float:
+    from nonlocal_fem._dolfinx import MPI
+    x = domain.mesh.geometry.x
+    r = x[:, 0] if domain.gdim == 1 else np.hypot(x[:, 0], x[:, 1])
+    return domain.mesh.comm.allreduce(float(r.min()) if len(r) else np.inf, op=MPI.MIN)
+
+
+def _check_domain(case, domain) -> None:
+    """The checks that need the built mesh: scale separation and the flow's geometry
+    (from the mesh's bounding box) for read meshes, the boundary names of every
+    condition. Collective: every rank gets the same answer."""
+    lo, hi = _domain_extent(domain)
+    if case.mesh_kind in ("gmsh", "xdmf"):
+        size = hi - lo
+        check_scale_separation(case.model.grain.d, float(size.min()),
+                               "smallest side of its bounding box")
+        if not isinstance(case.flow, dict):
+            t = 0 if domain.gdim == 1 else 1
+            check_flow_geometry(case.flow, float(lo[t]), float(hi[t]), domain.gdim,
+                                _r_min(domain) if isinstance(case.flow, flows.Annular) else None,
+                                f"the mesh {case.mesh_args['path']!r}")
+    seen = {}
+    for i, bc in enumerate(case.bcs):
+        try:
+            tag = domain.tag(bc.where)
+        except ValueError as exc:
+            raise CaseError(f"[bc #{i + 1}]: where = {_show(bc.where)}: {exc}") from exc
+        if tag in seen:
+            raise CaseError(f"[bc #{i + 1}]: where = {_show(bc.where)}: that boundary already has "
+                            f"a condition ([bc #{seen[tag] + 1}]); one condition per boundary")
+        seen[tag] = i
+    if isinstance(case.flow, dict):
+        for key in ("walls", "free_surfaces"):
+            for w in case.flow[key]:
+                where = getattr(w, "where", w)
+                try:
+                    domain.tag(where)
+                except ValueError as exc:
+                    raise CaseError(f"[flow]: {key}: {exc}") from exc
+
+
+def _source_prefix(source: str) -> str:
+    return f"case file {source!r}: " if source else ""
+
+
+def _build_domain(mesh_kind: str, args: dict, source: str = ""):
+    """Build the mesh; an unreadable or unusable mesh file is a CaseError naming it."""
+    try:
+        return _mesh_builders()[mesh_kind](**args)
+    except (ValueError, OSError, RuntimeError) as exc:
+        key = " path" if "path" in args else ""
+        raise CaseError(f"{_source_prefix(source)}[mesh]{key}: {str(exc).splitlines()[0]}") from exc
 
 
 @dataclass(frozen=True)
@@ -170,13 +477,19 @@ class Case:
     source: str = ""
 
     def domain(self):
-        """Build the mesh (raises FileNotFoundError/ValueError for a bad mesh file)."""
-        return _mesh_builders()[self.mesh_kind](**self.mesh_args)
+        """Build the mesh (raises CaseError for a missing or unreadable mesh file)."""
+        return _build_domain(self.mesh_kind, self.mesh_args, self.source)
 
     def problem(self, domain=None):
+        """The solver's problem, after the checks that need the mesh (the boundary
+        names, and for a read mesh the grain size and the flow's geometry)."""
         from nonlocal_fem.solve import Problem
-        return Problem(domain or self.domain(), self.model, self.flow, self.bcs,
-                       self.wall_velocity)
+        domain = domain or self.domain()
+        try:
+            _check_domain(self, domain)
+        except CaseError as exc:
+            raise CaseError(f"{_source_prefix(self.source)}{exc}") from exc
+        return Problem(domain, self.model, self.flow, self.bcs, self.wall_velocity)
 
     def parameters(self) -> dict:
         """Everything the case sets, for summary.json."""
@@ -185,38 +498,45 @@ class Case:
                 "wall_velocity": self.wall_velocity}
 
 
-def parse_case(data: dict, base: Path = Path(".")) -> Case:
-    """Validate a case given as a dict (the parsed TOML)."""
-    from nonlocal_fem.solve import SolverOptions
+def _mesh(data: dict, base: Path) -> tuple[str, dict]:
+    """[mesh]: the builder and its checked arguments (sizes and cell counts checked by
+    mesh.py's own rules, without building anything)."""
+    from nonlocal_fem import mesh
 
-    unknown = set(data) - set(TABLES)
-    if unknown:
-        raise CaseError(f"unknown table(s) {sorted(unknown)}; allowed: {', '.join(TABLES)}")
-    for t in ("mesh", "flow"):
-        if t not in data:
-            raise CaseError(f"missing table [{t}]")
-
-    m = dict(data["mesh"])
+    m = _table(data, "mesh")
     kind = _kind("mesh", m, MESH_KINDS)
-    builder = _mesh_builders()[kind]
-    mesh_args = _check("mesh", m, builder)
-    if "path" in mesh_args:
-        mesh_args["path"] = str((base / mesh_args["path"]).resolve())
+    args = _check("mesh", m, _mesh_builders()[kind])
+    try:
+        if kind == "interval":
+            mesh.check_interval(**args)
+        elif kind == "rectangle":
+            mesh.check_rectangle(args["Lx"], args["H"], args["nx"], args["ny"])
+    except ValueError as exc:
+        raise CaseError(f"[mesh]: {exc}") from exc
+    if kind in ("gmsh", "xdmf"):
+        if not (isinstance(args["path"], str) and args["path"]):
+            raise CaseError(f"[mesh]: path = {_show(args['path'])} must name a mesh file (a string)")
+        args["path"] = str((base / args["path"]).resolve())
+    if kind == "gmsh" and "size_factor" in args:
+        _number("mesh", "size_factor", args["size_factor"], _open(0.0, 100.0))
+    return kind, args
 
+
+def _model(data: dict, base: Path) -> rheology.NonlocalModel:
     grain = _make("material", rheology.Grain,
-                  _check("material", data.get("material", {}), rheology.Grain))
-    law_t = dict(data.get("law", {"kind": "linear"}))
+                  _check("material", _table(data, "material", {}), rheology.Grain))
+    law_t = _table(data, "law", {"kind": "linear"})
     law_cls = LAWS[_kind("law", law_t, LAWS)]
     law = _make("law", law_cls, _check("law", law_t, law_cls))
 
-    cl = dict(data.get("closure", {"kind": "cluster"}))
-    c = cl.pop("c", 1.0 / 24.0)
-    if not isinstance(c, (int, float)) or isinstance(c, bool):
-        raise CaseError(f"[closure]: c = {c!r} must be a number (1/24 square, 1/32 disc)")
+    cl = _table(data, "closure", {"kind": "cluster"})
+    c = _number("closure", "c", cl.pop("c", 1.0 / 24.0), Range(1e-3, 1.0))
     ckind = _kind("closure", cl, CLOSURES)
     cls = CLOSURES[ckind]
     if ckind == "profile" and "path" in cl:
         from nonlocal_fem.io import read_csv
+        if not isinstance(cl["path"], str) or not cl["path"]:
+            raise CaseError(f"[closure]: path = {_show(cl['path'])} must name a CSV file")
         p = base / cl.pop("path")
         try:
             cols = read_csv(p)
@@ -228,33 +548,54 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
     if ckind == "profile":
         kw = {k: (np.asarray(v, float) if k in ("s", "ell") else v) for k, v in kw.items()}
     closure = _make("closure", cls, kw)
-    model = _make("closure", rheology.NonlocalModel,
-                  {"grain": grain, "law": law, "closure": closure, "c": float(c)})
+    return _make("closure", rheology.NonlocalModel,
+                 {"grain": grain, "law": law, "closure": closure, "c": c})
 
-    fl = dict(data["flow"])
+
+def _extent(kind: str, args: dict) -> tuple | None:
+    """(smallest side, transverse lo, hi) of a built-in mesh from its arguments."""
+    if kind == "interval":
+        y0 = args.get("y0", 0.0)
+        return args["H"], y0, y0 + args["H"]
+    if kind == "rectangle":
+        return min(args["Lx"], args["H"]), 0.0, args["H"]
+    return None
+
+
+def parse_case(data: dict, base: Path = Path(".")) -> Case:
+    """Validate a case given as a dict (the parsed TOML)."""
+    from nonlocal_fem.solve import SolverOptions
+
+    if not isinstance(data, dict):
+        raise CaseError(f"a case is a table of tables, got {_show(data)}")
+    unknown = set(data) - set(TABLES)
+    if unknown:
+        raise CaseError(f"unknown table(s) {sorted(unknown)}; allowed: {', '.join(TABLES)}")
+    kind, mesh_args = _mesh(data, base)
+    fl = _table(data, "flow")
+    model = _model(data, base)
+    extent = _extent(kind, mesh_args)
+    if extent is not None:
+        check_scale_separation(model.grain.d, extent[0],
+                               "[mesh] H" if kind == "interval" else "smallest side")
+
     if fl.get("kind") == "anti-plane":
         return _parse_anti_plane(data, fl, kind, mesh_args, model)
-    wall_velocity = fl.pop("wall_velocity", 0.0)
-    if not isinstance(wall_velocity, (int, float)) or isinstance(wall_velocity, bool):
-        raise CaseError(f"[flow]: wall_velocity = {wall_velocity!r} must be a number (m/s)")
+    wall_velocity = _number("flow", "wall_velocity", fl.pop("wall_velocity", 0.0), VELOCITY)
     fcls = FLOWS[_kind("flow", fl, FLOWS)]
     fkw = _check("flow", fl, fcls)
     if fcls is flows.StressField:
         for k in ("mu", "P"):
-            if not isinstance(fkw.get(k), (int, float)):
-                raise CaseError(f"[flow]: kind = 'uniform' needs numbers mu and P, got "
-                                f"{k} = {fkw.get(k)!r}")
+            _number("flow", k, fkw.get(k), _ranges()[flows.StressField][k])
     flow = _make("flow", fcls, fkw)
+    if extent is not None:
+        given = ", ".join(f"{k} = {mesh_args[k]:g}" for k in ("y0", "H") if k in mesh_args)
+        check_flow_geometry(flow, extent[1], extent[2], 1 if kind == "interval" else 2,
+                            extent[1] if kind == "interval" else None, f"the mesh ([mesh] {given})")
 
     bcs = _bcs(data)
-
-    options = _make("solver", SolverOptions, _check("solver", data.get("solver", {}), SolverOptions))
-    out = dict(OUTPUT_KEYS)
-    for k, v in data.get("output", {}).items():
-        if k not in OUTPUT_KEYS or not isinstance(v, bool):
-            raise CaseError(f"[output]: {k} = {v!r}; allowed: vtx, figure (true/false)")
-        out[k] = v
-    return Case(kind, mesh_args, model, flow, tuple(bcs), options, float(wall_velocity), out)
+    options = _solver("solver", _table(data, "solver", {}), SolverOptions)
+    return Case(kind, mesh_args, model, flow, tuple(bcs), options, wall_velocity, _output(data))
 
 
 @dataclass(frozen=True)
@@ -281,7 +622,7 @@ class CoupledCase:
                 args[k] = max(2, int(round(args[k] / coarsen)))
         elif coarsen != 1.0:
             args["size_factor"] = coarsen * args.get("size_factor", 1.0)
-        return _mesh_builders()[self.mesh_kind](**args)
+        return _build_domain(self.mesh_kind, args, self.source)
 
     def problems(self) -> list:
         """The problems of the mesh sequence, coarse to fine (just the case's problem
@@ -290,10 +631,15 @@ class CoupledCase:
 
     def problem(self, domain=None):
         from nonlocal_fem.coupled import AntiPlaneProblem
+        domain = domain or self.domain()
         try:
-            return AntiPlaneProblem(domain or self.domain(), self.model, bcs=self.bcs, **self.flow)
+            _check_domain(self, domain)
+        except CaseError as exc:
+            raise CaseError(f"{_source_prefix(self.source)}{exc}") from exc
+        try:
+            return AntiPlaneProblem(domain, self.model, bcs=self.bcs, **self.flow)
         except (ValueError, TypeError) as exc:
-            raise CaseError(f"[flow] anti-plane: {exc}") from exc
+            raise CaseError(f"{_source_prefix(self.source)}[flow] anti-plane: {exc}") from exc
 
     def parameters(self) -> dict:
         return {"mesh": {"kind": self.mesh_kind, **self.mesh_args}, "model": self.model,
@@ -302,15 +648,10 @@ class CoupledCase:
 
 
 def _names(table: str, key: str, value) -> tuple:
-    if not (isinstance(value, list) and all(isinstance(v, (str, int)) for v in value)):
-        raise CaseError(f"[{table}]: {key} = {value!r} must be a list of boundary names")
+    if not (isinstance(value, list) and all(isinstance(v, (str, int)) and not isinstance(v, bool)
+                                            for v in value)):
+        raise CaseError(f"[{table}]: {key} = {_show(value)} must be a list of boundary names")
     return tuple(value)
-
-
-def _number(table: str, key: str, value) -> float:
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise CaseError(f"[{table}]: {key} = {value!r} must be a number")
-    return float(value)
 
 
 def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
@@ -328,52 +669,50 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
     walls = {w: 0.0 for w in _names("flow", "walls", fl.get("walls", []))}
     moving = fl.get("wall_velocity", {})
     if not isinstance(moving, dict):
-        raise CaseError(f"[flow]: wall_velocity = {moving!r} must be a table {{name = m/s}}")
+        raise CaseError(f"[flow]: wall_velocity = {_show(moving)} must be a table {{name = m/s}}")
     for name, value in moving.items():
-        walls[name] = _number("flow", f"wall_velocity.{name}", value)
+        walls[name] = _number("flow", f"wall_velocity.{name}", value, VELOCITY)
+    body_force = _number("flow", "body_force", fl.get("body_force", 0.0),
+                         Range(-1e7, 1e7, "N/m^3"))
+    if body_force == 0 and not any(v != 0 for v in walls.values()):
+        raise CaseError("[flow]: body_force = 0 and no moving wall (wall_velocity): nothing drives "
+                        "the flow; set body_force != 0 [N/m^3] or a wall velocity [m/s]")
     p = fl.get("pressure", 1000.0)
+    if isinstance(p, dict):
+        p = dict(p)
+        pkind = _kind("flow.pressure", p, ("uniform", "hydrostatic"))
+        pcls = coupled.UniformPressure if pkind == "uniform" else coupled.HydrostaticPressure
+        pressure = _make("flow.pressure", pcls, _check("flow.pressure", p, pcls))
+    else:
+        pressure = coupled.UniformPressure(_number("flow", "pressure", p, PRESSURE))
+    local = fl.get("local", False)
+    if not isinstance(local, bool):
+        raise CaseError(f"[flow]: local = {_show(local)} must be true or false")
     try:
-        if isinstance(p, dict):
-            p = dict(p)
-            pkind = _kind("flow.pressure", p, ("uniform", "hydrostatic"))
-            pcls = coupled.UniformPressure if pkind == "uniform" else coupled.HydrostaticPressure
-            pressure = pcls(**_check("flow.pressure", p, pcls))
-        else:
-            pressure = coupled.UniformPressure(_number("flow", "pressure", p))
-        flow = {"body_force": _number("flow", "body_force", fl.get("body_force", 0.0)),
-                "pressure": pressure,
+        flow = {"body_force": body_force, "pressure": pressure,
                 "walls": tuple(coupled.Wall(n, v) for n, v in walls.items()),
                 "free_surfaces": _names("flow", "free_surfaces", fl.get("free_surfaces", [])),
-                "local": fl.get("local", False)}
+                "local": local}
     except (ValueError, TypeError) as exc:
         raise CaseError(f"[flow]: {exc}") from exc
-    if not isinstance(flow["local"], bool):
-        raise CaseError(f"[flow]: local = {flow['local']!r} must be true or false")
     bcs = _bcs(data)
-    solver = dict(data.get("solver", {}))
+    solver = _table(data, "solver", {})
     sequence = _mesh_sequence(solver.pop("mesh_sequence", []), mesh_kind, mesh_args, flow)
-    options = _make("solver", coupled.CoupledOptions,
-                    _check("solver", solver, coupled.CoupledOptions))
-    out = dict(OUTPUT_KEYS)
-    for k, v in data.get("output", {}).items():
-        if k not in OUTPUT_KEYS or not isinstance(v, bool):
-            raise CaseError(f"[output]: {k} = {v!r}; allowed: vtx, figure (true/false)")
-        out[k] = v
+    options = _solver("solver", solver, coupled.CoupledOptions)
     # the walls, free surfaces and bcs name boundaries: checked against the mesh when the
     # problem is built (CoupledCase.problem), before any solve
-    return CoupledCase(mesh_kind, mesh_args, model, flow, tuple(bcs), options, out,
+    return CoupledCase(mesh_kind, mesh_args, model, flow, tuple(bcs), options, _output(data),
                        mesh_sequence=sequence)
 
 
 def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
-    """[solver] mesh_sequence: coarsening factors > 1, decreasing, on a mesh that can
-    be coarsened (a rectangle, or a gmsh .geo script), for the non-local problem."""
+    """[solver] mesh_sequence: coarsening factors in (1, 100], decreasing, on a mesh that
+    can be coarsened (a rectangle, or a gmsh .geo script), for the non-local problem."""
     ok = isinstance(value, list) and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) and v > 1 for v in value) \
-        and all(a > b for a, b in zip(value, value[1:]))
+        _open(1.0, 100.0).contains(v) for v in value) and all(a > b for a, b in zip(value, value[1:]))
     if not ok:
-        raise CaseError(f"[solver]: mesh_sequence = {value!r} must be a list of decreasing "
-                        "coarsening factors > 1 (e.g. [4, 2])")
+        raise CaseError(f"[solver]: mesh_sequence = {_show(value)} must be a list of decreasing "
+                        "coarsening factors > 1 (e.g. [4, 2]), at most 100")
     if value and not (mesh_kind == "rectangle" or (
             mesh_kind == "gmsh" and str(mesh_args.get("path", "")).endswith(".geo"))):
         raise CaseError(f"[solver]: mesh_sequence needs a mesh that can be made coarser: "
@@ -385,13 +724,27 @@ def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
 
 
 def load_case(path) -> Case:
-    """Read and validate a TOML case file."""
+    """Read and validate a TOML case file (UTF-8). Every problem is a CaseError whose
+    message starts with the file's name."""
     path = Path(path)
+    where = f"case file {str(path)!r}"
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
     except FileNotFoundError:
-        raise CaseError(f"case file {str(path)!r} does not exist") from None
+        raise CaseError(f"{where} does not exist") from None
+    except OSError as exc:
+        raise CaseError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CaseError(f"{where} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                        f"{exc.start}): save it as UTF-8") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError(f"case file {str(path)!r} is not valid TOML: {exc}") from exc
-    case = parse_case(data, path.parent)
+        raise CaseError(f"{where} is not valid TOML: {exc}") from None
+    try:
+        case = parse_case(data, path.parent)
+    except CaseError as exc:
+        raise CaseError(f"{where}: {exc}") from exc
     return dataclasses.replace(case, source=str(path.resolve()))

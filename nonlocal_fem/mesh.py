@@ -81,17 +81,69 @@ def _tag_sides(mesh, sides: dict[str, tuple[int, callable]]) -> Domain:
     return Domain(mesh, tags, {name: v for name, (v, _) in sides.items()})
 
 
+# Upper bound on the cell count of a built mesh: a 1D solve takes about 0.8 kB per cell
+# (measured: 10^6 cells, 0.8 GB), so 10^7 cells fit in the memory of a workstation; a
+# typo such as n = 10**12 is refused before any allocation.
+MAX_CELLS = 10**7
+# Lengths [m] a builder accepts: finite, in [MIN_LENGTH, MAX_LENGTH] (DOLFINx refuses
+# an interval shorter than the machine epsilon); coordinates |x| <= MAX_LENGTH.
+MIN_LENGTH, MAX_LENGTH = 1.0e-9, 1.0e3
+
+
 def _count(name: str, n) -> int:
-    if not (isinstance(n, (int, np.integer)) and n >= 1):
-        raise ValueError(f"{name} must be an integer >= 1, got {n!r}")
+    if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and 1 <= n <= MAX_CELLS):
+        raise ValueError(f"{name} = {n!r} must be an integer in [1, {MAX_CELLS:.0e}] "
+                         "(at most that many cells fit in memory)")
     return int(n)
 
 
+def _length(name: str, value) -> float:
+    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            and np.isfinite(value) and MIN_LENGTH <= value <= MAX_LENGTH):
+        raise ValueError(f"{name} = {value!r} must be a finite length in [{MIN_LENGTH:g}, "
+                         f"{MAX_LENGTH:g}] m")
+    return float(value)
+
+
+def _coordinate(name: str, value) -> float:
+    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            and np.isfinite(value) and abs(value) <= MAX_LENGTH):
+        raise ValueError(f"{name} = {value!r} must be a finite coordinate in "
+                         f"[-{MAX_LENGTH:g}, {MAX_LENGTH:g}] m")
+    return float(value)
+
+
+def _cell_size(name: str, L: float, n: int, origin: float) -> None:
+    """Cells must be distinguishable in floating point: L/n > 1e-12 (|origin| + L)."""
+    if not L / n > 1e-12 * (abs(origin) + L):
+        raise ValueError(f"{name}: cells of {L / n:.3g} m cannot be told apart at coordinates of "
+                         f"{abs(origin) + L:.3g} m (need a cell size > 1e-12 times the coordinates)")
+
+
+def check_interval(H, n, y0=0.0) -> None:
+    """Validate the arguments of :func:`interval` (raises ValueError naming the value)."""
+    H, y0 = _length("H", H), _coordinate("y0", y0)
+    n = _count("n", n)
+    _cell_size("H/n", H, n, y0)
+
+
+def check_rectangle(Lx, H, nx, ny) -> None:
+    """Validate the sizes and cell counts of :func:`rectangle` (2 triangles a square
+    counted against :data:`MAX_CELLS`)."""
+    Lx, H = _length("Lx", Lx), _length("H", H)
+    nx, ny = _count("nx", nx), _count("ny", ny)
+    if 2 * nx * ny > MAX_CELLS:
+        raise ValueError(f"nx * ny = {nx} * {ny} gives {2 * nx * ny:.3g} triangles: at most "
+                         f"{MAX_CELLS:.0e} cells fit in memory")
+    _cell_size("Lx/nx", Lx, nx, 0.0)
+    _cell_size("H/ny", H, ny, 0.0)
+
+
 def interval(H: float, n: int, y0: float = 0.0, comm=MPI.COMM_WORLD) -> Domain:
-    """The interval [y0, y0 + H] with n cells; boundaries "bottom" (1) and "top" (2)."""
-    if not H > 0:
-        raise ValueError(f"interval length H must be > 0, got {H!r}")
-    n = _count("number of cells", n)
+    """The interval [y0, y0 + H] with n cells; boundaries "bottom" (1) and "top" (2).
+
+    H [m] in [1e-9, 1e3], |y0| <= 1e3 m, 1 <= n <= :data:`MAX_CELLS`."""
+    check_interval(H, n, y0)
     mesh = dolfinx.mesh.create_interval(comm, n, [y0, y0 + H])
     tol = 1e-12 * H
     return _tag_sides(mesh, {
@@ -111,8 +163,7 @@ def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
     or "left", two corners of the rectangle lie in a single triangle with two edges on
     the boundary; "crossed" (four triangles per square) has none, which matters when
     both sides are no-slip walls (:mod:`nonlocal_fem.coupled`)."""
-    if not (Lx > 0 and H > 0):
-        raise ValueError(f"rectangle sizes must be > 0, got Lx={Lx!r}, H={H!r}")
+    check_rectangle(Lx, H, nx, ny)
     cells = {"triangle": dolfinx.mesh.CellType.triangle,
              "quadrilateral": dolfinx.mesh.CellType.quadrilateral}
     if cell not in cells:
@@ -122,7 +173,7 @@ def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
     extra = {} if cell != "triangle" else {
         "diagonal": getattr(dolfinx.mesh.DiagonalType, diagonal.replace("/", "_"))}
     mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [Lx, H]],
-                                         [_count("nx", nx), _count("ny", ny)], cells[cell], **extra)
+                                         [nx, ny], cells[cell], **extra)
     tx, ty = 1e-12 * Lx, 1e-12 * H
     return _tag_sides(mesh, {
         "left": (1, lambda x: np.isclose(x[0], 0.0, atol=tx)),
@@ -239,10 +290,23 @@ def read_xdmf(path, mesh_name: str = "mesh", facet_name: str | None = "facets",
     XDMF stores no boundary names: pass ``names`` (name -> tag value) to use them.
     """
     path = _readable(path)
-    with dolfinx.io.XDMFFile(comm, str(path), "r") as f:
-        mesh = f.read_mesh(name=mesh_name)
-        tags = None
-        if facet_name is not None:
-            mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
-            tags = f.read_meshtags(mesh, name=facet_name)
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if b"<Xdmf" not in head:
+        raise ValueError(f"could not read XDMF mesh {str(path)!r}: not an XDMF file (no <Xdmf> "
+                         "element in its first 4 kB); pass the .xdmf file DOLFINx or meshio wrote")
+    for name, tag in (names or {}).items():
+        if not (isinstance(name, str) and isinstance(tag, (int, np.integer))
+                and not isinstance(tag, bool)):
+            raise ValueError(f"names: {name!r} = {tag!r}: boundary names map to integer tags")
+    try:
+        with dolfinx.io.XDMFFile(comm, str(path), "r") as f:
+            mesh = f.read_mesh(name=mesh_name)
+            tags = None
+            if facet_name is not None:
+                mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
+                tags = f.read_meshtags(mesh, name=facet_name)
+    except RuntimeError as exc:  # a missing .h5, a wrong mesh or tag name, a broken file
+        raise ValueError(f"could not read XDMF mesh {str(path)!r} (mesh_name = {mesh_name!r}, "
+                         f"facet_name = {facet_name!r}): {str(exc).splitlines()[0]}") from exc
     return Domain(mesh, tags, dict(names or {}))
