@@ -4,6 +4,7 @@ only, ends with exit code 2 and one ``nonlocal-fem: error:`` line on stderr, wit
 traceback, within a timeout. Launched as ``mpiexec -n 2 python -m mpi4py``, as
 tests/test_mpi.py does."""
 
+import hashlib
 import json
 import os
 import subprocess
@@ -125,3 +126,34 @@ def test_an_exception_on_one_rank_ends_the_job(mode, match, clean):
     rank 0 prints rank 1's message), or, rank 0 being stuck in a collective, rank 1
     aborts the job after the timeout."""
     assert_one_line_error(mpirun(HERE / "mpi_agree.py", mode, timeout=120), match, clean)
+
+
+def tree(path: Path) -> dict:
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.mpi
+def test_sigkill_of_rank_0_during_the_swap_on_two_ranks(tmp_path):
+    """Rank 0 killed before the swap: the previous result intact; killed right after the
+    exchange: the new result complete (summary.json naming it, exactly its files)."""
+    out = tmp_path / "out"
+    assert cli("solve", ROOT / "examples" / "plane_shear.toml", "--out", out).returncode == 0
+    old = tree(out)
+    new_case = tmp_path / "nofig.toml"
+    new_case.write_text((ROOT / "examples" / "poiseuille.toml").read_text()
+                        + "\n[output]\nfigure = false\n")
+    for point, want in (("staged", "old"), ("exchanged", "new")):
+        env = dict(os.environ, OMP_NUM_THREADS="1", NONLOCAL_FEM_TEST_KILL_AT=point)
+        res = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, "-m", "mpi4py", "-m",
+                              "nonlocal_fem.cli", "solve", str(new_case), "--out", str(out)],
+                             env=env, capture_output=True, text=True, timeout=TIMEOUT)
+        assert res.returncode != 0, point
+        if want == "old":
+            assert tree(out) == old, point
+        else:
+            summary = json.loads((out / "summary.json").read_text())
+            assert summary["case"] == str(new_case)
+            assert {p.name for p in out.iterdir()} == set(summary["files"]) | {"summary.json"}
+    res = cli("solve", new_case, "--out", out)     # a clean run removes the orphans
+    assert res.returncode == 0 and not list(tmp_path.glob(".out.*"))
