@@ -1,7 +1,12 @@
 """Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem demo``,
 ``nonlocal-fem calibrate RUN... --out params.toml``, ``nonlocal-fem validate --out DIR``.
 
-Thin: parses, calls the library, reports.
+Thin: parses, calls the library, reports. Every error ends as one line on stderr,
+``nonlocal-fem: error: ...``, and exit code 2 (``--debug`` adds the traceback); under
+MPI (``mpiexec -n N python -m mpi4py -m nonlocal_fem.cli ...``) the outcome is agreed on
+by all ranks (:mod:`nonlocal_fem.parallel`), rank 0 prints the progress, results and the
+error line, and output directories are written all-or-nothing
+(:class:`nonlocal_fem.io.ResultDir`).
 """
 
 from __future__ import annotations
