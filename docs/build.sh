@@ -8,7 +8,7 @@
 set -euo pipefail
 DOCS="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 ROOT="$(dirname "$DOCS")"
-PY="${PYTHON:-$ROOT/.venv/bin/python}"
+PY="${DOCS_PYTHON:-$ROOT/.venv/bin/python}"   # not PYTHON: that picks the venv's interpreter in make
 OUT="$DOCS/_build"
 MODE=cache
 while [ $# -gt 0 ]; do

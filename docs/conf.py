@@ -6,6 +6,7 @@ without executing them (``tests/test_docs.py``).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 from importlib import metadata
@@ -39,11 +40,10 @@ extensions = [
     "docstrings",  # docstrings that are not valid reST shown verbatim
     "testdoc",  # _generated/tests.md from the test modules' docstrings
 ]
-try:  # MathJax shipped with the site (no CDN: the docs read offline)
-    import sphinx_mathjax_offline  # noqa: F401
+# MathJax shipped with the site (no CDN: the docs read offline); the package's module
+# name has hyphens
+if importlib.util.find_spec("sphinx-mathjax-offline") is not None:
     extensions.append("sphinx-mathjax-offline")
-except ImportError:
-    pass
 
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "_generated", "Thumbs.db", ".DS_Store", "**.ipynb_checkpoints", "build.sh"]

@@ -40,6 +40,7 @@ FALLBACK = {
     "facet_name": "name of the facet tags in the XDMF file (none: no tags)",
     "names": "table {boundary name = tag value} (XDMF stores no names)",
     "where": "boundary name or tag",
+    "ell": "the cluster size [m], > 0",
 }
 
 
@@ -81,6 +82,7 @@ def _type_text(annotation) -> str:
     text = str(text).replace("typing.", "").replace("collections.abc.", "")
     text = text.replace("numpy.ndarray", "array").replace("np.ndarray", "array")
     text = re.sub(r"<class '(\w+)'>", r"\1", text)
+    text = re.sub(r"\b(ndarray|array)\b", "list of numbers", text)  # a TOML array
     return text.replace("NoneType", "None")
 
 
@@ -188,7 +190,7 @@ def render() -> str:
         textwrap.dedent(_layout(case)).strip("\n"),
         "```",
         "",
-        f"Tables: {', '.join(f'`[{t}]`' for t in case.TABLES)}.",
+        f"Tables: {', '.join(f'`[[{t}]]`' if t == 'bc' else f'`[{t}]`' for t in case.TABLES)}.",
         "",
     ]
     known = set()

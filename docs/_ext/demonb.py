@@ -9,7 +9,10 @@ Before Sphinx reads the sources, each ``demos/NAME.py`` becomes ``docs/demos/NAM
   ``docs/_build/.demo-cache/`` under the SHA-256 of the demo's source, so a demo runs
   again only when its source changes (as jupyter-cache keys on code cells;
   ``demo_execution = "force"`` runs them all again, e.g. after a change of the library);
-* ``"off"`` (the fast mode of ``tests/test_docs.py``): the notebooks without outputs.
+* ``"off"`` (the fast mode of ``tests/test_docs.py``): nothing is executed; a demo whose
+  current source has been executed before (the cache) is shown with its outputs, any
+  other without them. Builds in either mode write the same notebook for a cached demo,
+  so a fast build next to a full one does not undo it.
 
 In the fast mode a note under the title says that the outputs are missing, so that a
 page without figures is never mistaken for a broken demo.
@@ -67,22 +70,21 @@ def build(srcdir: Path, root: Path, mode: str, cache: Path, timeout: int = 1200,
         target = out_dir / f"{demo.stem}.ipynb"
         source = demo.read_bytes()
         key = hashlib.sha256(source).hexdigest()[:16]
-        if mode == "off":
+        cached = cache / f"{demo.stem}-{key}.ipynb"
+        if mode != "force" and cached.exists():  # executed before from this very source
+            nb = nbformat.read(cached, as_version=4)
+        elif mode == "off":
             nb = jupytext.reads(source.decode(), fmt="py:percent")
             nb.cells.insert(1, nbformat.v4.new_markdown_cell(
                 "```{note}\nThis page was built in the fast mode: the demo's code without its "
                 "outputs. `make docs` executes it.\n```"))
         else:
-            cached = cache / f"{demo.stem}-{key}.ipynb"
-            if mode == "cache" and cached.exists():
-                nb = nbformat.read(cached, as_version=4)
-            else:
-                log(f"[demonb] executing demos/{demo.name} ...")
-                nb = _execute(jupytext.reads(source.decode(), fmt="py:percent"), root, timeout)
-                _clean(nb)
-                for old in cache.glob(f"{demo.stem}-*.ipynb"):
-                    old.unlink()
-                nbformat.write(nb, cached)
+            log(f"[demonb] executing demos/{demo.name} ...")
+            nb = _execute(jupytext.reads(source.decode(), fmt="py:percent"), root, timeout)
+            _clean(nb)
+            for old in cache.glob(f"{demo.stem}-*.ipynb"):
+                old.unlink()
+            nbformat.write(nb, cached)
         nb.metadata.setdefault("kernelspec", {"name": "python3", "display_name": "Python 3",
                                               "language": "python"})
         nb.metadata["nonlocal_fem_docs"] = {"execution": mode, "source": f"demos/{demo.name}",
@@ -101,7 +103,8 @@ def _config_inited(app, config):
     from sphinx.util import logging
 
     srcdir = Path(app.srcdir)
-    build(srcdir, srcdir.parent, config.demo_execution, Path(app.outdir).parent / ".demo-cache",
+    # one cache for every output directory (the fast build of the tests uses it too)
+    build(srcdir, srcdir.parent, config.demo_execution, srcdir / "_build" / ".demo-cache",
           log=logging.getLogger(__name__).info)
 
 
