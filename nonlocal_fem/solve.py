@@ -483,11 +483,11 @@ def resolution(V, g, gb, ell, scale: float) -> float:
     cells = np.arange(n_cells, dtype=np.int32)
     dofs = V.dofmap.list[:n_cells]
     h = dolfinx.cpp.mesh.h(mesh._cpp_object, tdim, cells)
-    if tdim > 1 and n_cells:
+    if tdim > 1:  # on every rank: the Expression's JIT compilation is collective
         import basix
         mid = basix.geometry(mesh.basix_cell()).mean(axis=0, keepdims=True)
         grad = dolfinx.fem.Expression(ufl.grad(g), mid).eval(mesh, cells)
-        grad = np.asarray(grad).reshape(n_cells, -1)[:, :gdim]
+        grad = np.asarray(grad).reshape(n_cells, -1, gdim)[:, 0, :]
         norm = np.linalg.norm(grad, axis=1)
         n = grad / np.where(norm > 0, norm, 1.0)[:, None]
         x = mesh.geometry.x[mesh.geometry.dofmaps[0][:n_cells]][:, :, :gdim]
