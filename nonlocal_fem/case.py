@@ -2,8 +2,16 @@
 
 The keys of each table are the parameter names of the dataclass or builder they feed,
 so the defaults live in one place (the Python signatures). Every key and type is
-checked before any mesh is built: an unknown key, a wrong type or a bad value raises
-:class:`CaseError` naming the table, the key, the value and what is allowed.
+checked before any mesh is built: an unknown or missing key, a wrong type or a bad
+value raises :class:`CaseError` naming the table, the key, the value and what is
+allowed. Every number must be finite and inside a physical :class:`Range` (the table
+``_ranges``; mesh sizes and cell counts by mesh.py's ``check_interval`` /
+``check_rectangle``: at most ``mesh.MAX_CELLS`` cells). Consistency: a Poiseuille
+channel's ``H``, ``y0`` are the mesh's sides, an incline's layer contains the mesh, an
+annulus lies outside ``R_in``, the grain is 10 times smaller than the domain
+(:func:`check_scale_separation`); for a mesh file these, the file's format and every
+boundary name are checked when the problem is built (``Case.problem``), before a solve.
+A case file must be UTF-8 TOML; :func:`load_case` prefixes every message with its name.
 
 Layout (see ``examples/*.toml``; all values SI)::
 
@@ -113,8 +121,6 @@ def _open(lo, hi, unit=""):
 
 # Physical bounds, wide enough for any laboratory or field granular flow, narrow enough
 # that no product of them overflows (t0 = d sqrt(rho/P), I = gdot t0, ...).
-LENGTH = Range(1e-9, 1e3, "m")  # as mesh.MIN_LENGTH, mesh.MAX_LENGTH
-COORDINATE = Range(-1e3, 1e3, "m")
 PRESSURE = Range(1e-6, 1e10, "Pa")
 DENSITY = Range(1.0, 1e5, "kg/m^3")
 STRESS_RATIO = Range(0.0, 10.0)
@@ -131,17 +137,19 @@ NEG_TOL = Range(0.0, 1.0, hi_open=True)
 MIN_GRAINS_ACROSS = 10
 
 
-def _solver_ranges(options_cls) -> dict:
-    return {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS,
-            "negative_tol": NEG_TOL, "lu_max_dofs": Range(0, 10**9, integer=True),
-            "I_reg": Range(0.0, 1.0, lo_open=True, hi_open=True)}
+SOLVER_RANGES = {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS,
+                 "negative_tol": NEG_TOL, "lu_max_dofs": Range(0, 10**9, integer=True),
+                 "I_reg": Range(0.0, 1.0, lo_open=True, hi_open=True)}
 
 
 @functools.lru_cache(maxsize=1)
 def _ranges() -> dict:
-    """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py)."""
-    from nonlocal_fem import coupled
+    """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py),
+    whose length bounds the other lengths share."""
+    from nonlocal_fem import coupled, mesh
     from nonlocal_fem.solve import SolverOptions
+    LENGTH = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
+    COORDINATE = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
     unit_open = Range(0.0, 1.0, lo_open=True, hi_open=True)
     return {
         rheology.Grain: {"d": GRAIN_SIZE, "rho": DENSITY},
@@ -162,8 +170,8 @@ def _ranges() -> dict:
         forms.ShearRate: {"value": SHEAR_RATE},
         forms.Flux: {"value": Range(-1e9, 1e9, "1/(s m)")},
         forms.Robin: {"alpha": Range(0.0, 1e9, "1/m"), "value": SHEAR_RATE},
-        SolverOptions: _solver_ranges(SolverOptions),
-        coupled.CoupledOptions: _solver_ranges(coupled.CoupledOptions),
+        SolverOptions: SOLVER_RANGES,
+        coupled.CoupledOptions: SOLVER_RANGES,
         coupled.UniformPressure: {"P": PRESSURE},
         coupled.HydrostaticPressure: {"weight": _open(0.0, 1e8, "Pa/m"),
                                       "surface_pressure": PRESSURE, "level": COORDINATE,
@@ -227,9 +235,10 @@ def _required(target) -> list[str]:
             if p.default is inspect.Parameter.empty and n != "comm"]
 
 
-def _check(table: str, values: dict, target, skip=("kind",)) -> dict:
+def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dict:
     """The keys of a table as keyword arguments of ``target``: known keys, allowed
-    types, required keys present, numbers finite and within their :class:`Range`."""
+    types, required keys present, numbers within their :class:`Range` and finite
+    (``finite=False``: the caller checks them, as mesh.py does the mesh's)."""
     params = _parameters(target)
     ranges = _ranges().get(target, {})
     kwargs = {}
@@ -253,7 +262,7 @@ def _check(table: str, values: dict, target, skip=("kind",)) -> dict:
                     _number(table, f"{key}[{i}]", v, ranges[key])
             else:
                 _number(table, key, value, ranges[key])
-        if isinstance(value, float) and not np.isfinite(value):
+        if finite and isinstance(value, float) and not np.isfinite(value):
             raise CaseError(f"[{table}]: {key} = {_show(value)} must be a finite number")
         kwargs[key] = value
     missing = [k for k in _required(target) if k not in kwargs and k not in skip]
@@ -403,9 +412,11 @@ def _domain_extent(domain) -> tuple:
     from nonlocal_fem._dolfinx import MPI
     x = domain.mesh.geometry.x[:, :domain.gdim]
     comm = domain.mesh.comm
-    lo = np.full(domain.gdim, np.inf) if len(x) == 0 else x.min(axis=0)
-    hi = np.full(domain.gdim, -np.inf) if len(x) == 0 else x.max(axis=0)
-    return comm.allreduce(lo, op=MPI.MIN), comm.allreduce(hi, op=MPI.MAX)
+    lo = [comm.allreduce(float(x[:, i].min()) if len(x) else np.inf, op=MPI.MIN)
+          for i in range(domain.gdim)]
+    hi = [comm.allreduce(float(x[:, i].max()) if len(x) else -np.inf, op=MPI.MAX)
+          for i in range(domain.gdim)]
+    return np.array(lo), np.array(hi)
 
 
 def _r_min(domain) -> float:
@@ -505,7 +516,7 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
 
     m = _table(data, "mesh")
     kind = _kind("mesh", m, MESH_KINDS)
-    args = _check("mesh", m, _mesh_builders()[kind])
+    args = _check("mesh", m, _mesh_builders()[kind], finite=False)
     try:
         if kind == "interval":
             mesh.check_interval(**args)
@@ -517,8 +528,9 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
         if not (isinstance(args["path"], str) and args["path"]):
             raise CaseError(f"[mesh]: path = {_show(args['path'])} must name a mesh file (a string)")
         args["path"] = str((base / args["path"]).resolve())
-    if kind == "gmsh" and "size_factor" in args:
-        _number("mesh", "size_factor", args["size_factor"], _open(0.0, 100.0))
+    if kind == "gmsh":
+        _number("mesh", "gdim", args.get("gdim", 2), Range(1, 2, integer=True))
+        _number("mesh", "size_factor", args.get("size_factor", 1.0), _open(0.0, 100.0))
     return kind, args
 
 

@@ -1,5 +1,7 @@
 """Bad input is rejected before any solve, with a message naming the value."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,8 @@ from nonlocal_fem.mesh import interval, read_gmsh, read_xdmf, rectangle
 from nonlocal_fem.rheology import ClusterLength, ConstantLength, Grain, JopLaw, LinearLaw, \
     NonlocalModel, ProfileLength
 from nonlocal_fem.solve import Problem, SolverOptions, solve
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("make,match", [
@@ -125,3 +129,125 @@ def test_case_file_errors_name_key_value_and_allowed(data, match):
 def test_good_case_parses():
     case = parse_case(GOOD)
     assert case.mesh_args == {"H": 0.02, "n": 20} and case.bcs[0].value == 1.0
+
+
+POISEUILLE = {
+    "mesh": {"kind": "interval", "H": 0.06, "n": 60},
+    "flow": {"kind": "poiseuille", "H": 0.06, "P": 1000.0, "g": 8.0, "rho": 2500.0},
+    "bc": [{"where": "bottom", "type": "shear_rate", "value": 40.0},
+           {"where": "top", "type": "shear_rate", "value": 40.0}],
+}
+
+
+def _poiseuille(table, **kv):
+    data = {k: (dict(v) if isinstance(v, dict) else [dict(b) for b in v])
+            for k, v in POISEUILLE.items()}
+    data.setdefault(table, {}).update(kv)
+    return data
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("data,match", [
+    # issue 15's silently accepted cases
+    (_poiseuille("flow", wall_velocity=NAN), r"\[flow\]: wall_velocity = nan must be a number in "
+                                             r"\[-1000, 1000\] m/s"),
+    (_poiseuille("solver", negative_tol=NAN), r"\[solver\]: negative_tol = nan must be a number in "
+                                              r"\[0, 1\)"),
+    ({**POISEUILLE, "bc": [{"where": "bottom", "type": "flux", "value": INF}]},
+     r"\[bc #1\]: value = inf must be a number in \[-1e\+09, 1e\+09\] 1/\(s m\)"),
+    ({**POISEUILLE, "bc": [{"where": "top", "type": "robin", "alpha": NAN}]},
+     r"\[bc #1\]: alpha = nan must be a number in \[0, 1e\+09\] 1/m"),
+    (_poiseuille("flow", H=0.09), r"\[flow\]: H = 0.09, y0 = 0 put the walls at x = 0 and 0.09 m, "
+                                  r"but the mesh \(\[mesh\] H = 0.06\) spans x in \[0, 0.06\] m"),
+    (_poiseuille("flow", y0=1.0), r"\[flow\]: H = 0.06, y0 = 1 .*\(allowed: H = 0.06, y0 = 0\)"),
+    (_poiseuille("material", d=1.0), r"\[material\]: d = 1 m is not much smaller than the domain "
+                                     r"\(\[mesh\] H 0.06 m\): .* at least 10 grains across"),
+    (_poiseuille("material", d=0.01), r"d <= 0.006 m"),
+    # tracebacks before
+    (_poiseuille("mesh", n=10**12), r"\[mesh\]: n = 1000000000000 must be an integer in \[1, 1e\+07\]"),
+    (_poiseuille("mesh", H=INF), r"\[mesh\]: H = inf must be a finite length"),
+    (_poiseuille("material", d=1e300), r"\[material\]: d = 1e\+300 must be a number in \[1e-06, 1\] m"),
+    (_poiseuille("closure", kind="cluster", A=1e300), r"\[closure\]: A = 1e\+300 must be a number in"),
+    ({**POISEUILLE, "mesh": {"kind": "interval", "n": 60}}, r"\[mesh\]: missing key H \(required: H, n\)"),
+    ({**POISEUILLE, "mesh": 1.0}, r"\[mesh\] must be a table of keys, got mesh = 1.0"),
+    (_poiseuille("law", kind=["linear"]), r"\[law\]: kind = \['linear'\]; allowed: linear, jop"),
+    (_poiseuille("solver", petsc_options={"snes_type": "newtonlss"}),
+     r"\[solver\]: petsc_options.snes_type = 'newtonlss' is not a PETSc snes_type; known: .*newtonls"),
+    (_poiseuille("solver", petsc_options={"pc_type": "hypre2"}), r"is not a PETSc pc_type"),
+    (_poiseuille("solver", petsc_options={"snes_atol": NAN}),
+     r"\[solver\]: petsc_options.snes_atol = nan must be a number"),
+    (_poiseuille("solver", max_it=10**9), r"max_it = 1000000000 must be an integer in \[1, 10000\]"),
+    ({**POISEUILLE, "bc": [{"type": "flux", "value": 0.0}]}, r"\[bc #1\]: missing key where"),
+    ({**POISEUILLE, "bc": [1.0]}, r"\[\[bc\]\] must be an array of tables"),
+])
+def test_numbers_are_finite_in_range_and_consistent(data, match):
+    with pytest.raises(CaseError, match=match):
+        parse_case(data)
+
+
+def test_a_valid_extreme_is_kept():
+    """The ranges are not tighter than physics: a 0.1 mm grain, a 100 kPa wall pressure,
+    a moving wall."""
+    case = parse_case(_poiseuille("flow", P=1e5, wall_velocity=-0.5) | {"material": {"d": 1e-4}})
+    assert case.wall_velocity == -0.5 and case.flow.P == 1e5 and case.model.grain.d == 1e-4
+
+
+def test_case_file_encoding_and_syntax_name_the_file(tmp_path):
+    from nonlocal_fem.case import load_case
+    good = (ROOT / "examples" / "plane_shear.toml").read_text()
+    bad = tmp_path / "latin.toml"
+    bad.write_bytes(("# grain size in µm\n" + good).encode("latin-1"))
+    with pytest.raises(CaseError, match=r"case file '.*latin.toml' is not UTF-8 text \(byte 0xb5 "
+                                        r"at offset 16\): save it as UTF-8"):
+        load_case(bad)
+    cut = tmp_path / "cut.toml"
+    cut.write_text(good[:good.index("[flow]") + 3])
+    with pytest.raises(CaseError, match=r"case file '.*cut.toml' is not valid TOML"):
+        load_case(cut)
+    with pytest.raises(CaseError, match=r"case file '.*' cannot be read"):
+        load_case(tmp_path)
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text(good.replace("H = 0.04", "H = inf"))
+    with pytest.raises(CaseError, match=r"case file '.*wrong.toml': \[mesh\]: H = inf"):
+        load_case(wrong)
+
+
+def test_mesh_files_checked_when_the_problem_is_built(tmp_path):
+    """A read mesh: the file must be XDMF, the grain 10 times smaller than the mesh's
+    bounding box, a Poiseuille channel's walls its sides; every [[bc]] names a boundary."""
+    from nonlocal_fem.case import load_case
+    geo = tmp_path / "strip.geo"  # 0.01 x 0.03 m, boundaries floor and lid
+    geo.write_text("""
+Point(1) = {0, 0, 0, 2e-3}; Point(2) = {0.01, 0, 0, 2e-3};
+Point(3) = {0.01, 0.03, 0, 2e-3}; Point(4) = {0, 0.03, 0, 2e-3};
+Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 1};
+Curve Loop(1) = {1, 2, 3, 4}; Plane Surface(1) = {1};
+Physical Curve("floor", 11) = {1}; Physical Curve("lid", 12) = {3};
+Physical Surface("grains", 1) = {1};
+""")
+
+    def case(mesh="kind = 'gmsh'\npath = 'strip.geo'", d=1e-3, H=0.03, where="floor"):
+        p = tmp_path / "c.toml"
+        p.write_text(f"[mesh]\n{mesh}\n[material]\nd = {d}\n[flow]\nkind = 'poiseuille'\n"
+                     f"H = {H}\nP = 1000.0\ng = 8.0\nrho = 2500.0\n[[bc]]\nwhere = '{where}'\n"
+                     "type = 'shear_rate'\nvalue = 1.0\n")
+        return load_case(p)
+
+    case().problem()
+    with pytest.raises(CaseError, match=r"\[material\]: d = 0.002 m is not much smaller than the "
+                                        r"domain \(smallest side of its bounding box 0.01 m\)"):
+        case(d=2e-3).problem()
+    with pytest.raises(CaseError, match=r"\[flow\]: H = 0.02, .* the mesh '.*strip.geo' spans y in "
+                                        r"\[0, 0.03\] m"):
+        case(H=0.02).problem()
+    with pytest.raises(CaseError, match=r"\[bc #1\]: where = 'wall': boundary 'wall' does not exist"):
+        case(where="wall").problem()
+    with pytest.raises(CaseError, match=r"\[mesh\] path: could not read XDMF mesh '.*strip.geo': not "
+                                        r"an XDMF file"):
+        case("kind = 'xdmf'\npath = 'strip.geo'").problem()
+    with pytest.raises(CaseError, match=r"\[mesh\] path: mesh file '.*nope.msh' does not exist"):
+        case("kind = 'gmsh'\npath = 'nope.msh'").problem()
+    with pytest.raises(CaseError, match=r"\[mesh\]: path = 3 must name a mesh file"):
+        case("kind = 'gmsh'\npath = 3")

@@ -40,7 +40,6 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from nonlocal_fem.case import CaseError, load_case
 

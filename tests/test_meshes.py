@@ -82,3 +82,23 @@ def test_gmsh_mesh_without_boundary_groups(tmp_path):
                    "Curve Loop(1) = {1,2,3}; Plane Surface(1) = {1}; Physical Surface(1) = {1};\n")
     with pytest.raises(ValueError, match="no physical group of boundary facets"):
         read_gmsh(geo)
+
+
+def test_xdmf_reader_refuses_other_files_and_names_them(tmp_path):
+    """A non-XDMF file, an XDMF whose HDF5 file is gone, a wrong mesh name: ValueError
+    naming the file (the case layer turns it into a CaseError), not a reader traceback."""
+    geo = tmp_path / "strip.geo"
+    geo.write_text("Point(1) = {0, 0, 0, 1};\n")
+    with pytest.raises(ValueError, match=r"could not read XDMF mesh '.*strip.geo': not an XDMF file"):
+        read_xdmf(geo)
+    path = tmp_path / "m.xdmf"
+    with dolfinx.io.XDMFFile(MPI.COMM_WORLD, str(path), "w") as f:
+        f.write_mesh(interval(1.0, 4).mesh)
+    with pytest.raises(ValueError, match=r"could not read XDMF mesh '.*m.xdmf' \(mesh_name = "
+                                         r"'nope', facet_name = None\)"):
+        read_xdmf(path, mesh_name="nope", facet_name=None)
+    with pytest.raises(ValueError, match=r"names: 'floor' = 1.5: boundary names map to integer tags"):
+        read_xdmf(path, facet_name=None, names={"floor": 1.5})
+    (tmp_path / "m.h5").unlink()
+    with pytest.raises(ValueError, match=r"could not read XDMF mesh '.*m.xdmf'"):
+        read_xdmf(path, facet_name=None)
