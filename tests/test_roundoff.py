@@ -59,7 +59,7 @@ def test_upper_bound_scale_and_special_values():
     assert ROUNDOFF_TOL == pytest.approx(2.22e-13, rel=1e-3)
 
 
-def test_collective_check_uses_the_global_scale():
+def test_collective_check_on_the_communicator_and_an_empty_part():
     from nonlocal_fem._dolfinx import MPI
     comm = MPI.COMM_WORLD
     out = clip_to_range(np.array([-1e-18, 1e-2]), "mu", lower=0.0, comm=comm)
