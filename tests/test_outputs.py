@@ -179,11 +179,13 @@ def test_sigkill_at_random_times_leaves_old_or_new(tmp_path):
     out = tmp_path / "out"
     old_case = case_file(tmp_path, "plane_shear", 100)
     new_case = case_file(tmp_path, "poiseuille", 60, "\n[output]\nfigure = false\n")
-    t0 = time.monotonic()
     subprocess.run(solve_cmd(old_case, out), env=env, capture_output=True, timeout=300, check=True)
-    full = time.monotonic() - t0       # about the new case's duration too (same size)
-    seen = []
-    for frac in (0.8, 0.95, 1.0):
+    t0 = time.monotonic()              # the new case's duration, warm
+    subprocess.run(solve_cmd(new_case, tmp_path / "timing"), env=env, capture_output=True,
+                   timeout=300, check=True)
+    full = time.monotonic() - t0
+    seen, killed = [], 0
+    for frac in (0.6, 0.85, 0.95, 1.0):
         old = tree(out)
         p = subprocess.Popen(solve_cmd(new_case, out), env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
@@ -192,8 +194,9 @@ def test_sigkill_at_random_times_leaves_old_or_new(tmp_path):
         except subprocess.TimeoutExpired:
             p.send_signal(signal.SIGKILL)
             p.wait()
+            killed += 1
         seen.append(check_whole(out, old, new_case))
         if seen[-1] == "new":
             subprocess.run(solve_cmd(old_case, out), env=env, capture_output=True, timeout=300,
                            check=True)
-    assert set(seen) <= {"old", "new"}
+    assert killed >= 1 and set(seen) <= {"old", "new"}
