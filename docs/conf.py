@@ -63,7 +63,7 @@ demo_execution = os.environ.get("NONLOCAL_DOCS_DEMOS", "cache")
 # autodoc
 autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": False}
 autodoc_member_order = "bysource"
-autodoc_typehints = "description"
+autodoc_typehints = "signature"
 autodoc_typehints_format = "short"
 autodoc_preserve_defaults = True
 napoleon_google_docstring = True
