@@ -407,6 +407,26 @@ def check_flow_geometry(flow, lo: float, hi: float, gdim: int, r_min: float | No
                             "coordinate is r, so [mesh] y0 >= R_in)")
 
 
+def check_stress_below_mu2(law, flow, x: np.ndarray, gdim: int, comm=None) -> None:
+    """The Jop law has no steady flow where mu >= mu_2: the flow's largest stress ratio
+    on the points ``x`` (3, n) (the ends of a 1D domain, where the canonical flows' mu
+    is largest, or a mesh's nodes, reduced over ``comm``) must stay below mu_2."""
+    if not isinstance(law, rheology.JopLaw) or isinstance(flow, dict):
+        return
+    try:
+        mu = flow.stress(x, gdim)[0]
+    except ValueError:  # a domain outside the flow's: check_flow_geometry says why
+        return
+    mu_max = float(np.max(mu)) if len(mu) else -np.inf
+    if comm is not None:
+        from nonlocal_fem._dolfinx import MPI
+        mu_max = comm.allreduce(mu_max, op=MPI.MAX)
+    if not mu_max < law.mu_2:
+        raise CaseError(f"[law]: mu_2 = {law.mu_2:g}, but the [flow] stress ratio reaches "
+                        f"{mu_max:.4g} on the domain, where the Jop law has no steady flow "
+                        f"(allowed: a flow with mu < mu_2 everywhere, or mu_2 > {mu_max:.4g})")
+
+
 def _domain_extent(domain) -> tuple:
     """(lower, upper) corners of the mesh's bounding box (on every rank)."""
     from nonlocal_fem._dolfinx import MPI
@@ -440,6 +460,8 @@ def _check_domain(case, domain) -> None:
             check_flow_geometry(case.flow, float(lo[t]), float(hi[t]), domain.gdim,
                                 _r_min(domain) if isinstance(case.flow, flows.Annular) else None,
                                 f"the mesh {case.mesh_args['path']!r}")
+            check_stress_below_mu2(case.model.law, case.flow, domain.mesh.geometry.x.T,
+                                   domain.gdim, domain.mesh.comm)
     seen = {}
     for i, bc in enumerate(case.bcs):
         try:
@@ -602,8 +624,12 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
     flow = _make("flow", fcls, fkw)
     if extent is not None:
         given = ", ".join(f"{k} = {mesh_args[k]:g}" for k in ("y0", "H") if k in mesh_args)
-        check_flow_geometry(flow, extent[1], extent[2], 1 if kind == "interval" else 2,
+        gdim = 1 if kind == "interval" else 2
+        check_flow_geometry(flow, extent[1], extent[2], gdim,
                             extent[1] if kind == "interval" else None, f"the mesh ([mesh] {given})")
+        ends = np.zeros((3, 2))
+        ends[gdim - 1] = extent[1:]
+        check_stress_below_mu2(model.law, flow, ends, gdim)
 
     bcs = _bcs(data)
     options = _solver("solver", _table(data, "solver", {}), SolverOptions)

@@ -181,6 +181,8 @@ NAN, INF = float("nan"), float("inf")
     (_poiseuille("solver", max_it=10**9), r"max_it = 1000000000 must be an integer in \[1, 10000\]"),
     ({**POISEUILLE, "bc": [{"type": "flux", "value": 0.0}]}, r"\[bc #1\]: missing key where"),
     ({**POISEUILLE, "bc": [1.0]}, r"\[\[bc\]\] must be an array of tables"),
+    (_poiseuille("law", kind="jop", mu_s=0.2, mu_2=0.45),  # mu_wall = 0.48 > mu_2
+     r"\[law\]: mu_2 = 0.45, but the \[flow\] stress ratio reaches 0.48 on the domain"),
 ])
 def test_numbers_are_finite_in_range_and_consistent(data, match):
     with pytest.raises(CaseError, match=match):

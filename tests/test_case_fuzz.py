@@ -16,7 +16,8 @@ boundary names). Allowed outcomes:
 - acceptance, with every number in the parsed case finite, and only for values that can
   make sense (a non-finite number, or a value of the wrong type, must be refused).
 
-A seeded sample of the accepted mutations of the small 1D cases (and one coupled one)
+A seeded sample of 30 refused mutations runs through ``nonlocal_fem.cli.main``: exit 2
+and one stderr line naming the key. A seeded sample of the accepted mutations of the small 1D cases (and one coupled one)
 is solved through ``nonlocal_fem.cli.main``: the run must either exit 2 with a one-line
 message and no traceback, or exit 0 with a finite, consistent result (profile on the
 mesh's [y0, y0 + H], velocity equal to the wall velocity at y0, shear rate >= 0 and
@@ -47,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
 SEED = int(os.environ.get("FUZZ_SEED", "20261221"))
 N_SOLVES = int(os.environ.get("FUZZ_SOLVES", "24"))
+N_CLI_REJECTED = 30  # refused mutations also run through the CLI
 SOLVE_SECONDS = 120  # a solve taking longer than this counts as a hang
 
 NAN, INF = float("nan"), float("inf")
@@ -438,6 +440,8 @@ def check_solve(mut: Mutation, path: Path, out: Path, case, capsys):
         return "rejected", lines[0]
     if rc != 0:
         return "traceback", f"exit {rc}: {err.strip()[-300:]}"
+    if case is None:
+        return "silent", "exit 0 on a case load_case refuses"
     problem = check_result(case, out)
     return ("silent", problem) if problem else ("solved", "")
 
@@ -459,7 +463,7 @@ def test_fuzzed_case_files(tmp_path, capsys):
     assert len(muts) > 900, len(muts)
     counts: dict[str, int] = {}
     bad: list[str] = []
-    accepted, log = [], []
+    accepted, rejected, log = [], [], []
     for i, mut in enumerate(muts):
         path = mut.write(tmp_path / f"m{i}")
         cat, detail, case = check_load(mut, path)
@@ -469,7 +473,16 @@ def test_fuzzed_case_files(tmp_path, capsys):
             bad.append(f"load {cat}: {mut!r}: {detail}")
         elif cat == "accepted" and mut.solve_ok:
             accepted.append((mut, case, path))
+        elif cat == "rejected":
+            rejected.append((mut, path))
     rng = random.Random(SEED + 1)
+    # the CLI on refused cases: exit 2, one line naming the key (no mesh is built)
+    for j, (mut, path) in enumerate(rng.sample(rejected, min(N_CLI_REJECTED, len(rejected)))):
+        cat, detail = check_solve(mut, path, tmp_path / f"rejected{j}", None, capsys)
+        log.append(f"cli {cat}: {mut!r}: {detail}")
+        counts["cli " + cat] = counts.get("cli " + cat, 0) + 1
+        if cat != "rejected" or not _names_it(detail, mut):
+            bad.append(f"cli {cat}: {mut!r}: {detail}")
     for j, (mut, case, path) in enumerate(_sample(accepted, rng)):
         if mut.case == "chute":
             data = tomllib.loads(path.read_text())
