@@ -92,10 +92,10 @@ def test_bad_case_files_on_two_ranks(tmp_path):
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
 
 
-# Errors found on the rank that holds the offending part of the mesh only. Until those
-# checks are decided on all ranks (nonlocal_fem.parallel.any_rank), the failing rank
-# aborts the job after NONLOCAL_FEM_MPI_TIMEOUT: exit 2 and its message, plus MPI's
-# one-line abort notice.
+# The two errors that used to be found on the rank holding the inner wall only
+# (and hung the job): now decided at the case boundary on every rank, so the exit is
+# agreed (no MPI_Abort). A check left rank-local anywhere else still ends the job
+# (test_an_exception_on_one_rank_ends_the_job, "stuck").
 RANK_LOCAL = {
     "annular_inside": ("annular", {"y0 = 0.05 ": "y0 = 0.04 ", "n = 400": "n = 100"},
                        "R_in"),
@@ -111,7 +111,7 @@ def test_rank_local_errors_on_two_ranks_do_not_hang(tmp_path, name):
     example, replace, match = RANK_LOCAL[name]
     out = tmp_path / "out"
     res = cli("solve", bad_case(tmp_path, example, replace), "--out", out)
-    assert_one_line_error(res, match, clean=False)
+    assert_one_line_error(res, match)
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
 
 
