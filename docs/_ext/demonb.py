@@ -45,13 +45,22 @@ def _clean(nb) -> None:
 
 
 def _execute(nb, root: Path, timeout: int):
+    import tempfile
+
+    from jupyter_client import KernelManager
     from nbclient import NotebookClient
 
     env_backend = os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend shows figures
+    # IPC transport: a local kernel without TCP ports (and without jupyter_client's
+    # warning about unencrypted TCP)
+    km = KernelManager(kernel_name="python3", transport="ipc",
+                       ip=os.path.join(tempfile.mkdtemp(prefix="demonb-"), "kernel"))
     try:
-        NotebookClient(nb, timeout=timeout, kernel_name="python3",
+        NotebookClient(nb, km=km, timeout=timeout,
                        resources={"metadata": {"path": str(root)}}).execute()
     finally:
+        if km.has_kernel:
+            km.shutdown_kernel(now=False)
         if env_backend is not None:
             os.environ["MPLBACKEND"] = env_backend
     return nb
