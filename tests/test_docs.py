@@ -72,3 +72,19 @@ def test_readme_solve_command_runs(tmp_path):
     proc = subprocess.run([str(exe), *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert (tmp_path / "pois" / "profile.csv").is_file()
+
+
+def test_api_page_lists_every_public_module():
+    """docs/api.md has one automodule per public module (a new or moved module needs a
+    line there, or the API reference silently misses it)."""
+    listed = set(re.findall(r"automodule:: ([\w.]+)", (ROOT / "docs" / "api.md").read_text()))
+    modules = set()
+    for package in ("nonlocal_fem", "dem_reference"):
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            if len(parts) > 1 and not any(p.startswith("_") for p in parts):
+                modules.add(".".join(parts))
+    missing, stale = sorted(modules - listed), sorted(listed - modules)
+    assert not missing and not stale, (f"docs/api.md: add {missing}, remove {stale}")
