@@ -335,6 +335,10 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"dem_reference.dataset: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:   # Ctrl-C or SIGTERM: the run is marked "interrupted"
+        print("dem_reference.dataset: interrupted; the same command with --resume continues",
+              file=sys.stderr)
+        return 130
     return 0
 
 

@@ -13,6 +13,7 @@ In the axisymmetric 1D case (coordinate r) every integral carries the weight r.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from nonlocal_fem._dolfinx import ufl
@@ -28,8 +29,8 @@ class ShearRate:
     value: float
 
     def __post_init__(self) -> None:
-        if not (self.value >= 0):
-            raise ValueError(f"Dirichlet shear rate on {self.where!r} must be >= 0 "
+        if not (math.isfinite(self.value) and self.value >= 0):
+            raise ValueError(f"Dirichlet shear rate on {self.where!r} must be finite and >= 0 "
                              f"(a shear-rate magnitude), got {self.value!r} 1/s")
 
 
@@ -39,6 +40,10 @@ class Flux:
 
     where: str | int
     value: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.value):
+            raise ValueError(f"flux on {self.where!r} must be finite, got {self.value!r} 1/(s m)")
 
 
 @dataclass(frozen=True)
@@ -55,8 +60,9 @@ class Robin:
     value: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.alpha >= 0 and self.value >= 0):
-            raise ValueError(f"Robin condition on {self.where!r} needs alpha >= 0 and value >= 0, "
+        if not all(math.isfinite(v) and v >= 0 for v in (self.alpha, self.value)):
+            raise ValueError(f"Robin condition on {self.where!r} needs finite alpha >= 0 and "
+                             "value >= 0, "
                              f"got alpha={self.alpha!r}, value={self.value!r}")
 
 

@@ -27,8 +27,8 @@ import os
 import sys
 import time
 
-__all__ = ["RemoteError", "world", "prepare", "any_rank", "agree", "abort", "exit_agreed",
-           "one_line", "on_rank0"]
+__all__ = ["RemoteError", "world", "prepare", "any_rank", "agree", "collective", "abort",
+           "exit_agreed", "one_line", "on_rank0"]
 
 _PRIVATE = {}
 
@@ -150,6 +150,23 @@ def agree(exc: BaseException | None = None, comm=None, known: bool = True,
     if exc is not None:
         raise exc
     raise RemoteError(*failures[0])
+
+
+def collective(fn, *args, comm=None, **kwargs):
+    """``fn(*args, **kwargs)`` on every rank of ``comm``, its ValueError made collective.
+
+    For pure functions that check rank-local data (a stress law on this rank's points):
+    when ``fn`` raises ValueError on some ranks, every rank raises (:func:`agree`: the
+    error itself where it happened, :class:`RemoteError` with its message elsewhere).
+    """
+    prepare(comm)   # every rank arrives here: the agreement's communicator can be made
+    try:
+        result = fn(*args, **kwargs)
+    except ValueError as exc:
+        agree(exc, comm)
+        raise
+    agree(None, comm)
+    return result
 
 
 def exit_agreed(code: int, comm=None) -> None:

@@ -113,8 +113,9 @@ class JopLaw:
     def __post_init__(self) -> None:
         if not (0.0 < self.mu_s < 1.0):
             raise ValueError(f"JopLaw.mu_s must lie in (0, 1), got {self.mu_s!r}")
-        if not self.mu_2 > self.mu_s:
-            raise ValueError(f"JopLaw.mu_2 must be > mu_s = {self.mu_s}, got {self.mu_2!r}")
+        if not (np.isfinite(self.mu_2) and self.mu_2 > self.mu_s):
+            raise ValueError(f"JopLaw.mu_2 must be finite and > mu_s = {self.mu_s}, "
+                             f"got {self.mu_2!r}")
         _positive("JopLaw.I0", self.I0)
 
     @property

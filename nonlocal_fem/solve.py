@@ -38,6 +38,7 @@ from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.forms import Flux, Robin, ShearRate, nonlocal_residual
 from nonlocal_fem.flows import StressField
 from nonlocal_fem.mesh import Domain
+from nonlocal_fem.parallel import any_rank, collective
 from nonlocal_fem.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
 __all__ = ["Problem", "SolverOptions", "Solution", "ConvergenceError", "ResolutionWarning",
@@ -252,12 +253,14 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
 
     mu_f, P_f = _stress_functions(problem.flow, V, gdim)
     P_vals = P_f.x.array
-    if np.any(~(P_vals > 0)):
-        raise ValueError(f"pressure must be > 0 on the whole domain, got min {P_vals.min():.4g} Pa")
+    if any_rank(bool(np.any(~(P_vals > 0))), comm):
+        raise ValueError("pressure must be > 0 on the whole domain, got min "
+                         f"{_global_min(P_vals, comm):.4g} Pa")
     t0_f = dolfinx.fem.Function(V, name="inertial_time")
     t0_f.x.array[:] = model.grain.inertial_time(P_vals)
     gb = dolfinx.fem.Function(V, name="local_shear_rate")
-    gb.x.array[:] = local_shear_rate(model.law, model.grain, mu_f.x.array, P_vals)
+    gb.x.array[:] = collective(local_shear_rate, model.law, model.grain, mu_f.x.array, P_vals,
+                               comm=comm)
     gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
     scale = _check_drive(gb_max, problem.bcs)
 
@@ -522,7 +525,7 @@ def _stress_functions(flow, V, gdim):
             flow = StressField(*[1.0 if isinstance(f, dolfinx.fem.Function) else f for f in given])
             values = flow.evaluate(x)  # checked below, on all ranks at once
         else:
-            values = flow.stress(x, gdim)
+            values = collective(flow.stress, x, gdim, comm=V.mesh.comm)
         for f, vals in zip(out, values):
             f.x.array[:] = vals
     for f, g in zip(out, given):

@@ -1,5 +1,6 @@
 """Bad input is rejected before any solve, with a message naming the value."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -253,3 +254,12 @@ Physical Surface("grains", 1) = {1};
         case("kind = 'gmsh'\npath = 'nope.msh'").problem()
     with pytest.raises(CaseError, match=r"\[mesh\]: path = 3 must name a mesh file"):
         case("kind = 'gmsh'\npath = 3")
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ShearRate("bottom", math.inf), lambda: ShearRate("bottom", math.nan),
+    lambda: Flux("bottom", math.inf), lambda: Robin("bottom", math.inf, 1.0),
+    lambda: Robin("bottom", 1.0, math.nan), lambda: JopLaw(mu_2=math.inf)])
+def test_api_objects_refuse_non_finite_values(make):
+    with pytest.raises(ValueError, match="finite"):
+        make()
