@@ -12,7 +12,7 @@ PYTEST_ARGS ?=
 # a separate venv with the newest versions pyproject.toml allows (no constraints.txt)
 LATEST := .venv-latest
 
-.PHONY: setup demo test test-slow test-latest latest-venv lock bench clean
+.PHONY: setup demo test test-slow test-latest latest-venv lock docs lab bench clean
 
 setup:
 	@tools/setup-venv
@@ -44,6 +44,17 @@ lock: latest-venv
 	{ grep '^#' constraints.txt; $(LATEST)/bin/python -m pip freeze --exclude-editable; } > constraints.txt.new
 	mv constraints.txt.new constraints.txt
 	@echo "lock: constraints.txt refreshed from $(LATEST); run make test, then commit it"
+
+# The documentation site into docs/_build/html (warnings are errors; the demos execute once,
+# then come from docs/_build/.demo-cache).
+docs: setup
+	docs/build.sh
+
+# The demos in JupyterLab (jupytext: the .py files open as notebooks and stay the source).
+lab: setup
+	$(PY) -m pip install -q -c constraints.txt -e '.[lab]'
+	JUPYTER_CONFIG_DIR=$(CURDIR)/.jupyter $(VENV)/bin/jupytext-config set-default-viewer python
+	JUPYTER_CONFIG_DIR=$(CURDIR)/.jupyter $(VENV)/bin/jupyter lab demos $(if $(filter 0,$(shell id -u)),--allow-root)
 
 bench: setup
 	$(PY) benchmarks/bench_solver.py
