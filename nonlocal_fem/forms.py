@@ -30,7 +30,7 @@ class ShearRate:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.value) and self.value >= 0):
-            raise ValueError(f"Dirichlet shear rate on {self.where!r} must be finite and >= 0 "
+            raise ValueError(f"Dirichlet shear rate on {self.where!r} must be >= 0 and finite "
                              f"(a shear-rate magnitude), got {self.value!r} 1/s")
 
 

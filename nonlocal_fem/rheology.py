@@ -114,7 +114,7 @@ class JopLaw:
         if not (0.0 < self.mu_s < 1.0):
             raise ValueError(f"JopLaw.mu_s must lie in (0, 1), got {self.mu_s!r}")
         if not (np.isfinite(self.mu_2) and self.mu_2 > self.mu_s):
-            raise ValueError(f"JopLaw.mu_2 must be finite and > mu_s = {self.mu_s}, "
+            raise ValueError(f"JopLaw.mu_2 must be > mu_s = {self.mu_s} and finite, "
                              f"got {self.mu_2!r}")
         _positive("JopLaw.I0", self.I0)
 
