@@ -10,7 +10,7 @@ whole dataset, or one run, with::
 (checkpointed; ``--resume`` continues interrupted runs and skips completed ones, so a
 long dataset can be run in the background and restarted), then analyses it
 (:func:`dem_reference.analyze.analyze`) and extracts the calibration arrays
-(:func:`nonlocal_fem.dem_data.extract`). ``pack`` copies, per run, ``metadata.json``,
+(:func:`dem_reference.export.extract`). ``pack`` copies, per run, ``metadata.json``,
 ``summary.json``, ``calibration.json`` (profiles, cluster statistics, wall positions;
 a few kB) and the last few snapshots (compressed) into a bundle directory with a
 ``dataset.json`` of provenance: the exact command that regenerates each run, seed,
@@ -206,7 +206,7 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
     """
     from dem_reference.analyze import analyze
     from dem_reference.runs import load_metadata, run
-    from nonlocal_fem.dem_data import extract
+    from dem_reference.export import extract
 
     if table not in TABLES:
         raise ValueError(f"table must be one of {sorted(TABLES)}, got {table!r}")
@@ -259,7 +259,7 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
             ``table``) a table run is missing or not completed.
     """
     from dem_reference.runs import atomic_write_json, snapshot_paths
-    from nonlocal_fem.io import versions
+    from dem_reference.runs import versions
 
     runs, out = Path(runs), Path(out)
     dirs = sorted(p.parent for p in runs.glob("*/metadata.json"))
@@ -283,7 +283,7 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
         missing = [f for f in ("summary.json", "calibration.json") if not (d / f).is_file()]
         if missing:
             raise ValueError(f"run {d!s} lacks {missing}: run `python -m dem_reference.dataset run` "
-                             f"(or analyze + nonlocal_fem.dem_data.extract) first")
+                             f"(or analyze + dem_reference.export.extract) first")
         dst = out / d.name
         (dst / "snapshots").mkdir(parents=True, exist_ok=True)
         for f in ("metadata.json", "summary.json", "calibration.json", "provenance.json"):

@@ -34,14 +34,16 @@ REFERENCE_SOLID_FRACTION = 0.80
 """Solid fraction [-] used to size the box before the run (dense 2D flow)."""
 
 
-def _positive(name: str, value, unit: str) -> None:
+def positive(name: str, value, unit: str) -> None:
+    """ValueError naming ``name`` unless ``value`` is a finite number > 0 (not a bool)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or not value > 0:
         raise ValueError(f"{name} must be a finite number > 0 [{unit}], got {value!r}")
 
 
-def _in_range(name: str, value, lo: float, hi: float, unit: str = "-", *,
-              lo_open: bool = False, hi_open: bool = False) -> None:
+def in_range(name: str, value, lo: float, hi: float, unit: str = "-", *,
+             lo_open: bool = False, hi_open: bool = False) -> None:
+    """ValueError naming ``name`` unless ``value`` is a finite number in the range."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if ok:
         ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
@@ -50,9 +52,14 @@ def _in_range(name: str, value, lo: float, hi: float, unit: str = "-", *,
         raise ValueError(f"{name} must be in {lb}{lo}, {hi}{rb} [{unit}], got {value!r}")
 
 
-def _integer(name: str, value, lo: int) -> None:
+def integer(name: str, value, lo: int) -> None:
+    """ValueError naming ``name`` unless ``value`` is an integer >= ``lo`` (not a bool)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+
+
+# the names engines/lammps_engine.py imports until it moves to the public ones
+_in_range, _integer = in_range, integer
 
 
 @dataclass(frozen=True)
@@ -75,15 +82,15 @@ class Grain:
     polydispersity: float = 0.2
 
     def __post_init__(self) -> None:
-        _positive("Grain.diameter", self.diameter, "m")
-        _positive("Grain.density", self.density, "kg/m^2")
-        _in_range("Grain.friction", self.friction, 0.0, 10.0)
-        _in_range("Grain.restitution", self.restitution, 0.0, 1.0)
-        _in_range("Grain.polydispersity", self.polydispersity, 0.0, 0.5, hi_open=True)
+        positive("Grain.diameter", self.diameter, "m")
+        positive("Grain.density", self.density, "kg/m^2")
+        in_range("Grain.friction", self.friction, 0.0, 10.0)
+        in_range("Grain.restitution", self.restitution, 0.0, 1.0)
+        in_range("Grain.polydispersity", self.polydispersity, 0.0, 0.5, hi_open=True)
 
     def inertial_time(self, pressure: float) -> float:
         """``t0 = d sqrt(rho / P)`` [s] for a pressure [N/m]."""
-        _positive("pressure", pressure, "N/m")
+        positive("pressure", pressure, "N/m")
         return self.diameter * math.sqrt(self.density / pressure)
 
 
@@ -160,14 +167,14 @@ class PlaneShear:
     kind = "plane-shear"
 
     def __post_init__(self) -> None:
-        _integer("PlaneShear.n_grains", self.n_grains, 2)
-        _positive("PlaneShear.inertial_number", self.inertial_number, "-")
-        _positive("PlaneShear.pressure", self.pressure, "N/m")
-        _positive("PlaneShear.strain", self.strain, "-")
+        integer("PlaneShear.n_grains", self.n_grains, 2)
+        positive("PlaneShear.inertial_number", self.inertial_number, "-")
+        positive("PlaneShear.pressure", self.pressure, "N/m")
+        positive("PlaneShear.strain", self.strain, "-")
         if not isinstance(self.lees_edwards, bool):
             raise TypeError(f"PlaneShear.lees_edwards must be a bool, got {self.lees_edwards!r}")
-        _in_range("PlaneShear.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
-        _in_range("PlaneShear.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
+        in_range("PlaneShear.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
+        in_range("PlaneShear.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
         if not isinstance(self.grain, Grain):
             raise TypeError(f"PlaneShear.grain must be a Grain, got {type(self.grain).__name__}")
         _check_box("PlaneShear", self.n_grains, self.grain, self.aspect_ratio,
@@ -223,13 +230,13 @@ class Poiseuille:
     kind = "poiseuille"
 
     def __post_init__(self) -> None:
-        _integer("Poiseuille.n_grains", self.n_grains, 2)
-        _positive("Poiseuille.body_force", self.body_force, "m/s^2")
-        _positive("Poiseuille.pressure", self.pressure, "N/m")
-        _positive("Poiseuille.strain", self.strain, "-")
-        _in_range("Poiseuille.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
-        _in_range("Poiseuille.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
-        _positive("Poiseuille.max_time_t0", self.max_time_t0, "-")
+        integer("Poiseuille.n_grains", self.n_grains, 2)
+        positive("Poiseuille.body_force", self.body_force, "m/s^2")
+        positive("Poiseuille.pressure", self.pressure, "N/m")
+        positive("Poiseuille.strain", self.strain, "-")
+        in_range("Poiseuille.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
+        in_range("Poiseuille.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
+        positive("Poiseuille.max_time_t0", self.max_time_t0, "-")
         if not isinstance(self.grain, Grain):
             raise TypeError(f"Poiseuille.grain must be a Grain, got {type(self.grain).__name__}")
         _check_box("Poiseuille", self.n_grains, self.grain, self.aspect_ratio,
@@ -279,18 +286,18 @@ class Numerics:
     wall_damping_t0: float = 10.0
 
     def __post_init__(self) -> None:
-        _in_range("Numerics.dt_t0", self.dt_t0, 0.0, 0.1, lo_open=True)
-        _integer("Numerics.iterations", self.iterations, 1)
-        _in_range("Numerics.slop_d", self.slop_d, 0.0, 0.1)
-        _in_range("Numerics.overlap_correction", self.overlap_correction, 0.0, 1.0, lo_open=True,
+        in_range("Numerics.dt_t0", self.dt_t0, 0.0, 0.1, lo_open=True)
+        integer("Numerics.iterations", self.iterations, 1)
+        in_range("Numerics.slop_d", self.slop_d, 0.0, 0.1)
+        in_range("Numerics.overlap_correction", self.overlap_correction, 0.0, 1.0, lo_open=True,
                   hi_open=True)
-        _in_range("Numerics.initial_solid_fraction", self.initial_solid_fraction, 0.05, 0.7)
-        _integer("Numerics.sample_steps", self.sample_steps, 1)
-        _positive("Numerics.snapshot_strain", self.snapshot_strain, "-")
-        _positive("Numerics.checkpoint_strain", self.checkpoint_strain, "-")
-        _positive("Numerics.barostat_strain", self.barostat_strain, "-")
-        _positive("Numerics.wall_mass_ratio", self.wall_mass_ratio, "-")
-        _positive("Numerics.wall_damping_t0", self.wall_damping_t0, "-")
+        in_range("Numerics.initial_solid_fraction", self.initial_solid_fraction, 0.05, 0.7)
+        integer("Numerics.sample_steps", self.sample_steps, 1)
+        positive("Numerics.snapshot_strain", self.snapshot_strain, "-")
+        positive("Numerics.checkpoint_strain", self.checkpoint_strain, "-")
+        positive("Numerics.barostat_strain", self.barostat_strain, "-")
+        positive("Numerics.wall_mass_ratio", self.wall_mass_ratio, "-")
+        positive("Numerics.wall_damping_t0", self.wall_damping_t0, "-")
 
 
 @dataclass(frozen=True)
@@ -323,7 +330,7 @@ class RunSpec:
             raise TypeError(f"RunSpec.flow must be PlaneShear or Poiseuille, got {type(self.flow).__name__}")
         if not isinstance(self.numerics, Numerics):
             raise TypeError(f"RunSpec.numerics must be Numerics, got {type(self.numerics).__name__}")
-        _integer("RunSpec.seed", self.seed, 0)
+        integer("RunSpec.seed", self.seed, 0)
         from dem_reference.engines import ENGINES, check_engine_options
         if self.engine not in ENGINES:
             raise ValueError(f"RunSpec.engine must be one of {sorted(ENGINES)}, got {self.engine!r}")

@@ -59,6 +59,7 @@ import subprocess
 import threading
 import time as _time
 import warnings
+from importlib import metadata as _metadata_lib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -72,7 +73,8 @@ from dem_reference.snapshot import Snapshot
 
 __all__ = ["SCHEMA_VERSION", "RunError", "RunWarning", "RunTerminated", "run", "load_metadata",
            "load_spec", "load_timeseries", "load_checksums", "snapshot_paths", "load_snapshot",
-           "verify_snapshot", "atomic_write_json", "atomic_savez", "remove_orphan_temporaries"]
+           "verify_snapshot", "atomic_write_json", "atomic_savez", "remove_orphan_temporaries",
+           "versions"]
 
 SCHEMA_VERSION = 1
 """Version of the run-directory format; a resume requires the same version."""
@@ -508,6 +510,17 @@ def _checkpoint(out: Path, engine, rstate: dict, rows: dict, spec: RunSpec, book
 
 
 # ----------------------------------------------------------------------------- running
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages a DEM dataset depends on."""
+    out = {"python": platform.python_version()}
+    for dist in ("nonlocal-fem", "numpy", "scipy", "pymunk", "lammps"):
+        try:
+            out[dist] = _metadata_lib.version(dist)
+        except _metadata_lib.PackageNotFoundError:
+            pass
+    return out
+
+
 def _metadata(spec: RunSpec, system: System, versions: dict, status: str, extra: dict,
               dt: float | None = None) -> dict:
     """``dt``: the engine's own time step [s] if it is not ``System.dt`` (LAMMPS)."""

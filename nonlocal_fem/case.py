@@ -58,12 +58,9 @@ from pathlib import Path
 import numpy as np
 
 from nonlocal_fem import flows, forms, rheology
+from nonlocal_fem.errors import CaseError
 
 __all__ = ["CaseError", "Case", "CoupledCase", "load_case", "parse_case"]
-
-
-class CaseError(ValueError):
-    """A case file that cannot be used."""
 
 
 def _mesh_builders():

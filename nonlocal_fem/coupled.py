@@ -1041,7 +1041,7 @@ def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations
     yield), then Picard (Kacanov) iterations of the local law with the secant viscosity
     ``P mu(I)/gdot``, ``mu(I) = mu_y I/sqrt(I^2 + I_reg^2) + (mu(I) - mu_y)`` (a positive,
     monotone regularised law, used for the start only). Sets (w, |grad w|, mu)."""
-    from nonlocal_fem.coupled_forms import _yield_slope
+    from nonlocal_fem.coupled_forms import yield_slope
     Vw, map_w = subs[0]
     law = model.law
     wt, vt = ufl.TrialFunction(Vw), ufl.TestFunction(Vw)
@@ -1052,7 +1052,7 @@ def _newtonian_start(u, subs, bcs, P, t0, f, model, g_ref, dx, I_reg, iterations
         viscous = law.b * I if hasattr(law, "b") else (law.mu_2 - law.mu_s) * I / (I + law.I0)
         return law.yield_ratio * I / ufl.sqrt(I * I + I_reg**2) + viscous
 
-    eta = P * t0 * _yield_slope(law)
+    eta = P * t0 * yield_slope(law)
     opts = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
     a_form = None
     for it in range(iterations + 1):
@@ -1195,8 +1195,8 @@ def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarr
 def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Path:
     """Velocity, shear rate (with the local law's) and stress ratio along cuts
     {label: cut}; coordinates in grain diameters when d is given."""
-    from nonlocal_fem.plot import _plt, save_figure
-    plt = _plt()
+    from nonlocal_fem.plot import pyplot, save_figure
+    plt = pyplot()
     scale, unit = (d, "d") if d else (1.0, "m")
     fig, ax = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
     for i, (label, c) in enumerate(cuts.items()):

@@ -79,7 +79,7 @@ from nonlocal_fem.rheology import JopLaw, LinearLaw
 
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
            "gradient_floor", "local_shear_rate", "local_flow_potential", "local_flow_energy",
-           "momentum_residual",
+           "momentum_residual", "yield_slope",
            "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual",
            "anti_plane_residual"]
 
@@ -90,7 +90,7 @@ def smooth_max(x, eps, mod=ufl):
     return 0.5 * (x + mod.sqrt(x * x + eps * eps))
 
 
-def _yield_slope(law) -> float:
+def yield_slope(law) -> float:
     if isinstance(law, LinearLaw):
         return law.b
     if isinstance(law, JopLaw):
@@ -119,7 +119,7 @@ def regularised_inertial_number(law, mu, I_reg: float, mod=ufl):
         mu: Stress ratio (UFL expression, or NumPy array with ``mod=np``).
         I_reg: Regularisation [-], >= 0 (0: the exact inverse, non-smooth at yield).
     """
-    eps = 2.0 * _yield_slope(law) * I_reg
+    eps = 2.0 * yield_slope(law) * I_reg
     return _hyperbolic(law, mu, eps, mod) - _hyperbolic(law, 0.0 * mu, eps, mod)
 
 
@@ -132,7 +132,7 @@ def regularised_stress_ratio(law, I, I_reg: float, mod=ufl):
     ``mu(0) = 0``, below mu_2 for the Jop law. Used by the local problem with mu
     eliminated (:func:`local_flow_energy`) and by manufactured solutions.
     """
-    eps = 2.0 * _yield_slope(law) * I_reg
+    eps = 2.0 * yield_slope(law) * I_reg
     J = I + _hyperbolic(law, 0.0, eps, mod)
     if isinstance(law, LinearLaw):
         x = law.b * J
@@ -145,7 +145,7 @@ def gradient_floor(law, I_reg: float) -> float:
     """``d t0`` [-]: the inertial number at which the regularised law gives a stress ratio
     of about mu_y/100 (``0.01 b_y I_reg^2/mu_y``): the smallest creep the smoothing of
     |grad w| allows, so it shows only where the stress nearly vanishes."""
-    return 0.01 * _yield_slope(law) * I_reg**2 / law.yield_ratio
+    return 0.01 * yield_slope(law) * I_reg**2 / law.yield_ratio
 
 
 def _norm_d(vec, d):
@@ -190,7 +190,7 @@ def local_flow_potential(law, I, I_reg, mod=ufl):
     I_e0))`` (Jop, D = mu_2 - mu_s), and ``Int e^2/(4 x) dJ = e^2/(4 b) ln(J/I_e0)`` or
     ``e^2/(4 D) ((J - I_e0) + I0 ln(J/I_e0))``. UFL, or NumPy with ``mod=np``."""
     ln = ufl.ln if mod is ufl else mod.log
-    eps = 2.0 * _yield_slope(law) * I_reg
+    eps = 2.0 * yield_slope(law) * I_reg
     c0 = _hyperbolic(law, 0.0, eps, mod)
     J = I + c0
     if isinstance(law, LinearLaw):

@@ -30,7 +30,7 @@ def _poiseuille_check(out: Path) -> dict:
     from nonlocal_fem.forms import ShearRate
     from nonlocal_fem.integral import compare_with_eq4
     from nonlocal_fem.mesh import interval
-    from nonlocal_fem.plot import _plt
+    from nonlocal_fem.plot import pyplot
     from nonlocal_fem.post import velocity_profile
     from nonlocal_fem.reference import Wall, problem_from_model
     from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
@@ -54,7 +54,7 @@ def _poiseuille_check(out: Path) -> dict:
     g3 = np.interp(p["y"], cmp["eq3"].y, cmp["eq3"].gdot)
     v3 = velocity_profile(p["y"], g3, sign)
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
     yd = p["y"] / grain.d
     ax[0].plot(p["velocity"], yd, "C0", lw=2.5, label="eq. 4, FEM (P2)")

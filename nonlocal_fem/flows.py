@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nonlocal_fem.checks import clip_to_range
-from nonlocal_fem.rheology import _positive
+from nonlocal_fem.rheology import positive
 
 __all__ = ["PlaneShear", "Poiseuille", "Incline", "Annular", "StressField"]
 
@@ -44,7 +44,7 @@ class PlaneShear:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ValueError(f"PlaneShear.mu must be >= 0, got {self.mu!r}")
-        _positive("PlaneShear.P", self.P)
+        positive("PlaneShear.P", self.P)
 
     def stress(self, x, gdim):
         n = x.shape[1]
@@ -81,7 +81,7 @@ class Poiseuille:
 
     def __post_init__(self) -> None:
         for k in ("H", "P", "g", "rho"):
-            _positive(f"Poiseuille.{k}", getattr(self, k))
+            positive(f"Poiseuille.{k}", getattr(self, k))
         if not (0 < self.phi <= 1):
             raise ValueError(f"Poiseuille.phi must lie in (0, 1], got {self.phi!r}")
 
@@ -128,7 +128,7 @@ class Incline:
         if not (0 < self.angle_deg < 90):
             raise ValueError(f"Incline.angle_deg must lie in (0, 90), got {self.angle_deg!r}")
         for k in ("h", "g", "rho", "surface_pressure"):
-            _positive(f"Incline.{k}", getattr(self, k))
+            positive(f"Incline.{k}", getattr(self, k))
         if not (0 < self.phi <= 1):
             raise ValueError(f"Incline.phi must lie in (0, 1], got {self.phi!r}")
 
@@ -164,7 +164,7 @@ class Annular:
 
     def __post_init__(self) -> None:
         for k in ("mu_in", "R_in", "P"):
-            _positive(f"Annular.{k}", getattr(self, k))
+            positive(f"Annular.{k}", getattr(self, k))
 
     @staticmethod
     def radius(x, gdim):

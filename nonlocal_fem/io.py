@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nonlocal_fem.errors import OutputError
+
 __all__ = ["SCHEMA_VERSION", "OutputError", "ResultDir", "atomic_write", "write_json", "write_csv", "read_csv",
            "write_vtx", "versions", "to_jsonable"]
 
@@ -144,10 +146,6 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             pass
     return out
-
-
-class OutputError(Exception):
-    """The output directory cannot be used (named with the reason)."""
 
 
 _KILL_HOOK = "NONLOCAL_FEM_TEST_KILL_AT"   # test hook: SIGKILL this process at a named point

@@ -27,22 +27,12 @@ import os
 import sys
 import time
 
+from nonlocal_fem.errors import RemoteError
+
 __all__ = ["RemoteError", "world", "prepare", "any_rank", "agree", "collective", "abort",
            "exit_agreed", "one_line", "on_rank0"]
 
 _PRIVATE = {}
-
-
-class RemoteError(RuntimeError):
-    """Raised on the ranks that did not fail when another rank failed.
-
-    ``rank`` is the first failing rank, ``kind`` its exception's type name and
-    ``message`` its one-line message; ``str()`` is the message.
-    """
-
-    def __init__(self, rank: int, kind: str, message: str, known: bool):
-        super().__init__(message)
-        self.rank, self.kind, self.message, self.known = rank, kind, message, known
 
 
 def world():

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["profile_figure", "map_figure", "save_figure"]
+__all__ = ["pyplot", "profile_figure", "map_figure", "save_figure"]
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (imported on first use)."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -18,7 +19,7 @@ def _plt():
 
 def save_figure(fig, axes, path, title: str = "") -> Path:
     """Grid every axis, title, save (dpi 120, folders made) and close a figure."""
-    plt = _plt()
+    plt = pyplot()
     for a in np.atleast_1d(axes):
         a.grid(alpha=0.3)
     fig.suptitle(title)
@@ -40,7 +41,7 @@ def profile_figure(profile: dict, path, title: str = "", d: float | None = None,
         extra: Optional {label: (y, gdot)} curves to overlay on the shear rate (e.g. an
             analytic or DEM profile).
     """
-    plt = _plt()
+    plt = pyplot()
     scale, unit = (d, "d") if d else (1.0, "m")
     y = profile["y"] / scale
     fig, ax = plt.subplots(1, 4, figsize=(15, 4), sharey=True)
@@ -64,7 +65,7 @@ def profile_figure(profile: dict, path, title: str = "", d: float | None = None,
 
 def map_figure(function, path, title: str = "", label: str = "shear rate [1/s]") -> Path:
     """A colour map of a scalar P1/P2 Function on a 2D mesh (vertex values, rank 0 writes)."""
-    plt = _plt()
+    plt = pyplot()
     import matplotlib.tri as mtri
 
     from nonlocal_fem._dolfinx import dolfinx

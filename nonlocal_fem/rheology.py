@@ -32,7 +32,8 @@ def _maximum(a, b):
     return np.maximum(a, b)
 
 
-def _positive(name: str, value: float) -> float:
+def positive(name: str, value: float) -> float:
+    """``value`` as a float; ValueError naming ``name`` unless it is a finite number > 0."""
     if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return float(value)
@@ -51,8 +52,8 @@ class Grain:
     rho: float = 2500.0
 
     def __post_init__(self) -> None:
-        _positive("Grain.d", self.d)
-        _positive("Grain.rho", self.rho)
+        positive("Grain.d", self.d)
+        positive("Grain.rho", self.rho)
 
     def inertial_time(self, P):
         """Inertial time ``t0 = d sqrt(rho/P)`` [s] for a pressure P [Pa] (array or UFL)."""
@@ -80,7 +81,7 @@ class LinearLaw:
     def __post_init__(self) -> None:
         if not (0.0 < self.mu0 < 1.0):
             raise ValueError(f"LinearLaw.mu0 must lie in (0, 1), got {self.mu0!r}")
-        _positive("LinearLaw.b", self.b)
+        positive("LinearLaw.b", self.b)
 
     @property
     def yield_ratio(self) -> float:
@@ -116,7 +117,7 @@ class JopLaw:
         if not (np.isfinite(self.mu_2) and self.mu_2 > self.mu_s):
             raise ValueError(f"JopLaw.mu_2 must be finite and > mu_s = {self.mu_s}, "
                              f"got {self.mu_2!r}")
-        _positive("JopLaw.I0", self.I0)
+        positive("JopLaw.I0", self.I0)
 
     @property
     def yield_ratio(self) -> float:
@@ -160,7 +161,7 @@ class ConstantLength:
     ell: float
 
     def __post_init__(self) -> None:
-        _positive("ConstantLength.ell", self.ell)
+        positive("ConstantLength.ell", self.ell)
 
     nonlinear = False
 
@@ -227,9 +228,9 @@ class ClusterLength:
     nonlinear = True
 
     def __post_init__(self) -> None:
-        _positive("ClusterLength.A", self.A)
+        positive("ClusterLength.A", self.A)
         if self.ell_max is not None:
-            _positive("ClusterLength.ell_max", self.ell_max)
+            positive("ClusterLength.ell_max", self.ell_max)
 
     def inv_ell2(self, gdot, t0, grain: Grain, x=None):
         # max(gdot, 0): a negative iterate must not make the coefficient negative.
@@ -251,7 +252,7 @@ class NonlocalModel:
     c: float = 1.0 / 24.0
 
     def __post_init__(self) -> None:
-        _positive("NonlocalModel.c", self.c)
+        positive("NonlocalModel.c", self.c)
 
     def ell(self, gdot, t0, x=None):
         """Cluster size [m] (NumPy): infinite where the closure's 1/ell^2 vanishes."""

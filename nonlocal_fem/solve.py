@@ -35,6 +35,7 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.checks import clip_to_range
+from nonlocal_fem.errors import ConvergenceError
 from nonlocal_fem.forms import Flux, Robin, ShearRate, nonlocal_residual
 from nonlocal_fem.flows import StressField
 from nonlocal_fem.mesh import Domain
@@ -60,20 +61,6 @@ NONLOCAL_FRACTION = 1e-2
 
 class ResolutionWarning(UserWarning):
     """The mesh does not resolve the cluster size ell where the non-local term acts."""
-
-
-class ConvergenceError(RuntimeError):
-    """Newton did not converge, or converged to an unphysical field.
-
-    Attributes:
-        history: Residual norms of the last attempt.
-        reason: PETSc SNES converged reason (<= 0 on failure).
-    """
-
-    def __init__(self, message: str, history=(), reason: int = 0):
-        super().__init__(message)
-        self.history = list(history)
-        self.reason = reason
 
 
 def check_newton_options(opts) -> None:

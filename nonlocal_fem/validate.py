@@ -195,8 +195,8 @@ def _layers_mu_I(p, r) -> dict:
 
 
 def _fig_mu_I(cal, layers, path):
-    from nonlocal_fem.plot import _plt, save_figure
-    plt = _plt()
+    from nonlocal_fem.plot import pyplot, save_figure
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.6))
     a = cal.plane
     I = np.array([r.I for r in a])
@@ -225,8 +225,8 @@ def _fig_mu_I(cal, layers, path):
 
 
 def _fig1b(cl, path):
-    from nonlocal_fem.plot import _plt
-    plt = _plt()
+    from nonlocal_fem.plot import pyplot
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     I, keep = np.asarray(cl["I"]), np.asarray(cl["keep"])
     e, ee = np.asarray(cl["ell_w_over_d"]), np.nan_to_num(cl["ell_w_err_over_d"])
@@ -259,8 +259,8 @@ def _fig1b(cl, path):
 
 
 def _fig3(curves, cal, model, path):
-    from nonlocal_fem.plot import _plt
-    plt = _plt()
+    from nonlocal_fem.plot import pyplot
+    plt = pyplot()
     d = cal.grain["diameter"]
     fig, ax = plt.subplots(1, 4, figsize=(17, 4.2))
     for i, (name, (p, r, prof, v_loc)) in enumerate(curves.items()):

@@ -28,7 +28,7 @@ SPECS = {
 def dem_runs(tmp_path_factory):
     from dem_reference.analyze import analyze
     from dem_reference.runs import run
-    from nonlocal_fem.dem_data import extract
+    from dem_reference.export import extract
     root = tmp_path_factory.mktemp("dem_runs")
     for name, spec in SPECS.items():        # as the dataset runner does
         run(spec, root / name)
