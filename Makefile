@@ -18,7 +18,7 @@ setup:
 	@tools/setup-venv
 
 demo: setup
-	$(PY) -m nonlocal_fem.cli demo --out results/demo
+	$(PY) -m nonlocal_fem.app.cli demo --out results/demo
 
 test: setup
 	$(PY) -m pytest
@@ -27,7 +27,7 @@ test-slow: setup
 	$(PY) -m pytest -m slow
 
 # The newest versions on purpose: $(LATEST) made afresh without constraints.txt, then pytest
-# (`make test-latest PYTEST_ARGS=tests/test_solver.py` for a part of the suite).
+# (`make test-latest PYTEST_ARGS=tests/fem/test_solver.py` for a part of the suite).
 test-latest: latest-venv
 	$(LATEST)/bin/python -m pytest $(PYTEST_ARGS)
 

@@ -3,7 +3,7 @@
 Square duct (no-slip walls with a small wall shear rate, non-local closure; crossed
 triangles, so that no cell has two wall edges), P2 x P1 x P1
 mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
-ratio to a decoupled solve (``nonlocal_fem.solve``, stress given: the duct's Newtonian
+ratio to a decoupled solve (``nonlocal_fem.fem.solve``, stress given: the duct's Newtonian
 stress field) on the same mesh, measured in the same run. Two coupled solves: ``direct``
 (``coupled.solve`` on the mesh alone) and ``sequence`` (``coupled.solve_sequence`` on
 meshes of n/2^k cells a side down to 12 or more, then n; the time covers all of them).
@@ -35,13 +35,13 @@ SIDE = 20e-3
 
 def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI, PETSc
-    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
-    from nonlocal_fem.flows import StressField
-    from nonlocal_fem.forms import ShearRate
-    from nonlocal_fem.mesh import rectangle
-    from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
-    from nonlocal_fem.solve import Problem, SolverOptions
-    from nonlocal_fem.solve import solve as solve_decoupled
+    from nonlocal_fem.coupled.solver import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
+    from nonlocal_fem.model.flows import StressField
+    from nonlocal_fem.fem.forms import ShearRate
+    from nonlocal_fem.fem.mesh import rectangle
+    from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+    from nonlocal_fem.fem.solve import Problem, SolverOptions
+    from nonlocal_fem.fem.solve import solve as solve_decoupled
 
     comm = MPI.COMM_WORLD
     PETSc.Log.begin()
@@ -122,7 +122,7 @@ def _poisson_p2(dom, comm) -> float:
     first compiles) on the domain's mesh, no-slip walls: the momentum block alone."""
     import dolfinx.fem.petsc
     from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
-    from nonlocal_fem.solve import forget_options
+    from nonlocal_fem.fem.solve import forget_options
     mesh = dom.mesh
     V = dolfinx.fem.functionspace(mesh, ("Lagrange", 2))
     mesh.topology.create_connectivity(1, 2)
@@ -139,7 +139,7 @@ def _poisson_p2(dom, comm) -> float:
     t = time.perf_counter()
     lp.solve()
     seconds = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.solve)
+    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.fem.solve)
     return seconds
 
 

@@ -22,9 +22,9 @@ os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
 
 
 def _case():
-    from nonlocal_fem.flows import Poiseuille
-    from nonlocal_fem.forms import ShearRate
-    from nonlocal_fem.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+    from nonlocal_fem.model.flows import Poiseuille
+    from nonlocal_fem.fem.forms import ShearRate
+    from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
 
     H = 40e-3
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
@@ -33,8 +33,8 @@ def _case():
 
 
 def bench_1d(repeats: int = 20) -> dict:
-    from nonlocal_fem.mesh import interval
-    from nonlocal_fem.solve import Problem, solve
+    from nonlocal_fem.fem.mesh import interval
+    from nonlocal_fem.fem.solve import Problem, solve
 
     H, model, flow, ShearRate = _case()
     walls = [ShearRate("bottom", 30.0), ShearRate("top", 30.0)]
@@ -72,8 +72,8 @@ def helmholtz_seconds(domain, k: float, petsc_options: dict) -> tuple[float, int
 
 def worker_2d(dofs_list: list[int]) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI
-    from nonlocal_fem.mesh import rectangle
-    from nonlocal_fem.solve import Problem, SolverOptions, solve
+    from nonlocal_fem.fem.mesh import rectangle
+    from nonlocal_fem.fem.solve import Problem, SolverOptions, solve
 
     H, model, flow, ShearRate = _case()
     bcs = [ShearRate("bottom", 30.0), ShearRate("top", 30.0), ShearRate("left", 5.0)]

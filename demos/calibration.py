@@ -13,7 +13,7 @@
 # %% [markdown]
 # # Calibrating the non-local model from DEM, step by step
 #
-# The chain of the paper (and of `docs/physics.md`, "Calibration chain"):
+# The chain of the paper (and of `docs/theory.md`, "The calibration chain"):
 #
 # 1. plane-shear DEM runs at several inertial numbers give the local law
 #    $\mu(I) = \mu_0 + bI$ and the cluster law $\ell = c\,d\,I^{-\alpha}$;
@@ -32,7 +32,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from nonlocal_fem.validate import bundled_dataset
+from nonlocal_fem.calibration.validate import bundled_dataset
 
 data = bundled_dataset()
 if data is None:
@@ -50,13 +50,13 @@ runs_dirs = sorted(p.parent for p in data.glob("*/metadata.json"))
 # %% [markdown]
 # ## Loading the runs
 #
-# `nonlocal_fem.dem_data.load_runs` turns each run directory into plain arrays (it
+# `nonlocal_fem.calibration.dem_data.load_runs` turns each run directory into plain arrays (it
 # refuses runs with different grain parameters). Plane-shear runs give band averages;
 # Poiseuille runs give profiles between the wall surfaces, the wall shear rates (slope
 # of $v_x(y)$ of the grains within 2 d of each wall) and the slip.
 
 # %%
-from nonlocal_fem.dem_data import load_runs
+from nonlocal_fem.calibration.dem_data import load_runs
 
 runs = load_runs(runs_dirs)
 plane = [r for r in runs if r.kind == "plane-shear"]
@@ -74,7 +74,7 @@ for r in pois:
 # ## Step 1: the local law
 
 # %%
-from nonlocal_fem.dem_calibration import choose_law, fit_cluster_law, fit_local_laws, law_of
+from nonlocal_fem.calibration.calibrate import choose_law, fit_cluster_law, fit_local_laws, law_of
 
 lin, jop, notes = fit_local_laws(plane)
 print(f"mu0 = {lin['mu0']:.4f} +- {lin.errors['mu0']:.4f}, b = {lin['b']:.3f} +- {lin.errors['b']:.3f} "
@@ -137,10 +137,10 @@ plt.show()
 # measured wall shear rates (Dirichlet) and the measured bottom slip.
 
 # %%
-from nonlocal_fem.calibrate import predict_velocity
-from nonlocal_fem.dem_calibration import fit_A, model_of, velocity_profiles
-from nonlocal_fem.rheology import ClusterLength
-from nonlocal_fem.validate import local_velocity
+from nonlocal_fem.calibration.fits import predict_velocity
+from nonlocal_fem.calibration.calibrate import fit_A, model_of, velocity_profiles
+from nonlocal_fem.model.rheology import ClusterLength
+from nonlocal_fem.calibration.validate import local_velocity
 
 profiles = velocity_profiles(pois)
 A = fit_A(profiles, model_of(runs[0].grain, law_fit), "cluster")
@@ -169,7 +169,7 @@ assert A.errors["A"] > 0 and np.isfinite(A["A"])
 # %%
 import tomllib
 
-from nonlocal_fem.dem_calibration import calibrate_runs, write_params
+from nonlocal_fem.calibration.calibrate import calibrate_runs, write_params
 
 cal = calibrate_runs(runs)
 toml, side = write_params(cal, Path("results/calibration_demo/params.toml"))

@@ -29,13 +29,13 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from nonlocal_fem.flows import Annular, PlaneShear, Poiseuille
-from nonlocal_fem.forms import Flux, ShearRate
-from nonlocal_fem.mesh import interval, read_gmsh, write_annulus
+from nonlocal_fem.model.flows import Annular, PlaneShear, Poiseuille
+from nonlocal_fem.fem.forms import Flux, ShearRate
+from nonlocal_fem.fem.mesh import interval, read_gmsh, write_annulus
 from nonlocal_fem.plot import map_figure
-from nonlocal_fem.post import sample
-from nonlocal_fem.rheology import ClusterLength, ConstantLength, Grain, LinearLaw, NonlocalModel
-from nonlocal_fem.solve import Problem, SolverOptions, solve
+from nonlocal_fem.fem.post import sample
+from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, Grain, LinearLaw, NonlocalModel
+from nonlocal_fem.fem.solve import Problem, SolverOptions, solve
 
 grain = Grain(d=1e-3, rho=2500.0)  # 1 mm grains, SI units everywhere
 law = LinearLaw(mu0=0.266, b=1.54)  # the paper's fit for 2D disks
@@ -85,7 +85,7 @@ plt.show()
 # Grains between rough walls driven by a body force: $\mu(y) = (\rho\phi g/P)|y - H/2|$
 # vanishes on the centre line, so the local law predicts a rigid plug wherever
 # $\mu < \mu_0$. The non-local relation predicts creep there, decaying as a power law
-# into the plug with the cluster closure (physics.md, solution 4), as in the paper's
+# into the plug with the cluster closure (docs/theory.md, "Analytic solutions"), as in the paper's
 # Fig. 3c. The walls impose a measured shear rate (here a chosen value).
 
 # %%
@@ -94,7 +94,7 @@ flow = Poiseuille(H=H, P=P, g=8.0, rho=grain.rho, phi=0.8)
 model = NonlocalModel(grain, law, ClusterLength(A=0.55))
 sol = solve(Problem(interval(H, 1200), model, flow, [ShearRate("bottom", 40.0), ShearRate("top", 40.0)]))
 p = sol.profile()
-from nonlocal_fem.post import velocity_profile  # noqa: E402
+from nonlocal_fem.fem.post import velocity_profile  # noqa: E402
 
 sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # sign of dv/dy
 v_local = velocity_profile(p["y"], p["local_shear_rate"], sign)

@@ -35,7 +35,7 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
     "sphinx_copybutton",
-    "casedoc",  # user-guide/case-reference.md from nonlocal_fem.case
+    "casedoc",  # user-guide/case-reference.md from nonlocal_fem.app.case
     "demonb",  # demos/*.ipynb from the jupytext sources in ../demos
     "docstrings",  # docstrings that are not valid reST shown verbatim
     "testdoc",  # _generated/tests.md from the test modules' docstrings

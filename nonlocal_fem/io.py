@@ -28,7 +28,7 @@ import numpy as np
 
 from nonlocal_fem.errors import OutputError
 
-__all__ = ["SCHEMA_VERSION", "OutputError", "ResultDir", "atomic_write", "write_json", "write_csv", "read_csv",
+__all__ = ["SCHEMA_VERSION", "ResultDir", "atomic_write", "write_json", "write_csv", "read_csv",
            "write_vtx", "versions", "to_jsonable"]
 
 SCHEMA_VERSION = 1

@@ -29,7 +29,7 @@ import time
 
 from nonlocal_fem.errors import RemoteError
 
-__all__ = ["RemoteError", "world", "prepare", "any_rank", "agree", "collective", "abort",
+__all__ = ["world", "prepare", "any_rank", "agree", "collective", "abort",
            "exit_agreed", "one_line", "on_rank0"]
 
 _PRIVATE = {}

@@ -1,6 +1,6 @@
 """The case-file reference, generated from the schema at build time.
 
-``nonlocal_fem.case`` reads each TOML table into a dataclass or a builder function
+``nonlocal_fem.app.case`` reads each TOML table into a dataclass or a builder function
 whose parameters are the table's keys (the Python signatures are the one source of
 defaults). This extension introspects those targets (``case.TABLES``, the ``kind``
 registries ``LAWS``, ``CLOSURES``, ``FLOWS``, ``BCS``, the mesh builders, the solver
@@ -167,16 +167,17 @@ def _layout(case) -> str:
 
 
 def render() -> str:
-    from nonlocal_fem import case, coupled
-    from nonlocal_fem.solve import SolverOptions
-    from nonlocal_fem.rheology import Grain
+    from nonlocal_fem.app import case
+    from nonlocal_fem.coupled import solver as coupled
+    from nonlocal_fem.fem.solve import SolverOptions
+    from nonlocal_fem.model.rheology import Grain
 
     lines = [
         "# Case-file reference",
         "",
         "```{note}",
         "This page is generated from the code when the documentation is built "
-        "(`docs/_ext/casedoc.py` introspects `nonlocal_fem.case`): every key below is a "
+        "(`docs/_ext/casedoc.py` introspects `nonlocal_fem.app.case`): every key below is a "
         "parameter of the class or function that the table feeds, with its type, default and "
         "the description of its docstring. It cannot fall out of date with the code.",
         "```",
@@ -184,7 +185,7 @@ def render() -> str:
         "A case is a TOML file, SI units throughout. Unknown tables or keys, wrong types "
         "and bad values are reported with the table, the key, the value and what is allowed, "
         "before any mesh is built. Relative paths are relative to the case file. The "
-        "overview in the code ({py:mod}`nonlocal_fem.case`):",
+        "overview in the code ({py:mod}`nonlocal_fem.app.case`):",
         "",
         "```text",
         textwrap.dedent(_layout(case)).strip("\n"),
@@ -197,7 +198,7 @@ def render() -> str:
 
     builders = case._mesh_builders()
     lines += _kinds("the mesh", "mesh", builders,
-                    note="Built by one of the mesh builders of {py:mod}`nonlocal_fem.mesh`; "
+                    note="Built by one of the mesh builders of {py:mod}`nonlocal_fem.fem.mesh`; "
                          "a `path` is relative to the case file.")
     known.add("mesh")
 
@@ -252,13 +253,13 @@ def render() -> str:
     known.add("bc")
 
     lines += ["## `[solver]`: numerical options", "",
-              "Decoupled problems: the fields of {py:obj}`nonlocal_fem.solve.SolverOptions`.", "",
+              "Decoupled problems: the fields of {py:obj}`nonlocal_fem.fem.solve.SolverOptions`.", "",
               table(parameters(SolverOptions)), "",
               "Coupled (`anti-plane`) problems: the fields of "
-              "{py:obj}`nonlocal_fem.coupled.CoupledOptions`, and `mesh_sequence`, a list of "
+              "{py:obj}`nonlocal_fem.coupled.solver.CoupledOptions`, and `mesh_sequence`, a list of "
               "decreasing coarsening factors > 1 (e.g. `[4, 2]`): the problem is solved on "
               "meshes that many times coarser first (a rectangle's cells divided, a gmsh "
-              "`.geo` script's element sizes multiplied; {py:func}`nonlocal_fem.coupled.solve_sequence`).",
+              "`.geo` script's element sizes multiplied; {py:func}`nonlocal_fem.coupled.solver.solve_sequence`).",
               "", table(parameters(coupled.CoupledOptions)), ""]
     known.add("solver")
 
@@ -275,7 +276,7 @@ def render() -> str:
         if t not in known:
             lines += [f"## `[{t}]`", "",
                       "A table that this generator does not describe in detail yet; see "
-                      "the overview above and {py:mod}`nonlocal_fem.case`.", ""]
+                      "the overview above and {py:mod}`nonlocal_fem.app.case`.", ""]
     return "\n".join(lines)
 
 

@@ -1,0 +1,140 @@
+"""Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem demo``,
+``nonlocal-fem calibrate RUN... --out params.toml``, ``nonlocal-fem validate --out DIR``.
+
+Thin: parses, calls the library, reports. Every error ends as one line on stderr,
+``nonlocal-fem: error: ...``, and exit code 2 (``--debug`` adds the traceback); under
+MPI (``mpiexec -n N python -m mpi4py -m nonlocal_fem.app.cli ...``) the outcome is agreed on
+by all ranks (:mod:`nonlocal_fem.parallel`), rank 0 prints the progress, results and the
+error line, and output directories are written all-or-nothing
+(:class:`nonlocal_fem.io.ResultDir`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from nonlocal_fem.app.run import run_case, say
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nonlocal-fem", description=__doc__.splitlines()[0])
+    p.add_argument("--debug", action="store_true",
+                   help="on an error, show the traceback (of the failing rank) too")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="on an error, show the traceback (of the failing rank) too")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("solve", help="solve a TOML case", parents=[common])
+    s.add_argument("case", type=Path)
+    s.add_argument("--out", type=Path, required=True,
+                   help="output directory (new, empty, or a previous result: replaced whole)")
+    d = sub.add_parser("demo", help="the main job: verified solves of the canonical flows, "
+                                    "with figures", parents=[common])
+    d.add_argument("--out", type=Path, default=Path("results/demo"))
+    c = sub.add_parser("calibrate", help="fit mu0, b, the cluster law and A from DEM run "
+                                         "directories (plane shear and Poiseuille)",
+                       parents=[common])
+    c.add_argument("runs", type=Path, nargs="+", help="dem_reference run directories")
+    c.add_argument("--out", type=Path, required=True,
+                   help="params.toml ([material], [law], [closure]; sidecar params.json)")
+    v = sub.add_parser("validate", help="calibrate on a DEM dataset and compare the solver with "
+                                        "it (figures of the paper's Fig. 1b and 3, metrics.json)",
+                       parents=[common])
+    v.add_argument("--out", type=Path, required=True,
+                   help="output directory (new, empty, or a previous result: replaced whole)")
+    v.add_argument("--data", type=Path, default=None,
+                   help="dataset directory of run directories (default: the bundled dataset)")
+    return p
+
+
+def _command(args) -> int:
+    if args.command == "solve":
+        from nonlocal_fem.app.case import load_case
+        case = load_case(args.case)
+        run_case(case, args.out)
+        say(f"results in {args.out}/")
+    elif args.command == "demo":
+        from nonlocal_fem.app.demo import run_demo
+        return 0 if run_demo(args.out, progress=say) else 1
+    elif args.command == "calibrate":
+        from nonlocal_fem.calibration.calibrate import calibrate, format_calibration, write_params
+        from nonlocal_fem.parallel import on_rank0
+        cal = calibrate(args.runs)
+        say(format_calibration(cal))
+        if on_rank0():
+            toml, side = write_params(cal, args.out)
+            say(f"wrote {toml} and {side}")
+    elif args.command == "validate":
+        from nonlocal_fem.io import ResultDir
+        from nonlocal_fem.calibration.validate import validate
+        with ResultDir(args.out, marker="metrics.json") as res:
+            m = validate(res.path, args.data, progress=say)
+        for name, w in m["widths"].items():
+            say(f"{name}: H = {w['H_over_d']:.1f} d, RMS non-local {w['rms_nonlocal']:.3g} m/s, "
+                f"local {w['rms_local']:.3g} m/s")
+        say(f"best closure: {m['best_closure']}; results in {args.out}/")
+    return 0
+
+
+def _known_errors() -> tuple:
+    """Errors that are the user's (bad input, an unusable path, no convergence): reported
+    with their message; anything else is an internal error."""
+    from nonlocal_fem.errors import CaseError, ConvergenceError, OutputError
+    return (CaseError, ConvergenceError, OutputError, OSError, ValueError)
+
+
+def _report(kind: str, message: str, known: bool, rank: int = 0) -> str:
+    where = f" (rank {rank})" if rank else ""
+    if known:
+        return f"nonlocal-fem: error: {message}{where}"
+    return (f"nonlocal-fem: error: internal error: {kind}: {message}{where}"
+            " (run with --debug for the traceback)")
+
+
+def main(argv=None) -> int:
+    """Run one command; every error ends as one line on stderr (rank 0) and exit code 2
+    on every rank, whichever rank raised it (:mod:`nonlocal_fem.parallel`)."""
+    args = _parser().parse_args(argv)
+    import traceback
+
+    from nonlocal_fem.errors import RemoteError
+    from nonlocal_fem.parallel import agree, on_rank0, one_line, prepare
+    prepare()
+    try:
+        rc = _command(args)
+        agree(None)
+        return rc
+    except KeyboardInterrupt:        # one rank's interrupt: the mpi4py runner aborts the rest
+        print("nonlocal-fem: interrupted", file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
+    except RemoteError as exc:           # already agreed: another rank failed
+        if on_rank0():
+            print(_report(exc.kind, exc.message, exc.known, exc.rank), file=sys.stderr,
+                  flush=True)
+        return 2
+    except Exception as exc:             # this rank failed: agree, then report on rank 0
+        try:
+            known = isinstance(exc, _known_errors())
+        except Exception:                # the package itself does not import
+            known = False
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        try:
+            agree(exc, known=known)
+        except RemoteError:
+            pass
+        except Exception:
+            pass
+        if on_rank0():
+            print(_report(type(exc).__name__, one_line(exc), known), file=sys.stderr,
+                  flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    from nonlocal_fem.parallel import exit_agreed
+    exit_agreed(main())

@@ -1,0 +1,382 @@
+"""The calibration chain from DEM runs (``docs/theory.md``, "The calibration chain").
+
+:func:`calibrate` takes run directories (:mod:`nonlocal_fem.calibration.dem_data`), sorts them by
+kind and fits, with the plain-array fits of :mod:`nonlocal_fem.calibration.fits`:
+
+1. plane shear -> ``mu = mu0 + b I`` (and the Jop law with >= 4 runs);
+2. plane shear -> the cluster law ``ell_w = c d I^-alpha`` on the **grain-weighted**
+   mean cluster size (the cluster a random grain belongs to; the number mean is
+   dominated by lone triangles and hardly moves), over the points kept by
+   :func:`~nonlocal_fem.calibration.fits.cluster_fit_mask` (not system-size saturated, clear
+   of the shuffled-velocity floor). If fewer than 3 points are kept the law is
+   reported as not determined (with the reasons), not forced;
+3. Poiseuille -> A of ``ell = A d/sqrt(I)`` by least squares of the solver's velocity
+   against the DEM profiles of all widths at once, with the measured wall shear rates
+   as Dirichlet data and the measured bottom-wall slip as the velocity reference.
+
+:func:`write_params` writes ``params.toml`` (``[material]``, ``[law]``, ``[closure]``
+tables usable in a case file; uncertainties, Jop law, cluster law and provenance in
+comments) and the sidecar ``params.json`` with everything.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from nonlocal_fem.calibration.dem_data import check_run_set, check_same_grains, load_runs, \
+    plane_shear_arrays
+from nonlocal_fem.calibration.fits import (FLOOR_SIGMAS, SATURATION_FRACTION, Fit, VelocityProfile,
+                                           cluster_fit_mask, fit_closure, fit_jop_law,
+                                           fit_linear_law, fit_power_law)
+
+__all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
+           "velocity_profiles", "fit_A", "model_of", "law_of", "nominal_groups", "local_exponents", "write_params"]
+
+
+@dataclass
+class Calibration:
+    """Result of :func:`calibrate`.
+
+    Attributes:
+        linear: Fit of mu0, b.
+        jop: Fit of mu_s, mu_2, I0 (None with < 4 plane-shear runs or no convergence;
+            see ``notes``).
+        cluster: dict with ``fit`` (Fit of c [d], alpha, or None), ``keep``, ``reasons``,
+            ``average``, the arrays used.
+        A: Fit of A (errors scaled by sqrt(chi2_red) when > 1; ``info["rms_by_profile"]``
+            gives the RMS misfit per width [m/s]), with the local law ``law``.
+        grain: Grain parameters of the runs (dict).
+        runs: Names and paths by kind.
+        notes: Human-readable notes (what was not fitted and why).
+    """
+
+    linear: Fit
+    jop: Fit | None
+    cluster: dict
+    A: Fit
+    grain: dict
+    runs: dict
+    notes: list = field(default_factory=list)
+    plane: list = field(default_factory=list)
+    poiseuille: list = field(default_factory=list)
+    law: str = "linear"
+
+    @property
+    def local_law(self) -> Fit:
+        """The fit of the local law the chain uses (``law``: "linear" or "jop")."""
+        return self.jop if self.law == "jop" else self.linear
+
+
+def fit_local_laws(runs: Sequence) -> tuple[Fit, Fit | None, list]:
+    """mu0, b (and Jop with >= 4 runs) from plane-shear runs; (linear, jop, notes)."""
+    a = plane_shear_arrays(runs, 3, "the mu(I) fit")
+    err = a["mu_err"] if np.all(np.isfinite(a["mu_err"]) & (a["mu_err"] > 0)) else None
+    try:
+        lin = fit_linear_law(a["I"], a["mu"], err)
+    except ValueError as exc:
+        raise ValueError(f"the mu(I) fit of runs {a['names']} failed: {exc}") from exc
+    notes, jop = [], None
+    if len(runs) >= 4:
+        try:
+            jop = fit_jop_law(a["I"], a["mu"], err)
+        except ValueError as exc:
+            notes.append(f"Jop law not fitted on runs {a['names']}: {exc}")
+    else:
+        notes.append(f"Jop law not fitted: it needs >= 4 plane-shear runs, got {len(runs)}")
+    return lin, jop, notes
+
+
+def fit_cluster_law(runs: Sequence) -> dict:
+    """The cluster law on the grain-weighted mean size over the range of
+    :func:`~nonlocal_fem.calibration.fits.cluster_fit_mask` (see the module docstring)."""
+    a = plane_shear_arrays(runs, 3, "the cluster-law fit")
+    d = runs[0].d
+    keep, reasons = cluster_fit_mask(a["ell_w"], a["ell_w_err"], a["floor_w"], a["floor_w_err"],
+                                     a["largest_n"], a["n_grains"])
+    out = {"average": "grain-weighted: ell_w = sum_c n_c sqrt(n_c) d / sum_c n_c",
+           "names": a["names"], "I": a["I"], "ell_w_over_d": a["ell_w"] / d,
+           "ell_w_err_over_d": a["ell_w_err"] / d, "ell_n_over_d": a["ell_n"] / d,
+           "ell_n_err_over_d": a["ell_n_err"] / d, "floor_over_d": a["floor_w"] / d,
+           "floor_err_over_d": a["floor_w_err"] / d, "largest_n": a["largest_n"],
+           "n_grains": a["n_grains"], "keep": keep, "reasons": reasons, "fit": None,
+           "number_mean_fit": None}
+    err = a["ell_w_err"] if np.all(np.isfinite(a["ell_w_err"]) & (a["ell_w_err"] > 0)) else None
+    if keep.sum() >= 3:
+        try:
+            out["fit"] = fit_power_law(a["I"][keep], a["ell_w"][keep] / d,
+                                       None if err is None else err[keep] / d)
+        except ValueError as exc:
+            out["note"] = f"cluster law not fitted on runs {np.array(a['names'])[keep].tolist()}: {exc}"
+    else:
+        excl = {n: r for n, r, k in zip(a["names"], reasons, keep) if not k}
+        out["note"] = (f"cluster law not determined: {int(keep.sum())} of {len(keep)} points in the "
+                       f"fitted range (needs 3); excluded: {excl}")
+    try:                                     # the number mean over all points, for the record
+        out["number_mean_fit"] = fit_power_law(a["I"], a["ell_n"] / d)
+    except ValueError:
+        pass
+    out["local_exponents"] = local_exponents(a["I"], a["ell_w"], a["ell_w_err"], a["n_grains"])
+    return out
+
+
+def nominal_groups(I, rtol: float = 0.1) -> list[list[int]]:
+    """Indices of runs grouped by nominal inertial number, in increasing I: a run whose
+    measured I is within ``rtol`` of the group's first joins it (runs of several system
+    sizes at one I measure slightly different I)."""
+    I = np.asarray(I, float)
+    groups: list[list[int]] = []
+    for i in np.argsort(I):
+        if groups and I[i] < (1 + rtol) * I[groups[-1][0]]:
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+    return groups
+
+
+def local_exponents(I, ell, ell_err, n_grains) -> list[dict]:
+    """``alpha = -d ln(ell)/d ln(I)`` between neighbouring inertial numbers (at an I run
+    with several sizes, :func:`nominal_groups`, the largest system),
+    with one-sigma errors from the two points:
+    how the exponent runs with I, whatever range a power-law fit takes."""
+    I, ell, ee, N = (np.asarray(x, float) for x in (I, ell, ell_err, n_grains))
+    idx = [max(g, key=lambda i: N[i]) for g in nominal_groups(I)]
+    out = []
+    for i, j in zip(idx, idx[1:]):
+        span = np.log(I[j] / I[i])
+        rel = np.sqrt((np.nan_to_num(ee[i]) / ell[i]) ** 2 + (np.nan_to_num(ee[j]) / ell[j]) ** 2)
+        out.append({"I_low": float(I[i]), "I_high": float(I[j]),
+                    "alpha": float(-np.log(ell[j] / ell[i]) / span), "alpha_err": float(rel / span)})
+    return out
+
+
+def law_of(fit: Fit):
+    """The local law of a fit: Jop (mu_s, mu_2, I0) or linear (mu0, b)."""
+    from nonlocal_fem.model.rheology import JopLaw, LinearLaw
+    return (JopLaw(fit["mu_s"], fit["mu_2"], fit["I0"]) if "mu_s" in fit.params
+            else LinearLaw(fit["mu0"], fit["b"]))
+
+
+def model_of(grain: dict, law: Fit, closure=None):
+    """The :class:`~nonlocal_fem.model.rheology.NonlocalModel` of fitted parameters (``law``: a
+    fit of the linear law, mu0 and b, or of the Jop law, mu_s, mu_2 and I0)."""
+    from nonlocal_fem.model.rheology import ClusterLength, Grain, NonlocalModel
+    return NonlocalModel(Grain(grain["diameter"], grain["density"]), law_of(law),
+                         ClusterLength(0.55) if closure is None else closure)
+
+
+def steady_state_detected(run_dir) -> bool:
+    """Whether the analysis of a run (``summary.json``) detected its steady state."""
+    import json
+    p = Path(run_dir) / "summary.json"
+    return p.is_file() and bool(json.loads(p.read_text()).get("steady_state", {}).get("detected"))
+
+
+def choose_law(linear: Fit, jop: Fit | None, p_value: float = 0.01) -> tuple[str, str]:
+    """The local law the chain uses: the Jop law when it fits the plane-shear points
+    significantly better than the linear law (F-test for one extra parameter, the linear
+    law being the Jop law's limit I0 -> inf at fixed (mu_2 - mu_s)/I0; Jop when the
+    probability of so large an improvement by chance is below ``p_value``), otherwise
+    the linear law (also when the Jop law was not fitted); (name, why)."""
+    if jop is None:
+        return "linear", "the Jop law was not fitted"
+    from scipy.stats import f as f_dist
+    dof = jop.n - 3
+    chi_lin, chi_jop = linear.chi2_red * (linear.n - 2), jop.chi2_red * dof
+    if dof < 1 or chi_jop <= 0:
+        return "linear", f"too few points ({jop.n}) to test the Jop law against the linear law"
+    F = (chi_lin - chi_jop) / (chi_jop / dof)
+    p = float(f_dist.sf(F, 1, dof)) if F > 0 else 1.0
+    name = "jop" if p < p_value else "linear"
+    return name, (f"F-test of the Jop law against the linear law on {jop.n} plane-shear points: "
+                  f"chi^2 {chi_lin:.3g} -> {chi_jop:.3g}, p = {p:.2g} "
+                  f"({'<' if p < p_value else '>='} {p_value:g})")
+
+
+def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile]:
+    """:class:`~nonlocal_fem.calibration.fits.VelocityProfile` of Poiseuille runs.
+
+    The domain is between the wall surfaces (``y0 = y_bottom``, ``H``), the stress
+    ``rho phi g |y - y0 - H/2|`` with the measured phi and the wall pressure, the
+    boundary data the measured wall shear rates (negative noise clipped to 0), the
+    velocity reference the measured bottom slip; ``ell_m`` gaps are interpolated.
+    Errors are used when every profile has finite positive ones.
+    """
+    from nonlocal_fem.model.flows import Poiseuille
+    wrong = [f"{r.name} ({r.kind})" for r in runs if r.kind != "poiseuille"]
+    if wrong:
+        raise ValueError(f"the fit of A needs Poiseuille runs; got runs of another kind: {wrong}")
+    if len(runs) < min_runs:
+        raise ValueError(f"the fit of A needs at least {min_runs} Poiseuille run(s), got {len(runs)}")
+    check_same_grains(runs)
+    weighted = all(np.all(np.isfinite(r.v_err) & (r.v_err > 0)) for r in runs)
+    out = []
+    for r in runs:
+        flow = Poiseuille(H=r.H, P=r.P, g=r.g, rho=r.rho, phi=r.phi, y0=r.y_bottom)
+        ell = np.asarray(r.ell_m, float)
+        ok = np.isfinite(ell) & (ell > 0)
+        ell = np.interp(r.y, r.y[ok], ell[ok]) if ok.sum() >= 1 else np.full_like(r.y, r.d)
+        rates = tuple(float(max(w, 0.0)) for w in r.wall_rates)
+        out.append(VelocityProfile(r.y, r.v, flow, rates, r.v_err if weighted else None,
+                                   float(r.slip[0]), ell, label=r.name))
+    return out
+
+
+def fit_A(profiles, model, closure: str = "cluster") -> Fit:
+    """Fit the closure parameter: ``"cluster"`` (A of A d/sqrt(I)), ``"profile"`` (A of
+    A ell_m(y)) or ``"constant"`` (ell [m]). Errors scaled by sqrt(chi2_red) when > 1.
+
+    Raises:
+        ValueError: no convergence (of the fit or of a solve), naming the runs.
+    """
+    from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, ProfileLength
+    d = model.grain.d
+    kinds = {"cluster": (lambda A, p: ClusterLength(A), 0.55, "A", (1e-2, 1e2)),
+             "profile": (lambda A, p: ProfileLength(p.y, A * p.ell_m), 0.55, "A", (1e-3, 1e2)),
+             "constant": (lambda e, p: ConstantLength(e), 3 * d, "ell", (1e-2 * d, 1e3 * d))}
+    if closure not in kinds:
+        raise ValueError(f"closure must be one of {sorted(kinds)}, got {closure!r}")
+    make, x0, name, bounds = kinds[closure]
+    names = [p.label for p in profiles]
+    try:
+        fit = fit_closure(profiles, model, make, x0=x0, name=name, bounds=bounds)
+    except (ValueError, RuntimeError) as exc:
+        raise ValueError(f"the fit of {name} ({closure} closure) on runs {names} did not converge: "
+                         f"{exc}") from exc
+    scale = float(np.sqrt(max(fit.chi2_red, 1.0))) if fit.info.get("weighted") else 1.0
+    info = dict(fit.info, error_scaled_by=scale, closure=closure, runs=names)
+    if fit.info.get("at_bound"):
+        info["warning"] = f"{name} hit the bound {bounds} on runs {names}: not determined"
+    return Fit(fit.params, {k: v * scale for k, v in fit.errors.items()}, fit.cov * scale**2,
+               fit.chi2_red, fit.rms, fit.n, info)
+
+
+def calibrate_runs(runs: Sequence) -> Calibration:
+    """The chain on loaded runs (:func:`nonlocal_fem.calibration.dem_data.load_runs`).
+
+    Raises:
+        ValueError: runs that cannot be calibrated together
+            (:func:`~nonlocal_fem.calibration.dem_data.check_run_set`) or too few of a kind.
+    """
+    check_run_set(runs)
+    plane = [r for r in runs if r.kind == "plane-shear"]
+    pois = [r for r in runs if r.kind == "poiseuille"]
+    if len(plane) < 3:
+        raise ValueError(f"calibrate needs at least 3 plane-shear runs (mu(I), cluster law), got "
+                         f"{len(plane)}: {[r.name for r in plane]}; the other runs are "
+                         f"{[f'{r.name} ({r.kind})' for r in pois]}")
+    if not pois:
+        raise ValueError(f"calibrate needs at least 1 Poiseuille run (A), got none among "
+                         f"{[r.name for r in runs]}")
+    lin, jop, notes = fit_local_laws(plane)
+    unsteady = [r.name for r in runs
+                if not (r.steady if getattr(r, "steady", None) is not None else steady_state_detected(r.path))]
+    if unsteady:
+        notes.append(f"no steady state detected in runs {unsteady}: their averages are over the "
+                     f"second half of the run and may carry the transient (run them longer)")
+    cl = fit_cluster_law(plane)
+    if cl.get("note"):
+        notes.append(cl["note"])
+    law, why = choose_law(lin, jop)
+    notes.append(f"local law used for A: {law} ({why})")
+    profiles = velocity_profiles(pois)
+    A = fit_A(profiles, model_of(plane[0].grain, jop if law == "jop" else lin), "cluster")
+    if A.info.get("warning"):
+        notes.append(A.info["warning"])
+    return Calibration(lin, jop, cl, A, dict(plane[0].grain),
+                       {"plane-shear": {r.name: str(r.path) for r in plane},
+                        "poiseuille": {r.name: str(r.path) for r in pois}}, notes, plane, pois, law)
+
+
+def calibrate(paths: Sequence) -> Calibration:
+    """Load run directories and run the chain (module docstring). The run directories
+    are only read (:func:`nonlocal_fem.calibration.dem_data.load_runs`, which also refuses duplicated,
+    unfinished and mixed run sets)."""
+    return calibrate_runs(load_runs(paths))
+
+
+def _fit_dict(fit: Fit | None):
+    if fit is None:
+        return None
+    return {"params": fit.params, "errors": fit.errors, "chi2_red": fit.chi2_red, "rms": fit.rms,
+            "n": fit.n, "info": fit.info}
+
+
+def as_dict(cal: Calibration) -> dict:
+    """JSON-able content of a calibration (the ``params.json`` sidecar)."""
+    from nonlocal_fem.io import versions
+    cl = {k: v for k, v in cal.cluster.items() if k not in ("fit", "number_mean_fit")}
+    cl["fit"] = _fit_dict(cal.cluster.get("fit"))
+    cl["number_mean_fit"] = _fit_dict(cal.cluster.get("number_mean_fit"))
+    cl["rule"] = {"saturation_fraction": SATURATION_FRACTION, "floor_sigmas": FLOOR_SIGMAS}
+    meta = {}
+    for kind in ("plane-shear", "poiseuille"):
+        for name, path in cal.runs[kind].items():
+            try:
+                import json
+                m = json.loads((Path(path) / "metadata.json").read_text())
+                meta[name] = {"seed": m.get("seed"), "engine": m.get("engine"),
+                              "git_commit": m.get("git_commit"), "status": m.get("status")}
+            except (OSError, ValueError):
+                meta[name] = {}
+    return {"format": "nonlocal-fem calibration", "created": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            "grain": cal.grain, "linear_law": _fit_dict(cal.linear), "jop_law": _fit_dict(cal.jop),
+            "local_law_used": cal.law, "cluster_law": cl, "closure_A": _fit_dict(cal.A),
+            "runs": cal.runs, "run_metadata": meta,
+            "notes": cal.notes, "versions": versions()}
+
+
+def _pm(fit, k, fmt="{:.4g}"):
+    return f"{fmt.format(fit.params[k])} +- {fmt.format(fit.errors[k])}"
+
+
+def write_params(cal: Calibration, out) -> tuple[Path, Path]:
+    """Write ``out`` (TOML: [material], [law], [closure]) and ``out`` with ``.json``."""
+    from nonlocal_fem.io import atomic_write, write_json
+    out = Path(out)
+    side = out.with_suffix(".json")
+    lin, A = cal.linear, cal.A
+    lines = ["# Calibrated from DEM by `nonlocal-fem calibrate` (nonlocal_fem.calibration.calibrate).",
+             f"# Uncertainties, fits and provenance in {side.name}. One-sigma errors:",
+             f"#   mu0 = {_pm(lin, 'mu0')}, b = {_pm(lin, 'b')} (chi2_red {lin.chi2_red:.3g}, "
+             f"{lin.n} plane-shear runs)",
+             f"#   A = {_pm(A, 'A')} (chi2_red {A.chi2_red:.3g}); RMS velocity misfit per run [m/s]: "
+             + ", ".join(f"{k} {v:.3g}" for k, v in A.info["rms_by_profile"].items())]
+    if cal.jop is not None:
+        lines.append("#   Jop law: " + ", ".join(_pm(cal.jop, k) for k in ("mu_s", "mu_2", "I0")))
+    f = cal.cluster.get("fit")
+    if f is not None:
+        lines.append(f"#   cluster law ({cal.cluster['average'].split(':')[0]}): ell = c d I^-alpha, "
+                     f"c = {_pm(f, 'c')}, alpha = {_pm(f, 'alpha')}, I in "
+                     f"[{f.info['I_range'][0]:.3g}, {f.info['I_range'][1]:.3g}]")
+    for n in cal.notes:
+        lines.append("#   note: " + n.replace("\n", " "))
+    lines.append("#   runs: " + ", ".join(list(cal.runs["plane-shear"]) + list(cal.runs["poiseuille"])))
+    lines += ["", "[material]", f"d = {cal.grain['diameter']!r}", f"rho = {cal.grain['density']!r}",
+              "", "[law]", f'kind = "{cal.law}"',
+              *[f"{k} = {v!r}" for k, v in cal.local_law.params.items()],
+              "", "[closure]", 'kind = "cluster"', f"A = {A['A']!r}", ""]
+    atomic_write(out, "\n".join(lines))
+    write_json(side, as_dict(cal))
+    return out, side
+
+
+def format_calibration(cal: Calibration) -> str:
+    """Human-readable summary (the CLI prints it)."""
+    lin, A = cal.linear, cal.A
+    s = [f"mu(I) = mu0 + b I     mu0 = {_pm(lin, 'mu0')}, b = {_pm(lin, 'b')}  ({lin.n} runs)"]
+    if cal.jop is not None:
+        s.append("Jop law               " + ", ".join(_pm(cal.jop, k) for k in ("mu_s", "mu_2", "I0")))
+    f = cal.cluster.get("fit")
+    s.append("cluster law (grain-weighted) " + (f"c = {_pm(f, 'c')}, alpha = {_pm(f, 'alpha')}"
+                                                if f is not None else "not determined"))
+    s.append(f"A (ell = A d/sqrt(I)) A = {_pm(A, 'A')}, chi2_red {A.chi2_red:.3g} "
+             f"(local law: {cal.law})")
+    for k, v in A.info["rms_by_profile"].items():
+        s.append(f"  RMS misfit {k}: {v:.3g} m/s")
+    s += [f"note: {n}" for n in cal.notes]
+    return "\n".join(s)

@@ -1,0 +1,288 @@
+"""Calibration of the model from measured data (DEM profiles), on plain arrays.
+
+The calibration chain (``docs/theory.md``): plane-shear runs give the local law (mu0, b; or the Jop
+parameters) and the cluster law ``ell_m = c d I^-alpha``; Poiseuille velocity profiles
+give the closure prefactor A (or a constant ell), by least squares of the solver's
+velocity against the measured one, with the measured wall shear rates as boundary data.
+
+Every fit returns a :class:`Fit` with the values, their standard errors (from the
+covariance of the least-squares problem, scaled by the reduced chi^2 when the data have
+no error bars), the reduced chi^2 and the RMS misfit. A fit that cannot be done (too few
+points, a non-finite value, no convergence) raises ValueError naming the input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import curve_fit, least_squares
+
+__all__ = ["Fit", "fit_linear_law", "fit_jop_law", "fit_power_law", "VelocityProfile",
+           "fit_closure", "predict_velocity", "cluster_fit_mask", "SATURATION_FRACTION",
+           "FLOOR_SIGMAS"]
+
+SATURATION_FRACTION = 0.1
+"""A plane-shear point is system-size saturated when its mean largest cluster holds more
+than this fraction of the grains (fixed before looking at any data)."""
+
+FLOOR_SIGMAS = 3.0
+"""A point is at the shuffled-velocity floor unless its cluster size exceeds the floor by
+more than this many combined standard errors."""
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Result of a fit.
+
+    Attributes:
+        params: Fitted values by name.
+        errors: One-sigma standard errors by name.
+        cov: Covariance matrix (order of ``params``).
+        chi2_red: Reduced chi^2 (with error bars) or the residual variance (without).
+        rms: RMS of the residuals, in the data's unit.
+        n: Number of data points.
+        info: Anything else (range used, per-dataset misfits, ...).
+    """
+
+    params: dict
+    errors: dict
+    cov: np.ndarray
+    chi2_red: float
+    rms: float
+    n: int
+    info: dict = field(default_factory=dict)
+
+    def __getitem__(self, name):
+        return self.params[name]
+
+
+def _arrays(name_values: dict, min_points: int, err_name: str | None = None) -> list[np.ndarray]:
+    arrays = [np.asarray(v, dtype=float).ravel() for v in name_values.values()]
+    names = list(name_values)
+    n = len(arrays[0])
+    for k, a in zip(names, arrays):
+        if a.shape != (n,):
+            raise ValueError(f"{k} must have the shape of {names[0]} ({n},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{k} has non-finite values: {a}")
+    if n < min_points:
+        raise ValueError(f"the fit needs at least {min_points} points, got {n} ({names[0]} = {arrays[0]})")
+    if err_name is not None and err_name in name_values and np.any(arrays[names.index(err_name)] <= 0):
+        raise ValueError(f"{err_name} must be > 0, got {arrays[names.index(err_name)]}")
+    return arrays
+
+
+def _curve_fit(f, x, y, sigma, p0, names, bounds=(-np.inf, np.inf)) -> Fit:
+    try:
+        popt, pcov = curve_fit(f, x, y, p0=p0, sigma=sigma, absolute_sigma=sigma is not None,
+                               bounds=bounds, maxfev=20000)
+    except (RuntimeError, ValueError) as exc:
+        raise ValueError(f"the fit of {', '.join(names)} did not converge: {exc}") from exc
+    res = y - f(x, *popt)
+    dof = max(len(y) - len(popt), 1)
+    chi2 = float(np.sum((res / (1.0 if sigma is None else sigma)) ** 2) / dof)
+    err = np.sqrt(np.diag(pcov))
+    return Fit(dict(zip(names, map(float, popt))), dict(zip(names, map(float, err))), pcov, chi2,
+               float(np.sqrt(np.mean(res**2))), len(y))
+
+
+def fit_linear_law(I, mu, mu_err=None) -> Fit:
+    """Fit ``mu = mu0 + b I`` (weighted by ``mu_err`` when given)."""
+    names = {"I": I, "mu": mu} | ({} if mu_err is None else {"mu_err": mu_err})
+    arr = _arrays(names, 3, "mu_err")
+    return _curve_fit(lambda x, mu0, b: mu0 + b * x, arr[0], arr[1], None if mu_err is None else arr[2],
+                      [arr[1].min(), 1.0], ["mu0", "b"])
+
+
+def fit_jop_law(I, mu, mu_err=None) -> Fit:
+    """Fit ``mu = mu_s + (mu_2 - mu_s)/(1 + I0/I)`` (needs at least 4 points)."""
+    names = {"I": I, "mu": mu} | ({} if mu_err is None else {"mu_err": mu_err})
+    arr = _arrays(names, 4, "mu_err")
+    if np.any(arr[0] <= 0):
+        raise ValueError(f"I must be > 0 for the Jop law, got {arr[0]}")
+    f = lambda x, mu_s, mu_2, I0: mu_s + (mu_2 - mu_s) * x / (x + I0)  # noqa: E731
+    return _curve_fit(f, arr[0], arr[1], None if mu_err is None else arr[2],
+                      [arr[1].min(), arr[1].max() + 0.2, 0.3], ["mu_s", "mu_2", "I0"],
+                      bounds=([0.0, 0.0, 1e-6], [2.0, 5.0, 100.0]))
+
+
+def fit_power_law(I, ell, ell_err=None, I_range: tuple[float, float] | None = None) -> Fit:
+    """Fit ``ell = c I^-alpha`` by weighted least squares in log-log.
+
+    Args:
+        I: Inertial numbers (> 0).
+        ell: Cluster sizes (any unit, e.g. ell/d; > 0).
+        ell_err: One-sigma errors of ell (relative errors ell_err/ell weight the logs).
+        I_range: Only points with I_range[0] <= I <= I_range[1] are used (reported in info).
+    """
+    names = {"I": I, "ell": ell} | ({} if ell_err is None else {"ell_err": ell_err})
+    arr = _arrays(names, 2, "ell_err")
+    if np.any(arr[0] <= 0) or np.any(arr[1] <= 0):
+        raise ValueError(f"I and ell must be > 0 for a power law, got I = {arr[0]}, ell = {arr[1]}")
+    keep = np.ones(len(arr[0]), bool)
+    if I_range is not None:
+        keep = (arr[0] >= I_range[0]) & (arr[0] <= I_range[1])
+    if keep.sum() < 3:
+        raise ValueError(f"the power-law fit needs at least 3 points in I_range {I_range}, got "
+                         f"{int(keep.sum())} of I = {arr[0]}")
+    x, y = np.log(arr[0][keep]), np.log(arr[1][keep])
+    sig = None if ell_err is None else (arr[2] / arr[1])[keep]
+    fit = _curve_fit(lambda u, lnc, alpha: lnc - alpha * u, x, y, sig, [0.0, 0.5], ["ln_c", "alpha"])
+    c = float(np.exp(fit.params["ln_c"]))
+    params = {"c": c, "alpha": fit.params["alpha"]}
+    errors = {"c": c * fit.errors["ln_c"], "alpha": fit.errors["alpha"]}
+    return Fit(params, errors, fit.cov, fit.chi2_red, fit.rms, fit.n,
+               {"I_range": [float(arr[0][keep].min()), float(arr[0][keep].max())],
+                "rms_unit": "log(ell)"})
+
+
+@dataclass(frozen=True)
+class VelocityProfile:
+    """A measured 1D velocity profile of a flow with known stress (e.g. a Poiseuille run).
+
+    Attributes:
+        y: (n,) positions [m], between the walls.
+        v: (n,) velocity [m/s].
+        v_err: (n,) one-sigma errors [m/s] (None: unweighted).
+        flow: The stress field (``nonlocal_fem.model.flows``), e.g. Poiseuille(H, P, g, rho, phi, y0).
+        wall_rates: Measured shear rates [1/s] at the lower and upper walls (the boundary data).
+        wall_velocity: Measured velocity at the lower wall [m/s] (slip).
+        ell_m: Optional (n,) measured cluster size [m] at y (for the profile closure).
+        label: A name for reports.
+    """
+
+    y: np.ndarray
+    v: np.ndarray
+    flow: object
+    wall_rates: tuple[float, float]
+    v_err: np.ndarray | None = None
+    wall_velocity: float = 0.0
+    ell_m: np.ndarray | None = None
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        arrs = {"y": self.y, "v": self.v}
+        if self.v_err is not None:
+            arrs["v_err"] = self.v_err
+        if self.ell_m is not None:
+            arrs["ell_m"] = self.ell_m
+        _arrays(arrs, 3, "v_err")
+        if np.any(np.diff(np.asarray(self.y, float)) <= 0):
+            raise ValueError(f"VelocityProfile {self.label!r}: y must be strictly increasing")
+        if len(self.wall_rates) != 2 or min(self.wall_rates) < 0:
+            raise ValueError(f"VelocityProfile {self.label!r}: wall_rates must be two rates >= 0, "
+                             f"got {self.wall_rates!r}")
+
+
+def _walls(profile: VelocityProfile) -> tuple[float, float]:
+    flow = profile.flow
+    y0 = getattr(flow, "y0", float(np.min(profile.y)))
+    H = getattr(flow, "H", float(np.max(profile.y) - y0))
+    return y0, H
+
+
+def predict_velocity(profile: VelocityProfile, model, cells_per_d: float = 4.0,
+                     return_profile: bool = False):
+    """The solver's velocity at the measured positions, with the measured wall rates as
+    Dirichlet data and the measured wall velocity at the lower wall."""
+    from nonlocal_fem.fem.forms import ShearRate
+    from nonlocal_fem.fem.mesh import interval
+    from nonlocal_fem.fem.solve import Problem, solve
+
+    y0, H = _walls(profile)
+    n = max(200, int(np.ceil(cells_per_d * H / model.grain.d)))
+    bcs = (ShearRate("bottom", profile.wall_rates[0]), ShearRate("top", profile.wall_rates[1]))
+    prof = solve(Problem(interval(H, n, y0=y0), model, profile.flow, bcs, profile.wall_velocity)).profile()
+    v = np.interp(profile.y, prof["y"], prof["velocity"])
+    return (v, prof) if return_profile else v
+
+
+def fit_closure(profiles: Sequence[VelocityProfile], model, make_closure: Callable,
+                x0: float, name: str = "A", bounds: tuple[float, float] = (1e-3, 1e3)) -> Fit:
+    """Fit one positive closure parameter (A, or a constant ell) to velocity profiles.
+
+    Least squares over all profiles of ``(v_model - v)/v_err`` (or ``v_model - v``),
+    in log(parameter). ``make_closure(value, profile)`` builds the closure for one
+    profile (so a measured ell_m(y) can enter: ``ProfileLength(y, value * ell_m)``).
+
+    Returns:
+        Fit with ``params[name]``, its error, and per-profile RMS misfits in ``info``.
+    """
+    from dataclasses import replace
+
+    if len(profiles) < 1:
+        raise ValueError("fit_closure needs at least one velocity profile")
+
+    def residuals(theta):
+        val = float(np.exp(theta[0]))
+        out = []
+        for p in profiles:
+            v = predict_velocity(p, replace(model, closure=make_closure(val, p)))
+            out.append((v - p.v) / (1.0 if p.v_err is None else p.v_err))
+        return np.concatenate(out)
+
+    lo, hi = np.log(bounds[0]), np.log(bounds[1])
+    res = least_squares(residuals, [np.log(x0)], bounds=([lo], [hi]), x_scale=[1.0],
+                        diff_step=[1e-3])
+    if not res.success:
+        raise ValueError(f"the fit of {name} did not converge: {res.message}")
+    n = len(res.fun)
+    weighted = all(p.v_err is not None for p in profiles)
+    dof = max(n - 1, 1)
+    chi2 = float(np.sum(res.fun**2) / dof)
+    JTJ = float(res.jac[:, 0] @ res.jac[:, 0])
+    var_log = (1.0 if weighted else chi2) / JTJ if JTJ > 0 else np.inf
+    val = float(np.exp(res.x[0]))
+    at_bound = bool(np.isclose(res.x[0], lo) or np.isclose(res.x[0], hi))
+    misfit = {p.label or f"profile {i}": predict_velocity(p, replace(model, closure=make_closure(val, p))) - p.v
+              for i, p in enumerate(profiles)}
+    rms = {k: float(np.sqrt(np.mean(d**2))) for k, d in misfit.items()}
+    all_d = np.concatenate(list(misfit.values()))
+    return Fit({name: val}, {name: val * float(np.sqrt(var_log))}, np.array([[val**2 * var_log]]),
+               chi2, float(np.sqrt(np.mean(all_d**2))), n,
+               {"rms_by_profile": rms, "at_bound": at_bound, "weighted": weighted})
+
+
+def cluster_fit_mask(ell, ell_err, floor, floor_err, largest_n, n_grains,
+                     saturation: float = SATURATION_FRACTION, floor_sigmas: float = FLOOR_SIGMAS):
+    """The fitted range of the cluster law: a data-independent rule.
+
+    A point is kept when both hold:
+
+    * not saturated by the system size: ``largest_n <= saturation * n_grains``;
+    * clear of the shuffled-velocity floor:
+      ``ell - floor > floor_sigmas * sqrt(ell_err^2 + floor_err^2)``
+      (a missing floor keeps the point; a missing error counts as 0).
+
+    The thresholds are constants fixed beforehand (:data:`SATURATION_FRACTION`,
+    :data:`FLOOR_SIGMAS`); they never depend on the exponent they lead to.
+
+    Args:
+        ell, ell_err: (n,) cluster sizes and errors (any one unit).
+        floor, floor_err: (n,) shuffled-velocity floor and its error (same unit).
+        largest_n: (n,) mean grains in the largest cluster.
+        n_grains: (n,) grains of the run.
+
+    Returns:
+        (keep (n,) bool, reasons (n,) list of str: "" for kept points).
+    """
+    a = [np.asarray(x, float).ravel() for x in (ell, ell_err, floor, floor_err, largest_n, n_grains)]
+    n = len(a[0])
+    if any(x.shape != (n,) for x in a):
+        raise ValueError(f"cluster_fit_mask: all arrays must have the shape ({n},), got "
+                         f"{[x.shape for x in a]}")
+    ell, ee, fl, fe, big, N = a
+    sig = np.sqrt(np.nan_to_num(ee) ** 2 + np.nan_to_num(fe) ** 2)
+    sat = big > saturation * N
+    at_floor = np.isfinite(fl) & ~(ell - fl > floor_sigmas * sig)
+    reasons = []
+    for i in range(n):
+        r = []
+        if sat[i]:
+            r.append(f"largest cluster {big[i]:.0f} > {saturation:g} N = {saturation * N[i]:.0f}")
+        if at_floor[i]:
+            r.append(f"within {floor_sigmas:g} sigma of the shuffled floor ({ell[i]:.4g} vs {fl[i]:.4g})")
+        reasons.append("; ".join(r))
+    return ~(sat | at_floor), reasons

@@ -1,0 +1,524 @@
+"""The SNES driver for the decoupled non-local problem (stress known beforehand).
+
+A :class:`Problem` bundles the domain, the model, the stress field and the boundary
+conditions; :func:`solve` returns a :class:`Solution` or raises
+:class:`ConvergenceError` with the residual history. It never returns the jammed
+root (gdot = 0) or a field with negative shear rates silently.
+
+Strategy: Newton (``newtonls`` with a backtracking line search) started from the local
+solution ``gdot_b`` lifted by the wall data. If that fails for the non-linear closure,
+continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2``, from the
+linear problem at s = 0 (ell_0 the closure evaluated on the initial guess).
+
+Convergence (:func:`load_norm`, :func:`absolute_test`): ``|F| <= rtol |L|``, with
+``|F|`` the Euclidean norm of the assembled residual (Dirichlet rows excluded) and
+``L`` the load, the assembled source ``(1/(c ell^2)) gdot_b v`` of the local solution
+(of the initial guess where gdot_b = 0 everywhere) plus the boundary data. Both vectors scale alike with the mesh (each row is an
+integral over the row's support), so rtol means the same on any mesh; a tolerance
+relative to the first residual does not: that residual is dominated by the mismatch
+between the wall values and the guess next to them, ``~ gdot_w/h``, which grows as the
+mesh is refined. The test also accepts a residual at its round-off floor
+``eps |diag(J)| |gdot|`` (J the Jacobian), below which no iteration can go.
+
+Resolution (:func:`resolution`): a ``ResolutionWarning`` when the DOF spacing exceeds
+ell/2 in a cell where the non-local correction matters (``|gdot - gdot_b| >= 1 %`` of
+the rate scale); see :data:`MIN_DOFS_PER_ELL`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.checks import clip_to_range
+from nonlocal_fem.errors import ConvergenceError
+from nonlocal_fem.fem.forms import Flux, Robin, ShearRate, nonlocal_residual
+from nonlocal_fem.model.flows import StressField
+from nonlocal_fem.fem.mesh import Domain
+from nonlocal_fem.parallel import any_rank, collective
+from nonlocal_fem.model.rheology import NonlocalModel, ProfileLength, local_shear_rate
+
+__all__ = ["Problem", "SolverOptions", "Solution", "ResolutionWarning",
+           "solve", "MIN_DOFS_PER_ELL"]
+
+# Fewer DOF intervals than this per smallest cluster size ell (where the non-local term
+# matters) triggers a ResolutionWarning. Measured L2 errors of the P1 shear rate against a
+# 20000-cell solve (1D, cluster closure, A = 0.55, d = 1 mm; constant ell = 4 mm) at
+# h = ell_min/2: 4.6 % (Poiseuille, wall rate 40 1/s), 16 % (creep below yield from one
+# wall), 3.6 % (plane shear, constant ell); they fall as h^2 (1.3 %, 4.9 %, 1.0 % at
+# ell_min/4), and exceed 10 % at h = ell_min. ell/2 is 2.4 decay lengths sqrt(c) ell of
+# a wall layer (c = 1/24).
+MIN_DOFS_PER_ELL = 2.0
+# Cells count for the resolution check where |gdot - gdot_b| exceeds this fraction of the
+# rate scale: elsewhere the non-local correction, and so its discretisation error, is
+# below 1 % of the scale.
+NONLOCAL_FRACTION = 1e-2
+
+
+class ResolutionWarning(UserWarning):
+    """The mesh does not resolve the cluster size ell where the non-local term acts."""
+
+
+def check_newton_options(opts) -> None:
+    """Validate the Newton fields shared by the solvers' options: rtol, max_it,
+    continuation_steps."""
+    if not (0 < opts.rtol < 1):
+        raise ValueError(f"rtol must lie in (0, 1), got {opts.rtol!r}")
+    if not (isinstance(opts.max_it, int) and opts.max_it >= 1):
+        raise ValueError(f"max_it must be an integer >= 1, got {opts.max_it!r}")
+    if not (isinstance(opts.continuation_steps, int) and opts.continuation_steps >= 0):
+        raise ValueError(f"continuation_steps must be an integer >= 0, got "
+                         f"{opts.continuation_steps!r}")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Numerical options (one source of defaults for API, CLI and case files).
+
+    Attributes:
+        degree: Lagrange degree of the shear-rate space (1 or 2).
+        rtol: Newton tolerance on the residual norm, relative to the load of the problem
+            (:func:`load_norm`), the same on every mesh.
+        max_it: Newton iterations per attempt.
+        linear_solver: "auto" (LU below ``lu_max_dofs``, else CG + GAMG), "lu", "cg-gamg"
+            or "gmres-gamg".
+        lu_max_dofs: DOF count up to which "auto" picks LU (MUMPS).
+        continuation_steps: Steps of the closure continuation tried after a failure
+            (0 disables it).
+        negative_tol: Largest allowed negative shear rate, relative to the scale.
+        petsc_options: Extra PETSc options for the SNES/KSP/PC (override the defaults).
+    """
+
+    degree: int = 1
+    rtol: float = 1e-10
+    max_it: int = 50
+    linear_solver: str = "auto"
+    lu_max_dofs: int = 200_000
+    continuation_steps: int = 8
+    negative_tol: float = 1e-8
+    petsc_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.degree not in (1, 2, 3):
+            raise ValueError(f"degree must be 1, 2 or 3, got {self.degree!r}")
+        if self.linear_solver not in ("auto", "lu", "cg-gamg", "gmres-gamg"):
+            raise ValueError(f"linear_solver must be auto, lu, cg-gamg or gmres-gamg, got "
+                             f"{self.linear_solver!r}")
+        check_newton_options(self)
+        if not (np.isfinite(self.negative_tol) and 0 <= self.negative_tol < 1):
+            raise ValueError(f"negative_tol must be a finite number in [0, 1), got "
+                             f"{self.negative_tol!r}")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A decoupled non-local problem.
+
+    Attributes:
+        domain: Mesh with named boundaries.
+        model: Grain, local law, closure, window factor.
+        flow: Stress field (``nonlocal_fem.model.flows``): gives mu and P.
+        bcs: Boundary conditions (ShearRate, Flux, Robin); untouched boundaries have
+            zero flux.
+        wall_velocity: Velocity [m/s] at the lowest coordinate (1D velocity profile).
+    """
+
+    domain: Domain
+    model: NonlocalModel
+    flow: object
+    bcs: tuple = ()
+    wall_velocity: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "bcs", tuple(self.bcs))
+        seen = {}
+        for bc in self.bcs:
+            if not isinstance(bc, (ShearRate, Flux, Robin)):
+                raise TypeError(f"boundary conditions must be ShearRate, Flux or Robin, got "
+                                f"{type(bc).__name__}")
+            tag = self.domain.tag(bc.where)  # raises on an unknown boundary
+            if tag in seen:
+                raise ValueError(f"boundary {bc.where!r} has two conditions "
+                                 f"({type(seen[tag]).__name__} and {type(bc).__name__})")
+            seen[tag] = bc
+
+
+@dataclass
+class Solution:
+    """Fields of a converged solve and its diagnostics.
+
+    Attributes:
+        problem: The problem solved.
+        gdot: Shear rate [1/s] (DOLFINx Function).
+        gdot_b: Local shear rate [1/s].
+        inertial_number: I = gdot t0 [-].
+        ell: Cluster size [m] (capped at 1e30 where infinite).
+        mu, pressure: The stress field.
+        info: Newton iterations, residual history, timings, attempts.
+    """
+
+    problem: Problem
+    gdot: object
+    gdot_b: object
+    inertial_number: object
+    ell: object
+    mu: object
+    pressure: object
+    info: dict = field(default_factory=dict)
+
+    def fields(self) -> dict:
+        return {"shear_rate": self.gdot, "local_shear_rate": self.gdot_b,
+                "inertial_number": self.inertial_number, "cluster_size": self.ell,
+                "stress_ratio": self.mu, "pressure": self.pressure}
+
+    def profile(self) -> dict[str, np.ndarray]:
+        """1D profile on every rank: sorted coordinate ``y`` [m] and the fields at the
+        DOFs, plus the velocity [m/s] integrated from the shear rate."""
+        if self.problem.domain.gdim != 1:
+            raise ValueError("profile() is for 1D domains; sample a 2D solution with post.sample")
+        from nonlocal_fem.fem.post import gather_dofs, velocity_profile
+        y, vals = gather_dofs({k: f for k, f in self.fields().items()})
+        flow = self.problem.flow
+        sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # noqa: E731
+        vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign, self.problem.wall_velocity,
+                                            radial=getattr(self.problem.flow, "radial", False))
+        return {"y": y, **vals}
+
+
+def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
+    # snes_rtol (relative to the first residual) off: absolute_test decides convergence
+    base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": 0.0,
+            "snes_max_it": opts.max_it, "snes_stol": 0.0}
+    kind = opts.linear_solver
+    if kind == "auto":
+        kind = "lu" if ndofs <= opts.lu_max_dofs else "cg-gamg"
+    if kind == "lu":
+        linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+    else:
+        # inexact Newton (Eisenstat-Walker) and the GAMG prolongators kept across Newton
+        # steps: measured 1.5x faster than exact solves with a new hierarchy each step
+        linear = {"ksp_type": kind.split("-")[0], "pc_type": "gamg", "ksp_rtol": 1e-9,
+                  "ksp_norm_type": "unpreconditioned", "snes_ksp_ew": True,
+                  "pc_gamg_reuse_interpolation": True}
+    return base | linear | dict(opts.petsc_options)
+
+
+def _check_drive(gb_max: float, bcs) -> float:
+    """Scale of the shear rate; raises when nothing can drive flow (only gdot = 0)."""
+    data = [bc.value for bc in bcs if isinstance(bc, (ShearRate, Robin))]
+    data += [abs(bc.value) for bc in bcs if isinstance(bc, Flux)]
+    scale = max([gb_max, *data])
+    if not scale > 0:
+        raise ValueError(
+            "nothing drives flow: the local shear rate is zero everywhere (mu below yield) and "
+            "every boundary datum is zero, so the only solution is the jammed one, gdot = 0. "
+            "Raise the stress or impose a positive wall shear rate.")
+    return scale
+
+
+def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solution:
+    """Solve the non-local relation for the shear rate.
+
+    Raises:
+        ValueError: bad or non-driving data (before any solve).
+        ConvergenceError: Newton and the continuation failed, or the result is unphysical.
+    """
+    t_start = time.perf_counter()
+    domain, model = problem.domain, problem.model
+    mesh, comm = domain.mesh, domain.mesh.comm
+    V = dolfinx.fem.functionspace(mesh, ("Lagrange", options.degree))
+    gdim = domain.gdim
+
+    def field_of(values_fn, name):
+        f = dolfinx.fem.Function(V, name=name)
+        f.interpolate(values_fn)
+        return f
+
+    mu_f, P_f = _stress_functions(problem.flow, V, gdim)
+    P_vals = P_f.x.array
+    if any_rank(bool(np.any(~(P_vals > 0))), comm):
+        raise ValueError("pressure must be > 0 on the whole domain, got min "
+                         f"{_global_min(P_vals, comm):.4g} Pa")
+    t0_f = dolfinx.fem.Function(V, name="inertial_time")
+    t0_f.x.array[:] = model.grain.inertial_time(P_vals)
+    gb = dolfinx.fem.Function(V, name="local_shear_rate")
+    gb.x.array[:] = collective(local_shear_rate, model.law, model.grain, mu_f.x.array, P_vals,
+                               comm=comm)
+    gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
+    scale = _check_drive(gb_max, problem.bcs)
+
+    # Boundary conditions.
+    fdim = domain.tdim - 1
+    mesh.topology.create_connectivity(fdim, domain.tdim)
+    dirichlet, boundary_terms = [], []
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags)
+    for bc in problem.bcs:
+        tag = domain.tag(bc.where)
+        if isinstance(bc, ShearRate):
+            dofs = dolfinx.fem.locate_dofs_topological(V, fdim, domain.facets(bc.where))
+            dirichlet.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(bc.value), dofs, V))
+        else:
+            boundary_terms.append((ds(tag), bc))
+
+    # Initial guess: local solution lifted by the wall data, floored to stay on the
+    # flowing branch where the local law predicts no flow.
+    g = dolfinx.fem.Function(V, name="shear_rate")
+
+    def reset():
+        g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
+        for bc in dirichlet:
+            bc.set(g.x.array)
+        g.x.scatter_forward()
+
+    x = ufl.SpatialCoordinate(mesh)
+    # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
+    weight = x[0] if getattr(problem.flow, "radial", False) and gdim == 1 else 1.0
+    closure = model.closure
+    if isinstance(closure, ProfileLength):
+        inv_fixed = field_of(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx), "inv_ell2")
+        inv_of = lambda gg: inv_fixed  # noqa: E731
+    else:
+        inv_of = lambda gg: closure.inv_ell2(gg, t0_f, model.grain)  # noqa: E731
+
+    v = ufl.TestFunction(V)
+    ndofs = V.dofmap.index_map.size_global
+    petsc_opts = _petsc_options(options, ndofs)
+    attempts = []
+    reset()
+    # Convergence is judged against the load, also in the continuation that may follow:
+    # that of the local solution gdot_b, or, where the local law predicts no flow at all
+    # (creep driven by the walls), that of the initial guess (the wall data lifted).
+    load = load_norm(gb, v, inv_of(gb), model.c, weight, boundary_terms, dirichlet)
+    if not load > 0:
+        load = load_norm(g, v, inv_of(g), model.c, weight, boundary_terms, dirichlet)
+    if not (np.isfinite(load) and load > 0):
+        raise ValueError(f"the load of the problem (the norm of its reaction term and boundary "
+                         f"data) must be a finite number > 0, got {load!r}")
+    atol = max(options.rtol * load, 1e-300)
+
+    def newton(inv_ell2, prefix, linear=False):
+        F = nonlocal_residual(g, v, inv_ell2, gb, model.c, weight, boundary_terms)
+        opts = dict(petsc_opts)
+        if linear:
+            opts = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
+        prob = dolfinx.fem.petsc.NonlinearProblem(F, g, bcs=dirichlet, petsc_options_prefix=prefix,
+                                                  petsc_options=opts)
+        snes = prob.solver
+        snes.setConvergenceHistory()
+        snes.setTolerances(atol=atol)
+        snes.setConvergenceTest(absolute_test(atol, options.max_it))
+        prob.solve()
+        forget_options(prefix, opts)
+        reason = snes.getConvergedReason()
+        hist = list(snes.getConvergenceHistory()[0])
+        its = snes.getIterationNumber()
+        attempts.append({"kind": prefix.rstrip("_"), "reason": int(reason), "iterations": int(its),
+                         "residuals": [float(r) for r in hist]})
+        return reason > 0
+
+    def frozen_closure():
+        inv0 = dolfinx.fem.Function(V)
+        inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
+        return inv0
+
+    ok = newton(inv_of(g), "nl_direct_")
+    if not ok and closure.nonlinear and options.continuation_steps > 0:
+        reset()
+        s = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+        form_inv = (1 - s) * frozen_closure() + s * inv_of(g)
+        ok = newton(form_inv, "nl_cont0_", linear=True)  # s = 0: the linear problem
+        s_done, ds, k = 0.0, 1.0 / options.continuation_steps, 0
+        while ok and s_done < 1.0:
+            saved = g.x.array.copy()
+            k += 1
+            s.value = min(1.0, s_done + ds)
+            if newton(form_inv, f"nl_cont{k}_"):
+                s_done = float(s.value)
+                ds = min(2 * ds, 1.0 - s_done)
+            else:  # halve the step, back to the last converged field
+                g.x.array[:] = saved
+                ds /= 2
+                if ds < 1.0 / (64 * options.continuation_steps):
+                    ok = False
+        ok = ok and s_done >= 1.0
+    if not ok:
+        last = attempts[-1]
+        raise ConvergenceError(
+            f"Newton did not converge (SNES reason {last['reason']} after {last['iterations']} "
+            f"iterations; attempts: {[a['kind'] for a in attempts]}); residual history of the last "
+            f"attempt: {np.array2string(np.array(last['residuals']), precision=3)}",
+            last["residuals"], last["reason"])
+
+    gmin = comm.allreduce(float(np.min(g.x.array, initial=np.inf)), op=MPI.MIN)
+    gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
+
+    def negative_root(message):
+        return ConvergenceError(
+            f"Newton converged to a field with negative shear rate, an unphysical root ("
+            f"{message}). Refine the mesh or check the boundary data.",
+            attempts[-1]["residuals"], attempts[-1]["reason"])
+
+    # a magnitude: undershoot within negative_tol of the drive's scale is clipped to 0
+    g.x.array[:] = clip_to_range(g.x.array, "the shear rate", lower=0.0, scale=scale,
+                                 tol=options.negative_tol, unit=" 1/s", comm=comm,
+                                 error=negative_root)
+    if gmax < 1e-6 * scale:
+        raise ConvergenceError(
+            f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the data "
+            f"drive flow at {scale:.3e} 1/s)", attempts[-1]["residuals"], attempts[-1]["reason"])
+
+    # Derived fields.
+    I_f = dolfinx.fem.Function(V, name="inertial_number")
+    I_f.x.array[:] = g.x.array * t0_f.x.array
+    ell_f = dolfinx.fem.Function(V, name="cluster_size")
+    if isinstance(closure, ProfileLength):
+        inv = inv_fixed.x.array
+    else:
+        inv = np.asarray(closure.inv_ell2(g.x.array, t0_f.x.array, model.grain), dtype=float)
+    with np.errstate(divide="ignore"):
+        ell_f.x.array[:] = np.minimum(1.0 / np.sqrt(inv), 1e30)
+    dofs_per_ell = resolution(V, g, gb, ell_f, scale)
+    if dofs_per_ell < MIN_DOFS_PER_ELL:
+        warnings.warn(
+            f"the mesh does not resolve the cluster size: {dofs_per_ell:.3g} DOF intervals per "
+            f"smallest ell where the non-local term acts (need >= {MIN_DOFS_PER_ELL:g}: h <= "
+            f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(_global_min(ell_f.x.array, comm)):.3g} m"
+            f"); the shear rate may be wrong by 5-20 % or more. Refine the mesh near the walls.",
+            ResolutionWarning, stacklevel=2)
+    info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in attempts),
+            "load_norm": load, "atol": atol, "dofs_per_ell": dofs_per_ell,
+            "attempts": attempts, "ndofs": int(ndofs), "ranks": comm.size,
+            "linear_solver": petsc_opts.get("pc_factor_mat_solver_type", petsc_opts["ksp_type"]),
+            "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
+            "shear_rate_min": gmin, "shear_rate_max": gmax}  # min: before clipping
+    return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
+
+
+def forget_options(prefix: str, options) -> None:
+    """Remove a problem's PETSc options from PETSc's database after its solve. dolfinx's
+    tidy-up after setFromOptions misses the options prefix, so they stay (MUMPS reads its
+    own at the first factorisation, inside the solve); without this every solve leaves
+    its options behind, and PETSc lists the unread ones at exit."""
+    database = PETSc.Options(prefix)
+    for key in options:
+        database.delValue(key)
+
+
+def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) -> float:
+    """An absolute scale of the non-local residual: the norm of the assembled load
+    ``Int (inv_ell2/c) g v w dx + Int |q| v w ds`` (the reaction term of eq. 4 at the
+    field g, e.g. the local solution, whose source ``gdot_b/(c ell^2)`` drives the flow;
+    and the boundary data q: Flux values, Robin ``alpha value``), Dirichlet rows
+    excluded: a vector of the residual's kind (rows integrated over their supports), so
+    that ``|F| <= rtol |L|`` means the same on every mesh."""
+    L = (inv_ell2 / c) * g * v * weight * ufl.dx
+    for ds, bc in boundary_terms:
+        q = abs(bc.value) if isinstance(bc, Flux) else abs(bc.alpha * bc.value)
+        L = L + q * v * weight * ds
+    return residual_norm(L, g, dirichlet)
+
+
+def absolute_test(atol: float, max_it: int):
+    """SNES convergence test: converged when ``|F| <= atol`` (CONVERGED_FNORM_ABS), or
+    when ``|F|`` is at its round-off floor ``eps |diag(J)| |x|`` (the rounding of the
+    row sums of the stiffness terms, J the last Jacobian; 600000 cells, wall rate 1e4
+    1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10 of the load 1.8e-5);
+    fails on a NaN/inf residual and after ``max_it`` iterations."""
+    R = PETSc.SNES.ConvergedReason
+    eps = np.finfo(float).eps
+
+    def floor(snes):
+        J = snes.getJacobian()[0]
+        d = J.getDiagonal()
+        d.pointwiseMult(d, snes.getSolution())
+        d.abs()
+        out = eps * d.norm()
+        d.destroy()
+        return out
+
+    def test(snes, it, norms):
+        fnorm = norms[2]
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FUNCTION_NANORINF
+        if fnorm <= atol:
+            return R.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= floor(snes):
+            return R.CONVERGED_FNORM_ABS
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        return R.CONVERGED_ITERATING
+
+    return test
+
+
+def _global_min(a, comm) -> float:
+    return comm.allreduce(float(np.min(a, initial=np.inf)), op=MPI.MIN)
+
+
+def resolution(V, g, gb, ell, scale: float) -> float:
+    """DOF intervals per cluster size in the worst-resolved cell: the smallest
+    ``ell / (h / degree)`` over the cells where ``|gdot - gdot_b| >= NONLOCAL_FRACTION
+    scale`` at some DOF, with ell the smallest at the cell's DOFs and h the cell's extent
+    along grad(gdot) at its midpoint (the cell length in 1D; the diameter where the
+    gradient vanishes): a channel's cells long along the flow resolve a profile across
+    it as well as their width does. inf when there is no such cell. The same on all
+    ranks."""
+    mesh = V.mesh
+    tdim, gdim = mesh.topology.dim, mesh.geometry.dim
+    n_cells = mesh.topology.index_map(tdim).size_local
+    cells = np.arange(n_cells, dtype=np.int32)
+    dofs = V.dofmap.list[:n_cells]
+    h = dolfinx.cpp.mesh.h(mesh._cpp_object, tdim, cells)
+    if tdim > 1:  # on every rank: the Expression's JIT compilation is collective
+        import basix
+        mid = basix.geometry(mesh.basix_cell()).mean(axis=0, keepdims=True)
+        grad = dolfinx.fem.Expression(ufl.grad(g), mid).eval(mesh, cells)
+        grad = np.asarray(grad).reshape(n_cells, -1, gdim)[:, 0, :]
+        norm = np.linalg.norm(grad, axis=1)
+        n = grad / np.where(norm > 0, norm, 1.0)[:, None]
+        x = mesh.geometry.x[mesh.geometry.dofmaps[0][:n_cells]][:, :, :gdim]
+        proj = np.einsum("cvk,ck->cv", x, n)
+        h = np.where(norm > 0, proj.max(axis=1) - proj.min(axis=1), h)
+    h = h / V.element.basix_element.degree
+    active = (np.abs(g.x.array - gb.x.array)[dofs] >= NONLOCAL_FRACTION * scale).any(axis=1)
+    ratio = ell.x.array[dofs].min(axis=1) / h
+    return _global_min(ratio[active], mesh.comm)
+
+
+def residual_norm(F, g, dirichlet) -> float:
+    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it);
+    also used by the coupled solver."""
+    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, dirichlet, g.x.petsc_vec, alpha=0.0)
+    norm = b.norm()
+    b.destroy()
+    return norm
+
+
+def _stress_functions(flow, V, gdim):
+    """mu and P as Functions on V. Each comes from the flow's NumPy ``stress`` at the DOF
+    coordinates, except that a ``StressField`` may give either as a DOLFINx Function
+    (interpolated onto V, also from another space)."""
+    out = [dolfinx.fem.Function(V, name=n) for n in ("stress_ratio", "pressure")]
+    given = [getattr(flow, k, None) if isinstance(flow, StressField) else None for k in ("mu", "P")]
+    if not all(isinstance(f, dolfinx.fem.Function) for f in given):
+        x = V.tabulate_dof_coordinates().T
+        if isinstance(flow, StressField):  # evaluate only the non-Function entries
+            flow = StressField(*[1.0 if isinstance(f, dolfinx.fem.Function) else f for f in given])
+            values = flow.evaluate(x)  # checked below, on all ranks at once
+        else:
+            values = collective(flow.stress, x, gdim, comm=V.mesh.comm)
+        for f, vals in zip(out, values):
+            f.x.array[:] = vals
+    for f, g in zip(out, given):
+        if isinstance(g, dolfinx.fem.Function):
+            f.interpolate(g)
+    # interpolation (e.g. of |y - H/2| from P2 onto P1) leaves round-off below 0
+    out[0].x.array[:] = clip_to_range(out[0].x.array, "the stress ratio", lower=0.0,
+                                      comm=V.mesh.comm)
+    return out
