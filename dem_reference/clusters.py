@@ -396,6 +396,81 @@ def _resolve_protocol(protocol, layer_edges) -> ClusterProtocol:
     return protocol
 
 
+def _cluster_inputs(positions, velocities, radii, kind, include_walls: bool, layer_edges):
+    """Checked (pos, vel, rad, included, layer_edges) of :func:`find_clusters`."""
+    pos = as_array("positions", positions, (None, 2))
+    n = len(pos)
+    if n < 3:
+        raise ValueError(f"positions must hold at least 3 grains for a triangulation, got {n}")
+    vel = as_array("velocities", velocities, (n, 2))
+    rad = as_array("radii", radii, (n,), positive=True)
+    kind = np.full(n, FLOWING) if kind is None else as_array("kind", kind, (n,), dtype=np.int64)
+    included = np.ones(n, bool) if include_walls else kind == FLOWING
+    if included.sum() < 3:
+        raise ValueError(f"need at least 3 included (non-wall) grains, got {included.sum()}")
+    if layer_edges is not None:
+        layer_edges = as_array("layer_edges", layer_edges, (None,))
+        if len(layer_edges) < 2 or np.any(np.diff(layer_edges) <= 0):
+            raise ValueError(f"layer_edges must be >= 2 strictly increasing values [m], got {layer_edges!r}")
+    return pos, vel, rad, included, layer_edges
+
+
+def _edge_normal_rates(vel, pts, real, ky, edges, box: Box) -> np.ndarray:
+    """(E,) ``dv_ij = (v_j - v_i) . n_ij`` of each edge, with the images' velocities
+    (Lees-Edwards: ``+ky shear_rate ly`` along x)."""
+    vext = vel[real]
+    vext[:, 0] += ky * box.shear_rate * box.ly
+    rij = pts[edges[:, 1]] - pts[edges[:, 0]]
+    return np.einsum("ij,ij->i", vext[edges[:, 1]] - vext[edges[:, 0]], rij) / np.hypot(rij[:, 0], rij[:, 1])
+
+
+def _thresholds(adv, e_inc, pts, edges, tri, layer_edges, box: Box) -> np.ndarray:
+    """(T,) mean ``|dv|`` (``adv``) of the included edges (``e_inc``) each triangle is compared
+    with (before ``threshold_factor``): of the system (``layer_edges`` None), else of the
+    triangle's layer (edges by their midpoint, triangles by their centroid; an empty layer
+    gets the system mean)."""
+    if layer_edges is None:
+        return np.full(len(tri), adv[e_inc].mean())
+    nl = len(layer_edges) - 1
+    le = _layer_of(pts[edges, 1].mean(axis=1), layer_edges, box)[e_inc]
+    cnt = np.bincount(le, minlength=nl)
+    mean_l = np.bincount(le, adv[e_inc], minlength=nl) / np.maximum(cnt, 1)
+    mean_l[cnt == 0] = adv[e_inc].mean()
+    return mean_l[_layer_of(pts[tri, 1].mean(axis=1), layer_edges, box)]
+
+
+def _edge_clusters(t_edges, t_grains, n: int):
+    """Clusters of jammed triangles sharing an edge: (number of clusters, cluster of each
+    triangle, grain and cluster of each membership), from the triangles' (J, 3) edges and
+    grains; ``n`` grains."""
+    J = len(t_edges)
+    inc_e = t_edges.ravel()
+    inc_t = np.repeat(np.arange(J), 3)
+    order = np.argsort(inc_e, kind="stable")
+    inc_e, inc_t = inc_e[order], inc_t[order]
+    shared = np.flatnonzero(inc_e[1:] == inc_e[:-1])
+    graph = coo_matrix((np.ones(len(shared)), (inc_t[shared], inc_t[shared + 1])), shape=(J, J))
+    n_c, lab = connected_components(graph, directed=False)
+    codes = np.unique(np.repeat(lab, 3).astype(np.int64) * n + t_grains.ravel())
+    return n_c, lab, codes % n, codes // n
+
+
+def _vertex_clusters(g, n: int):
+    """Clusters of grains joined by chains of jammed triangles sharing a grain: (number of
+    clusters, cluster of each triangle, grain and cluster of each membership), from the
+    triangles' (J, 3) grains ``g``; ``n`` grains."""
+    # grain graph: the three grains of a jammed triangle are joined (a path suffices)
+    graph = coo_matrix((np.ones(2 * len(g)), (np.concatenate([g[:, 0], g[:, 1]]),
+                                              np.concatenate([g[:, 1], g[:, 2]]))), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    m_grain = np.unique(g)
+    _, m_cluster = np.unique(comp[m_grain], return_inverse=True)
+    n_c = int(m_cluster.max(initial=-1)) + 1
+    grain_cluster = np.full(n, -1, np.int64)
+    grain_cluster[m_grain] = m_cluster
+    return n_c, grain_cluster[g[:, 0]], m_grain, m_cluster
+
+
 def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_walls: bool = False,
                   layer_edges=None, shuffle_seed: int | None = None, rtol: float = 1e-9,
                   margin: float | None = None, protocol: ClusterProtocol | None = None) -> Clusters:
@@ -430,20 +505,9 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
     if not isinstance(box, Box):
         raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
     protocol = _resolve_protocol(protocol, layer_edges)
-    pos = as_array("positions", positions, (None, 2))
+    pos, vel, rad, included, layer_edges = _cluster_inputs(positions, velocities, radii, kind,
+                                                           include_walls, layer_edges)
     n = len(pos)
-    if n < 3:
-        raise ValueError(f"positions must hold at least 3 grains for a triangulation, got {n}")
-    vel = as_array("velocities", velocities, (n, 2))
-    rad = as_array("radii", radii, (n,), positive=True)
-    kind = np.full(n, FLOWING) if kind is None else as_array("kind", kind, (n,), dtype=np.int64)
-    included = np.ones(n, bool) if include_walls else kind == FLOWING
-    if included.sum() < 3:
-        raise ValueError(f"need at least 3 included (non-wall) grains, got {included.sum()}")
-    if layer_edges is not None:
-        layer_edges = as_array("layer_edges", layer_edges, (None,))
-        if len(layer_edges) < 2 or np.any(np.diff(layer_edges) <= 0):
-            raise ValueError(f"layer_edges must be >= 2 strictly increasing values [m], got {layer_edges!r}")
     d = float(2 * rad[included].mean())
     if shuffle_seed is not None:
         vel = shuffle_fluctuations(pos, vel, box, seed=shuffle_seed, layer_width=d, included=included)
@@ -451,60 +515,25 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
     margin = 4.0 * float(rad.max()) if margin is None else float(margin)
     pts, real, kx, ky, tri = _periodic_delaunay(pos, box, margin)
     edges, tri_edges = _unique_edges(tri, real, kx, ky, n)
-
-    vext = vel[real]
-    vext[:, 0] += ky * box.shear_rate * box.ly
-    rij = pts[edges[:, 1]] - pts[edges[:, 0]]
-    dv = np.einsum("ij,ij->i", vext[edges[:, 1]] - vext[edges[:, 0]], rij) / np.hypot(rij[:, 0], rij[:, 1])
+    dv = _edge_normal_rates(vel, pts, real, ky, edges, box)
     adv = np.abs(dv)
     e_inc = included[real[edges]].all(axis=1)
     t_inc = included[real[tri]].all(axis=1)
-    if layer_edges is None:
-        thr = np.full(len(tri), adv[e_inc].mean())
-    else:
-        nl = len(layer_edges) - 1
-        le = _layer_of(pts[edges, 1].mean(axis=1), layer_edges, box)[e_inc]
-        cnt = np.bincount(le, minlength=nl)
-        mean_l = np.bincount(le, adv[e_inc], minlength=nl) / np.maximum(cnt, 1)
-        mean_l[cnt == 0] = adv[e_inc].mean()
-        thr = mean_l[_layer_of(pts[tri, 1].mean(axis=1), layer_edges, box)]
-    thr = protocol.threshold_factor * thr
+    thr = protocol.threshold_factor * _thresholds(adv, e_inc, pts, edges, tri, layer_edges, box)
     floor = rtol * float(np.abs(vel[included]).max(initial=0.0) + abs(box.shear_rate) * box.ly * box.periodic_y)
     small = adv[tri_edges]
     jammed = t_inc & ((small < thr[:, None]) | (small <= floor)).all(axis=1)
-
     jt = np.flatnonzero(jammed)
-    tri_cluster = np.full(len(tri), -1, np.int64)
     if protocol.connectivity == "edge":
-        inc_e = tri_edges[jt].ravel()
-        inc_t = np.repeat(np.arange(len(jt)), 3)
-        order = np.argsort(inc_e, kind="stable")
-        inc_e, inc_t = inc_e[order], inc_t[order]
-        shared = np.flatnonzero(inc_e[1:] == inc_e[:-1])
-        graph = coo_matrix((np.ones(len(shared)), (inc_t[shared], inc_t[shared + 1])), shape=(len(jt), len(jt)))
-        n_c, lab = connected_components(graph, directed=False)
-        codes = np.unique(np.repeat(lab, 3).astype(np.int64) * n + real[tri[jt]].ravel())
-        m_cluster, m_grain = codes // n, codes % n
-        sizes = np.bincount(m_cluster, minlength=n_c)
-        rank = np.empty(n_c, np.int64)
-        rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
-        tri_cluster[jt] = rank[lab]
+        n_c, t_label, m_grain, m_cluster = _edge_clusters(tri_edges[jt], real[tri[jt]], n)
     else:
-        # grain graph: the three grains of a jammed triangle are joined (a path suffices)
-        g = real[tri[jt]]
-        graph = coo_matrix((np.ones(2 * len(jt)), (np.concatenate([g[:, 0], g[:, 1]]),
-                                                  np.concatenate([g[:, 1], g[:, 2]]))), shape=(n, n))
-        _, comp = connected_components(graph, directed=False)
-        m_grain = np.unique(g)
-        _, m_cluster = np.unique(comp[m_grain], return_inverse=True)
-        n_c = int(m_cluster.max(initial=-1)) + 1
-        sizes = np.bincount(m_cluster, minlength=n_c)
-        rank = np.empty(n_c, np.int64)
-        rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
-        grain_cluster = np.full(n, -1, np.int64)
-        grain_cluster[m_grain] = m_cluster
-        if len(jt):
-            tri_cluster[jt] = rank[grain_cluster[g[:, 0]]]
+        n_c, t_label, m_grain, m_cluster = _vertex_clusters(real[tri[jt]], n)
+    sizes = np.bincount(m_cluster, minlength=n_c)
+    rank = np.empty(n_c, np.int64)                 # clusters by size, largest first
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
+    tri_cluster = np.full(len(tri), -1, np.int64)
+    if len(jt):
+        tri_cluster[jt] = rank[t_label]
     return Clusters(box=box, positions=pos, included=included, d=d,
                     points=pts, real_index=real, triangles=tri, edges=edges, edge_dv=dv,
                     edge_included=e_inc, triangle_edges=tri_edges, threshold=thr, jammed=jammed,

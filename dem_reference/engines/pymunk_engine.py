@@ -12,50 +12,42 @@ boundaries. This adapter adds them:
   *joined* to its grain inside Chipmunk's solve (joints without position correction: a
   pivot with anchors at the centres and a gear joint), so the seam contacts and the
   grain's own contacts are solved together, and the grain's mass and moment are shared
-  among its bodies. (Solving the ghost as a separate body and folding its velocity change
-  into the grain after the step left a residual normal velocity at every seam contact,
-  which Chipmunk bounced at the next step: seam contacts were 20-30x hotter than the bulk,
-  mu too high at small I, falling as 1/sqrt(N).) A Lees-Edwards y image moves
-  ``(gdot ly, hdot)`` faster than its grain: a shapeless carrier body placed ``s _vo dt /
-  _KC`` behind the grain is pulled to that relative velocity by a pivot of bias
-  coefficient ``_KC`` and carries the ghost (second pivot, no bias); ``s`` (1 + 1e-5 for
-  20 steps) makes the offset, which decays by ``_KC`` per step, exact on average over the
-  interval to the next sync. The carrier's anchor of that pivot is ``_RA`` beside its
-  centre and the carrier cannot be turned by the joints (infinite moment): its spin,
-  written with the velocities at every step, adds ``spin _RA`` to the offset's y
-  component, so ``hdot`` changes at every step without moving the carrier. After each step the
-  grain takes the mean velocity and spin of its bodies (exact momentum), the ghost's
-  position drift goes back into the grain, and the ghost is put back on its grain's image.
-  Ghosts are created and removed as grains enter and leave the seam bands (with
-  hysteresis); that is the only per-object Python work, a few bodies per step.
+  among its bodies. A Lees-Edwards y image moves ``(gdot ly, hdot)`` faster than its
+  grain: a shapeless carrier body placed ``s _vo dt / _KC`` behind the grain is pulled
+  to that relative velocity by a pivot of bias coefficient ``_KC`` and carries the ghost
+  (second pivot, no bias); ``s`` (1 + 1e-5 for 20 steps) makes the offset, which decays
+  by ``_KC`` per step, exact on average over the interval to the next sync. The
+  carrier's anchor of that pivot is ``_RA`` beside its centre and the carrier cannot be
+  turned by the joints (infinite moment): its spin, written with the velocities at every
+  step, adds ``spin _RA`` to the offset's y component, so ``hdot`` changes at every step
+  without moving the carrier. After each step the grain takes the mean velocity and spin
+  of its bodies (exact momentum), the ghost's position drift goes back into the grain,
+  and the ghost is put back on its grain's image. Ghosts are created and removed as
+  grains enter and leave the seam bands (with hysteresis); that is the only per-object
+  Python work, a few bodies per step.
 * **Lees-Edwards.** The images above (``y + ly``) are shifted along x by the
   accumulated offset and move ``gdot ly`` faster; a grain leaving through the top
   re-enters at the bottom with ``x - offset`` and ``v_x - gdot ly``. The barostat is a
   virtual wall at the seam: the box height changes at the rate ``hdot``, which is also
   the images' extra y-velocity, and ``M dhdot/dt = F_seam + (K_yy - P) lx - c hdot`` with
-  ``F_seam`` the force of the top grains on the images (their contact impulses), ``K_yy``
-  the kinetic stress, M and c the mass and damping of the walled set-up's top wall. (A
-  proportional law that rescales the grain heights makes hard contacts oscillate: each
-  rescaling opens or closes every gap.) Re-labelling a grain that crosses the seam
-  changes the cell's momentum by an image offset; a uniform Galilean shift at every sync
-  keeps the mean peculiar velocity at zero.
+  ``F_seam`` the force of the top grains on the images (their contact impulses, at every
+  step), ``K_yy`` the kinetic stress, M and c the mass and damping of the walled
+  set-up's top wall. Re-labelling a grain that crosses the seam changes the cell's
+  momentum by an image offset; a uniform Galilean shift at every sync keeps the mean
+  peculiar velocity at zero.
 * **Bulk arrays, two kinds of step.** Every step reads and writes the velocities and
   spins of the bodies the fold changes (grains with images, images, carriers) to fold the
-  images, through one NumPy view of Chipmunk's body structs (``_map_velocities``: the
-  bulk ``pymunk.batch`` setter, which sets every body through Chipmunk's setters, cost 4x
-  the read and 10 % of the step); positions (wraps, ghost re-sync with their
-  accumulated position corrections, ghost bands) are handled on *sync* steps, which
-  read and write every body in that view too (positions with the transform's
-  translation, ``_map_positions``), spaced so that no grain or image moves more than
-  ``_MAX_MOVE`` between two of them (the bands carry that margin), and at the end of
-  every ``step(n)`` call. Ghost bodies are pooled: a ghost leaving its band is parked
-  far away and reused. With the Lees-Edwards barostat every step also reads the contact
-  impulses (``F_seam``, for ``hdot`` at every step; the carriers follow it through their
-  spin, positions are not touched); the contact virial is taken from the arbiters at sync
-  steps (a virial from the bodies' momentum changes would count the joints' internal
-  impulses). (Holding ``hdot`` between syncs and integrating the barostat over the
-  interval with the accumulated seam impulse, 10-20 steps, heated the flow: bulk contact
-  |dv| x3.6, seam/bulk 4.9 at I = 0.02.)
+  images, through one NumPy view of Chipmunk's body structs (``_map_velocities``);
+  positions (wraps, ghost re-sync with their accumulated position corrections, ghost
+  bands) are handled on *sync* steps, which read and write every body in that view too
+  (positions with the transform's translation, ``_map_positions``), spaced so that no
+  grain or image moves more than ``_MAX_MOVE`` between two of them (the bands carry that
+  margin), and at the end of every ``step(n)`` call. Ghost bodies are pooled: a ghost
+  leaving its band is parked far away and reused. With the Lees-Edwards barostat every
+  step also reads the contact impulses (``F_seam``, for ``hdot`` at every step; the
+  carriers follow it through their spin, positions are not touched); the contact virial
+  is taken from the arbiters at sync steps (a virial from the bodies' momentum changes
+  would count the joints' internal impulses).
 * **Rough walls.** A wall is one rigid body carrying its grains (three periodic
   copies of the row, so the wall is periodic); the bottom wall is kinematic, the top
   wall is dynamic in y (no rotation), its x-velocity held by a groove joint on a
@@ -67,7 +59,8 @@ structs and NumPy; the layouts are read from ``pymunk.batch.get_body_layout`` /
 Pair friction and restitution are products of the two shapes' values, so each
 shape gets the square root of the target. ``collision_persistence = 1`` (separated
 contacts must not keep stale impulses). Inside, lengths are in d, times in t0 and
-masses in rho d^2 (so P = 1); the interface is SI.
+masses in rho d^2 (so P = 1); the interface is SI. (What was tried and measured on the
+way to this design: the docs' design notes.)
 """
 
 from __future__ import annotations
@@ -75,6 +68,7 @@ from __future__ import annotations
 import math
 import platform
 import time as _time
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pymunk
@@ -135,6 +129,41 @@ def _new_constraint(c, max_bias=None, error_bias=None):
     return c
 
 
+def _image_ranks(ag: np.ndarray):
+    """The distinct grains ``ug`` (sorted) of ghosts with grains ``ag``, each ghost's grain among
+    them (``inv``: ``ug[inv] == ag``) and its rank among the images of its grain (in slot order)."""
+    G = len(ag)
+    order = ag.argsort(kind="stable")
+    sa = ag[order]
+    first = np.empty(G, bool)
+    first[:1] = True
+    np.not_equal(sa[1:], sa[:-1], out=first[1:])
+    ug = sa[first]
+    inv = ug.searchsorted(ag)
+    rank = np.empty(G, np.int64)
+    rank[order] = np.arange(G) - np.flatnonzero(first)[inv[order]]
+    return ug, inv, rank
+
+
+def _rows_of(q, sid, order):
+    """Rows of the body ids ``q`` (``sid = ids[order]``: the rows' ids, sorted)."""
+    k = np.searchsorted(sid, q)
+    if np.any(k >= len(sid)) or np.any(sid[np.minimum(k, len(sid) - 1)] != q):
+        raise RuntimeError("an arbiter refers to a body that is not in the space")
+    return order[k]
+
+
+def _canonical_contacts(a_idx, b_idx, branch, force):
+    """Contacts in canonical order (the arbiter set is iterated in pointer-hash order): a < b
+    (branch and force, on b, turned with the pair), sorted by (a, b)."""
+    flip = a_idx > b_idx
+    a_idx, b_idx = np.where(flip, b_idx, a_idx), np.where(flip, a_idx, b_idx)
+    sgn = np.where(flip, -1.0, 1.0)[:, None]
+    branch, force = branch * sgn, force * sgn
+    order = np.lexsort((b_idx, a_idx))
+    return a_idx[order], b_idx[order], branch[order], force[order]
+
+
 class _Wall:
     """Internal state of one rough wall (internal units)."""
 
@@ -155,6 +184,61 @@ class _Wall:
         self.copy_primary = np.tile(np.arange(self.K), 3)
         self.body = self.driver = self.joint = None
         self.row = self.driver_row = -1
+
+
+@dataclass(slots=True)
+class _Sums:
+    """Sums since the last sample (internal units; ``sample`` divides and resets them).
+
+    Attributes:
+        wall_fy: Contact force on the pressed walls (y), summed over the steps [P d].
+        sigma_xx, sigma_xy, sigma_yy: Lees-Edwards cell stress (contact virial + kinetic,
+            over the area), summed over the sync steps [P].
+        steps: Steps counted in ``wall_fy``.
+        stress_samples: Sync steps counted in the ``sigma``.
+    """
+
+    wall_fy: float = 0.0
+    sigma_xx: float = 0.0
+    sigma_xy: float = 0.0
+    sigma_yy: float = 0.0
+    steps: float = 0.0
+    stress_samples: float = 0.0
+
+    def to_array(self) -> np.ndarray:
+        """The sums as the (6,) array of the saved state, in the order of the fields."""
+        return np.array([getattr(self, f.name) for f in fields(self)], float)
+
+    @classmethod
+    def from_array(cls, a) -> "_Sums":
+        return cls(*(float(v) for v in np.asarray(a, float)))
+
+
+@dataclass(slots=True)
+class _SyncFrame:
+    """The records of one sync step, shared by its stages (``_sync_step``).
+
+    Attributes:
+        A: Every row's record in the layout of ``_BF`` (read from the view of the bodies).
+        Ag, Ah, Ac: Views of ``A``: the grains' rows, the ghost slots' rows and their
+            carriers' rows (None without Lees-Edwards).
+        ai, gg: The active ghost slots and their grains (the kept ones after
+            ``_sync_drop_ghosts``).
+        wall_vy: The walls' y velocities at the step.
+        code, sh, vo: The active ghosts' codes, position shifts and velocity offsets
+            (``_shifts``; set by ``_sync_ghost_drift`` when there are ghosts).
+    """
+
+    A: np.ndarray
+    Ag: np.ndarray
+    Ah: np.ndarray
+    Ac: np.ndarray | None
+    ai: np.ndarray
+    gg: np.ndarray
+    wall_vy: np.ndarray
+    code: np.ndarray | None = None
+    sh: np.ndarray | None = None
+    vo: np.ndarray | None = None
 
 
 class PymunkEngine:
@@ -217,7 +301,7 @@ class PymunkEngine:
                 jlay[AFl.TOTAL_IMPULSE][0], np.dtype(np.uintp).itemsize) != (2, 2, 0, 1, 0, 8):
             raise RuntimeError(f"pymunk.batch arbiter layout changed ({jlay.fields}); update the adapter")
         self._track = self.periodic_y and self.Mb > 0     # Lees-Edwards barostat
-        self._nacc = 0                # steps not yet counted in _acc[4] (flushed at every sync)
+        self._nacc = 0                # steps not yet counted in _acc.steps (flushed at every sync)
         self._cs = 1.0                # carrier distance scale of the current interval (_carrier_scale)
         self._cspin = 0.0             # carriers' spin: (hdot at the last sync - hdot) / _RA
         self._buf = pb.Buffer()
@@ -253,7 +337,31 @@ class PymunkEngine:
         return c
 
     def _build(self, dyn: dict | None) -> None:
-        s = self.system
+        """The space and its bodies, from the system (``dyn`` None) or from a saved state
+        (``restore``). Rows, in Chipmunk's native order: [walls (driver, body)...][grains][ghosts]."""
+        self.space = self._new_space()
+        f_real, f_ghost, f_wall = self._filters()
+        self._f_ghost = f_ghost
+        self._rbody: list = []          # body of each native row (for the consistency check)
+        pos, vel, om, wall_state, ghosts = self._initial_state(dyn)
+        self._add_walls(wall_state, f_wall)
+        self._add_grains(pos, vel, om, f_real)
+        self._init_ghost_tables()
+        if ghosts is None:
+            ghosts = self._initial_ghosts(pos)
+        full = np.zeros((self.N, self._stride))
+        full[:, self._cx:self._cx + 2] = pos
+        full[:, self._cvx:self._cvx + 2] = vel
+        full[:, self._cw] = om
+        self._wall_rows = [w.row for w in self.walls]
+        self._ad = self._ids = np.zeros(0, np.int64)   # of the rows' bodies (_body_arrays)
+        self._yexact = False
+        self._map_velocities()
+        self._hash_ids()
+        self._add_ghosts(ghosts[0], ghosts[1], full)
+        self._apply_wall_forces(np.array([w.body.velocity.y for w in self.walls]))
+
+    def _new_space(self) -> pymunk.Space:
         sp = pymunk.Space()
         sp.iterations = int(self.numerics.iterations)
         sp.collision_persistence = 1
@@ -262,11 +370,13 @@ class PymunkEngine:
         sp.solver_mode = pymunk.SolverMode.AUTO
         sp.gravity = (float(self.g[0]), float(self.g[1]))
         sp.damping = 1.0
-        self.space = sp
-        f_real, f_ghost, f_wall = self._filters()
-        self._f_ghost = f_ghost
-        self._rbody: list = []          # body of each native row (for the consistency check)
-        L = self._L
+        return sp
+
+    def _initial_state(self, dyn: dict | None):
+        """Clock, Lees-Edwards offset, box height, barostat and sums from the system or the
+        saved state; return the grains' (positions, velocities, spins), the walls' saved
+        states (or None) and the saved ghosts (grains, codes; or None), internal units."""
+        s, L = self.system, self._L
         if dyn is None:
             self._time = 0.0
             self.steps = 0
@@ -275,23 +385,26 @@ class PymunkEngine:
             pos = np.asarray(s.positions, float) / L
             vel = np.asarray(s.velocities, float) * self._T / L
             om = np.asarray(s.omega, float) * self._T
-            wall_state = None
-            ghosts = None
-            self._acc = np.zeros(6)
+            self._acc = _Sums()
             self.hdot = 0.0
-        else:
-            self._time = float(dyn["time"])
-            self.steps = int(dyn["steps"])
-            self.off_w = float(dyn["off_w"])
-            self.n_wrap = int(dyn["n_wrap"])
-            self.ly = float(dyn["ly"])
-            pos, vel, om = (np.array(dyn[k], float) for k in ("pos", "vel", "omega"))
-            wall_state = np.asarray(dyn["walls"], float)
-            ghosts = (np.asarray(dyn["g_grain"], np.int64), np.asarray(dyn["g_code"], np.int64))
-            self._acc = np.array(dyn["acc"], float)
-            self.hdot = float(dyn["hdot"])
-            self._kin_yy = float(dyn["kin_yy"])
-        # rows, in Chipmunk's native order: [walls (driver, body)...][grains][ghosts]
+            return pos, vel, om, None, None
+        self._time = float(dyn["time"])
+        self.steps = int(dyn["steps"])
+        self.off_w = float(dyn["off_w"])
+        self.n_wrap = int(dyn["n_wrap"])
+        self.ly = float(dyn["ly"])
+        pos, vel, om = (np.array(dyn[k], float) for k in ("pos", "vel", "omega"))
+        wall_state = np.asarray(dyn["walls"], float)
+        ghosts = (np.asarray(dyn["g_grain"], np.int64), np.asarray(dyn["g_code"], np.int64))
+        self._acc = _Sums.from_array(dyn["acc"])
+        self.hdot = float(dyn["hdot"])
+        self._kin_yy = float(dyn["kin_yy"])
+        return pos, vel, om, wall_state, ghosts
+
+    def _add_walls(self, wall_state, f_wall) -> None:
+        """The walls' bodies (a pressed wall: its driver first), grains and groove joints;
+        ``wall_state``: (walls, 5) saved (x, y, vx, vy, driver x), or None (from the system)."""
+        s, L, sp = self.system, self._L, self.space
         self.walls = [_Wall(w, k, self.lx, L, self._M, self._T) for k, w in enumerate(s.walls)]
         for w in self.walls:
             y0 = float(s.walls[w.index].y) / L
@@ -322,14 +435,18 @@ class PymunkEngine:
                 w.joint = joint
         self._pressed = [w for w in self.walls if w.pressed]
         self._nw = len(self._rbody)
+
+    def _add_grains(self, pos, vel, om, f_real) -> None:
         for i in range(self.N):
             b = pymunk.Body(float(self.m[i]), float(self.moment[i]))
             b.position = (float(pos[i, 0]), float(pos[i, 1]))
             b.velocity = (float(vel[i, 0]), float(vel[i, 1]))
             b.angular_velocity = float(om[i])
-            sp.add(b, self._circle(b, self.r[i], filt=f_real))
+            self.space.add(b, self._circle(b, self.r[i], filt=f_real))
             self._rbody.append(b)
-        # ghosts: table aligned with the ghost rows
+
+    def _init_ghost_tables(self) -> None:
+        """Empty ghost tables (aligned with the ghost rows) and the images' state."""
         self._g_grain = np.zeros(0, np.int64)
         self._g_code = np.zeros(0, np.int64)
         self._H = np.zeros((0, _NH))
@@ -360,26 +477,17 @@ class PymunkEngine:
         self._hasx = np.zeros(self.N, bool)
         self._hasy = np.zeros((self.N, 4), bool)    # y images kk = -2..1 (kk = code + n_wrap)
         self._flags_wrap = self.n_wrap
-        if ghosts is None:
-            x, y = pos[:, 0], pos[:, 1]
-            gx = np.flatnonzero(x < self.w_in)
-            gg, gc = [gx], [np.full(len(gx), _XCODE, np.int64)]
-            if self.periodic_y:
-                yg, yk = self._y_candidates(x, y)
-                gg.append(yg)
-                gc.append(yk - self.n_wrap)
-            ghosts = (np.concatenate(gg), np.concatenate(gc))
-        full = np.zeros((self.N, self._stride))
-        full[:, self._cx:self._cx + 2] = pos
-        full[:, self._cvx:self._cvx + 2] = vel
-        full[:, self._cw] = om
-        self._wall_rows = [w.row for w in self.walls]
-        self._ad = self._ids = np.zeros(0, np.int64)   # of the rows' bodies (_body_arrays)
-        self._yexact = False
-        self._map_velocities()
-        self._hash_ids()
-        self._add_ghosts(ghosts[0], ghosts[1], full)
-        self._apply_wall_forces(np.array([w.body.velocity.y for w in self.walls]))
+
+    def _initial_ghosts(self, pos):
+        """(grains, codes) of the ghosts the grains at ``pos`` need (a run's start)."""
+        x, y = pos[:, 0], pos[:, 1]
+        gx = np.flatnonzero(x < self.w_in)
+        gg, gc = [gx], [np.full(len(gx), _XCODE, np.int64)]
+        if self.periodic_y:
+            yg, yk = self._y_candidates(x, y)
+            gg.append(yg)
+            gc.append(yk - self.n_wrap)
+        return np.concatenate(gg), np.concatenate(gc)
 
     # ------------------------------------------------------------------ ghosts
     def _y_candidates(self, x, y):
@@ -466,8 +574,8 @@ class PymunkEngine:
         """A NumPy view of the bodies' velocities and spins in Chipmunk's memory (``_R``).
 
         ``pymunk.batch.set_space_bodies`` sets every body through ``cpBodySetVelocity`` and
-        ``cpBodySetAngularVelocity`` (each wakes the body and walks its arbiters: 4x the
-        cost of the read), while a fast step changes only the few hundred rows of the fold.
+        ``cpBodySetAngularVelocity`` (each wakes the body and walks its arbiters), while a
+        fast step changes only the few hundred rows of the fold.
         Fast steps read and write those rows in one view of the address range of the bodies'
         ``cpBody`` structs (fields ``v``, ``w``; sleeping is off, so not waking the bodies
         changes nothing): ``_rix[row]`` are the indices of (vx, vy, w) of a row's body in
@@ -599,20 +707,18 @@ class PymunkEngine:
         Joints without position correction (``max_bias = 0``) hold the ghost at its grain's
         velocity (plus the image offset) and spin *during* the solver iterations, so the
         impulses of the seam contacts and of the grain's own contacts are solved together.
-        (Folding a separately solved ghost after the step left a residual normal velocity at
-        every seam contact, which Chipmunk bounced at the next step: seam contacts 10-30x
-        hotter than the bulk.) An x image: a pivot (anchors at the centres) and a gear
-        joint. A Lees-Edwards y image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless
-        carrier body sits ``s _vo dt / _KC`` behind the grain, a pivot with bias coefficient
-        ``_KC`` (its anchor on the carrier ``_RA`` beside the centre, so the carrier's spin
-        adds to the y offset) makes it move ``_vo`` faster than the grain, a second pivot
-        (no bias) carries the ghost with it, and a gear joint keeps the spins equal. All
-        bodies of a grain share its mass equally (the moment between the grain and its
-        images; ``_set_masses``), so together they are the grain.
+        An x image: a pivot (anchors at the centres) and a gear joint. A Lees-Edwards y
+        image moves ``_vo = (gdot ly, hdot)`` faster: a shapeless carrier body sits
+        ``s _vo dt / _KC`` behind the grain, a pivot with bias coefficient ``_KC`` (its
+        anchor on the carrier ``_RA`` beside the centre, so the carrier's spin adds to the y
+        offset) makes it move ``_vo`` faster than the grain, a second pivot (no bias)
+        carries the ghost with it, and a gear joint keeps the spins equal. All bodies of a
+        grain share its mass equally (the moment between the grain and its images;
+        ``_set_masses``), so together they are the grain.
 
-        The joints are Chipmunk's constraints without pymunk's wrapper objects (what
+        The joints are Chipmunk's constraints made without pymunk's wrapper objects (what
         ``pymunk.PivotJoint`` / ``GearJoint`` make, with their settings, and ``Space.add`` /
-        ``remove`` do: ``_new_constraint``), which cost 10-20 us per joint, a few per sync.
+        ``remove`` do: ``_new_constraint``), a few per sync.
         """
         gb = self._g_obj[slot][0]._body
         rb = self._rbody[self._nw + i]._body
@@ -681,12 +787,9 @@ class PymunkEngine:
     def _update_active(self) -> None:
         """Tables of the active ghosts, made again whenever ghosts are added, parked or reused."""
         ai = np.flatnonzero(self._g_active)
-        G = len(ai)
         ag = self._g_grain[ai]
         isy = self._g_code[ai] != _XCODE
         y, x = np.flatnonzero(isy), np.flatnonzero(~isy)
-        Y = len(y)
-        E = G + Y
         nimg = self._nimg[ag]
         self._ai, self._ag, self._a_y = ai, ag, y
         self._ai_y, self._ag_y = ai[y], ag[y]
@@ -697,29 +800,29 @@ class PymunkEngine:
         self._ytab[self._yh] = False
         self._yh = self._id_hash(self._yids)
         self._ytab[self._yh] = True
-        # the distinct grains ug (sorted), each ghost's among them (inv) and its rank among
-        # the images of its grain (in slot order)
-        order = ag.argsort(kind="stable")
-        sa = ag[order]
-        first = np.empty(G, bool)
-        first[:1] = True
-        np.not_equal(sa[1:], sa[:-1], out=first[1:])
-        ug = sa[first]
-        U = len(ug)
-        inv = ug.searchsorted(ag)                    # (not a cumsum: slow on a cold cache)
-        rank = np.empty(G, np.int64)
-        rank[order] = np.arange(G) - np.flatnonzero(first)[inv[order]]
-        R = int(rank.max()) + 1 if G else 0
+        ug, inv, rank = _image_ranks(ag)
+        R = int(rank.max()) + 1 if len(ai) else 0
         # groups of active ghosts whose grains are distinct (a grain in a corner of a
         # Lees-Edwards cell has several images), for the sync step's position corrections:
         # (ghosts, -, their grains)
         self._groups = None
         if R > 1:
             self._groups = [(k, None, ag[k]) for k in (np.flatnonzero(rank == r) for r in range(R))]
-        # The fold's tables (_fold_velocities). It gathers the distinct grains (U records of
-        # (vx, vy, w)) and then E = G + Y "entries": the y images, their carriers (in the same
-        # order), the x images. With the y entries first, the carriers' share is added to their
-        # images, and the y offset and the carriers' spin are written, as plain slices.
+        self._fold_tables(ai, y, x, ug, inv, rank, R, ws, wv)
+
+    def _fold_tables(self, ai, y, x, ug, inv, rank, R, ws, wv) -> None:
+        """The buffers and views of ``_fold_velocities`` (``_fold``, ``_off3``, ``_fold_rows``,
+        ``_fold_rec``) for the active ghosts ``ai`` (``y``, ``x``: the y and x images among
+        them; ``ug``, ``inv``, ``rank``, ``R``: ``_image_ranks`` and the number of ranks;
+        ``ws``, ``wv``: spin and velocity weights of each ghost's bodies).
+
+        The fold gathers the distinct grains ``ug`` (U records of (vx, vy, w)) and then
+        E = G + Y "entries": the y images, their carriers (in the same order), the x images.
+        With the y entries first, the carriers' share is added to their images, and the y
+        offset and the carriers' spin are written, as plain slices.
+        """
+        G, Y, U = len(ai), len(y), len(ug)
+        E = G + Y
         e_gh = np.concatenate([y, y, x])             # the ghost each entry belongs to
         a_e = ai[e_gh]
         ent = np.empty(G, np.int64)                  # entry of each active ghost
@@ -1009,7 +1112,7 @@ class PymunkEngine:
 
     def _wall_contact_force(self, vy) -> None:
         for w in self._pressed:
-            self._acc[0] += w.mass * (vy[w.index] - w.vy_set) / self.dt - w.f_applied
+            self._acc.wall_fy += w.mass * (vy[w.index] - w.vy_set) / self.dt - w.f_applied
         self._nacc += 1
 
     def _fast_step(self) -> None:
@@ -1053,80 +1156,113 @@ class PymunkEngine:
         """Full step: fold, wrap, barostat, ghost bands, re-sync positions (bulk read/write).
 
         ``left``: steps to the end of this ``step(n)`` call, or ``n`` at its end (the next sync
-        comes at the latest then).
+        comes at the latest then). The stages share the step's records (``_SyncFrame``) and
+        run in this order, each on what the ones before it left there.
         """
-        sp, dt, lx = self.space, self.dt, self.lx
+        f = self._sync_read()
+        wv = self._sync_forces(f)
+        self._sync_ghost_drift(f)
+        if self.periodic_y:
+            self._sync_lees_edwards(f, wv)
+        self._sync_wrap_x(f)
+        self._sync_drop_ghosts(f)
+        new_g, new_c = self._sync_new_ghosts(f)
+        if self.periodic_y:
+            self._sync_image_offsets(f)
+        self._sync_schedule(f, left)
+        self._sync_write(f, new_g, new_c)
+
+    def _sync_read(self) -> "_SyncFrame":
+        """The fold, then every body's record in the layout of ``_BF`` (from the view of the
+        body structs), and the positions at the solve (``_p_solve``, ``_g_grain_solve``)."""
         self._g_grain_solve = self._g_grain.copy()
         if len(self._ai):
             # the fold first, in the view of the body structs as at a fast step (it changes
             # velocities and spins only, which nothing before it here reads)
             self._fold_velocities(self._R)
-        # every body's record in the layout of _BF, from the view of the body structs
         A = self._R.take(self._rix_read)
         self._p_solve = A[:, self._cx:self._cx + 2].copy()
-        cx, cy, cvx, cw = self._cx, self._cx + 1, self._cvx, self._cw
-        P, V = slice(cx, cx + 2), slice(cvx, cvx + 2)
-        o = self._nw
-        gs = self._gs
-        Ag, Ah = A[o:o + self.N], A[o + self.N::gs]
-        Ac = A[o + self.N + 1::gs] if gs == 2 else None
-        ai, gg = self._ai, self._ag
-        G = len(ai)
-        wall_vy = A[self._wall_rows, cvx + 1]
-        self._wall_contact_force(wall_vy)
-        self._acc[4] += self._nacc               # the steps since the last sync, this one included
+        o, N, gs = self._nw, self.N, self._gs
+        return _SyncFrame(A=A, Ag=A[o:o + N], Ah=A[o + N::gs], Ac=A[o + N + 1::gs] if gs == 2 else None,
+                          ai=self._ai, gg=self._ag, wall_vy=A[self._wall_rows, self._cvx + 1])
+
+    def _sync_forces(self, f: "_SyncFrame"):
+        """The pressed walls' contact force; with Lees-Edwards, the contact virial (returned,
+        else None) and the seam barostat, from the contact impulses of the step."""
+        self._wall_contact_force(f.wall_vy)
+        self._acc.steps += self._nacc            # the steps since the last sync, this one included
         self._nacc = 0
-        if self.periodic_y:
-            # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
-            # impulses would enter a virial taken from the bodies' momentum changes)
-            arb = self._arbiter_impulses()
-            h = self._contact_hash(len(arb[0])) if len(arb[0]) and self._yexact else None
-            wv = self._contact_virial(arb, A[:, P], h)
-            if self._track:
-                self._seam_barostat(arb, h)
-        if G:
-            # position corrections the ghosts received: their drift from the grain's image
-            # (beyond the image's own motion), shared like the mass
-            code = self._g_code[ai]
-            sh, vo = self._shifts(code)
-            dp = Ah[ai, P] - Ag[gg, P] - sh
-            if len(self._a_y):
-                dp[self._a_y] += self._mis
-            dp *= self._a_ws[:, None]
-            if self._groups is None:
-                Ag[gg, cx:cx + 2] += dp
-            else:
-                for k, _, g in self._groups:
-                    Ag[g, cx:cx + 2] += dp[k]
-        if self.periodic_y:
+        if not self.periodic_y:
+            return None
+        # contact virial sum_c f_c (x) r_c from the contact impulses (the joints' internal
+        # impulses would enter a virial taken from the bodies' momentum changes)
+        arb = self._arbiter_impulses()
+        h = self._contact_hash(len(arb[0])) if len(arb[0]) and self._yexact else None
+        cx = self._cx
+        wv = self._contact_virial(arb, f.A[:, cx:cx + 2], h)
+        if self._track:
+            self._seam_barostat(arb, h)
+        return wv
+
+    def _sync_ghost_drift(self, f: "_SyncFrame") -> None:
+        """Give the grains the position corrections their ghosts received: the ghost's drift
+        from the grain's image (beyond the image's own motion), shared like the mass."""
+        if not len(f.ai):
+            return
+        cx = self._cx
+        Ag, gg = f.Ag, f.gg
+        f.code = self._g_code[f.ai]
+        f.sh, f.vo = self._shifts(f.code)
+        dp = f.Ah[f.ai, cx:cx + 2] - Ag[gg, cx:cx + 2] - f.sh
+        if len(self._a_y):
+            dp[self._a_y] += self._mis
+        dp *= self._a_ws[:, None]
+        if self._groups is None:
+            Ag[gg, cx:cx + 2] += dp
+        else:
+            for k, _, g in self._groups:
+                Ag[g, cx:cx + 2] += dp[k]
+
+    def _sync_lees_edwards(self, f: "_SyncFrame", wv) -> None:
+        """Stress sums (contact virial ``wv`` + kinetic), the wrap through the sheared y seam and
+        the Galilean shift that keeps the mean peculiar velocity at zero."""
+        Ag, m = f.Ag, self.m
+        cx, cy, cvx = self._cx, self._cx + 1, self._cvx
+        yr = Ag[:, cy] / self.ly - 0.5
+        vy = Ag[:, cvx + 1] - self.hdot * yr
+        vfl = Ag[:, cvx] - self.gdot * self.ly * yr
+        mvf = m * vfl
+        kxx, kxy, kyy = float(mvf @ vfl), float(mvf @ vy), float((m * vy) @ vy)
+        area = self.lx * self.ly
+        self._kin_yy = kyy / area
+        # sig[i, j] = sum F_i p_j / A
+        acc = self._acc
+        acc.sigma_xx += (wv[0, 0] + kxx) / area
+        acc.sigma_xy += (wv[0, 1] + kxy) / area
+        acc.sigma_yy += (wv[1, 1] + kyy) / area
+        acc.stress_samples += 1
+        if self.n_wrap != self._flags_wrap:
+            self._refresh_y_flags()
+        y = Ag[:, cy]
+        out = (y >= self.ly) | (y < 0)
+        if out.any():
+            i = np.flatnonzero(out)
+            s = np.where(y[i] >= self.ly, 1.0, -1.0)
+            Ag[i, cy] -= s * self.ly
+            Ag[i, cx] -= s * self.off_w
+            Ag[i, cvx] -= s * (self.gdot * self.ly)
+            Ag[i, cvx + 1] -= s * self.hdot
+        # Re-labelling a grain that leaves the deforming cell changes the cell's momentum
+        # by one image velocity offset (m gdot ly, m hdot); keep the mean peculiar velocity
+        # at zero with a uniform (Galilean) shift, which changes no relative velocity.
+        if self.gdot != 0 or self.Mb > 0:
             yr = Ag[:, cy] / self.ly - 0.5
-            vy = Ag[:, cvx + 1] - self.hdot * yr
-            vfl = Ag[:, cvx] - self.gdot * self.ly * yr
-            mvf = self.m * vfl
-            kxx, kxy, kyy = float(mvf @ vfl), float(mvf @ vy), float((self.m * vy) @ vy)
-            area = lx * self.ly
-            self._kin_yy = kyy / area
-            # sig[i, j] = sum F_i p_j / A
-            self._acc[1:4] += ((wv[0, 0] + kxx) / area, (wv[0, 1] + kxy) / area, (wv[1, 1] + kyy) / area)
-            self._acc[5] += 1
-            if self.n_wrap != self._flags_wrap:
-                self._refresh_y_flags()
-            y = Ag[:, cy]
-            out = (y >= self.ly) | (y < 0)
-            if out.any():
-                i = np.flatnonzero(out)
-                s = np.where(y[i] >= self.ly, 1.0, -1.0)
-                Ag[i, cy] -= s * self.ly
-                Ag[i, cx] -= s * self.off_w
-                Ag[i, cvx] -= s * (self.gdot * self.ly)
-                Ag[i, cvx + 1] -= s * self.hdot
-            # Re-labelling a grain that leaves the deforming cell changes the cell's momentum
-            # by one image velocity offset (m gdot ly, m hdot); keep the mean peculiar velocity
-            # at zero with a uniform (Galilean) shift, which changes no relative velocity.
-            if self.gdot != 0 or self.Mb > 0:
-                yr = Ag[:, cy] / self.ly - 0.5
-                Ag[:, cvx] -= (self.m @ (Ag[:, cvx] - self.gdot * self.ly * yr)) / self._msum
-                Ag[:, cvx + 1] -= (self.m @ (Ag[:, cvx + 1] - self.hdot * yr)) / self._msum
+            Ag[:, cvx] -= (m @ (Ag[:, cvx] - self.gdot * self.ly * yr)) / self._msum
+            Ag[:, cvx + 1] -= (m @ (Ag[:, cvx + 1] - self.hdot * yr)) / self._msum
+
+    def _sync_wrap_x(self, f: "_SyncFrame") -> None:
+        """Grains into ``[0, lx)``, wall bodies (and drivers) into ``[-lx/2, lx/2)``."""
+        A, Ag, cx, lx = f.A, f.Ag, self._cx, self.lx
         x = Ag[:, cx]
         out = (x < 0) | (x >= lx)
         if out.any():
@@ -1141,38 +1277,50 @@ class PymunkEngine:
                         A[row, cx] -= lx
                     elif A[row, cx] < -0.5 * lx:
                         A[row, cx] += lx
-        # ghost membership (hysteresis: enter within w_in, leave beyond w_out)
+
+    def _sync_drop_ghosts(self, f: "_SyncFrame") -> None:
+        """Park the ghosts whose grains left their band (hysteresis: a ghost is made within
+        ``w_in`` of the seam and parked beyond ``w_out``)."""
+        if not len(f.ai):
+            return
+        Ag, cx, lx = f.Ag, self._cx, self.lx
         x = Ag[:, cx]
-        drop = None
-        if G:
-            if self.periodic_y:
-                isx = code == _XCODE
-                xg = x[gg]
-                xi = xg + self.off_w + (code + self.n_wrap) * lx
-                ky = (Ag[gg, cy] < self.w_out) & (xi >= -self.w_out) & (xi < lx + self.w_out)
-                keep = np.where(isx, xg < self.w_out, ky)
-            else:
-                keep = x[gg] < self.w_out
-            if not keep.all():
-                drop = ai[~keep]
-                self._park(drop, Ah, Ac)
-                keep_ai = ai[keep]
-                ai, gg = keep_ai, self._g_grain[keep_ai]
-                sh, vo = sh[keep], vo[keep]
+        if self.periodic_y:
+            code = f.code
+            isx = code == _XCODE
+            xg = x[f.gg]
+            xi = xg + self.off_w + (code + self.n_wrap) * lx
+            ky = (Ag[f.gg, cx + 1] < self.w_out) & (xi >= -self.w_out) & (xi < lx + self.w_out)
+            keep = np.where(isx, xg < self.w_out, ky)
+        else:
+            keep = x[f.gg] < self.w_out
+        if not keep.all():
+            self._park(f.ai[~keep], f.Ah, f.Ac)
+            f.ai = f.ai[keep]
+            f.gg = self._g_grain[f.ai]
+            f.sh, f.vo = f.sh[keep], f.vo[keep]
+
+    def _sync_new_ghosts(self, f: "_SyncFrame"):
+        """Put the kept ghosts back on their grains' images, and the ghosts the grains now
+        need on parked slots; return the ghosts left over (grains, codes: new bodies, added
+        by ``_sync_write``). Then the masses and the tables of the active ghosts."""
+        Ag, Ah, cx, cvx = f.Ag, f.Ah, self._cx, self._cvx
+        x = Ag[:, cx]
         cand = np.flatnonzero(x < self.w_in)
         new_g = cand[~self._hasx[cand]]
         new_c = np.full(len(new_g), _XCODE, np.int64)
         if self.periodic_y:
-            yg, yk = self._y_candidates(x, Ag[:, cy])
+            yg, yk = self._y_candidates(x, Ag[:, cx + 1])
             if len(yg):
                 fresh = ~self._hasy[yg, yk + 2]
                 new_g = np.concatenate([new_g, yg[fresh]])
                 new_c = np.concatenate([new_c, yk[fresh] - self.n_wrap])
+        ai, gg = f.ai, f.gg
         if len(ai):
-            self._H[ai, _HO:_HOY + 1] = vo
+            self._H[ai, _HO:_HOY + 1] = f.vo
             hv = Ag[gg, cvx:cvx + 3]
-            hv[:, :2] += vo
-            Ah[ai, P] = Ag[gg, cx:cx + 2] + sh
+            hv[:, :2] += f.vo
+            Ah[ai, cx:cx + 2] = Ag[gg, cx:cx + 2] + f.sh
             Ah[ai, cvx:cvx + 3] = hv
         if len(new_g):
             new_g, new_c = self._reuse(new_g, new_c, Ag, Ah)
@@ -1180,21 +1328,30 @@ class PymunkEngine:
             self._set_masses(np.concatenate(self._mass_dirty))
             self._mass_dirty = []
         self._update_active()
-        if self.periodic_y:
-            self._vo[:] = (self.gdot * self.ly, self.hdot)
-            self._vo0, self._vo1 = float(self._vo[0]), float(self._vo[1])
-            self._vo_sync = self.hdot
-            self._cspin = 0.0
-            self._mis = [0.0, 0.0]
-            self._set_y_offset()
-            if len(self._a_y):
-                y, g = self._ai_y, self._ag_y
-                Ac[y, V] = Ag[g, V] + self._vo
-                Ac[y, cw] = 0.0
-        # next sync: no grain (nor an image, relative to its partners) moves more than _MAX_MOVE
-        vmax = float(np.abs(Ag[:, V]).max()) + 1e-12
+        return new_g, new_c
+
+    def _sync_image_offsets(self, f: "_SyncFrame") -> None:
+        """Lees-Edwards: the y images' velocity offset is ``_vo = (gdot ly, hdot)`` again (the
+        carriers' bias gives it from now on), the carriers' velocities follow."""
+        self._vo[:] = (self.gdot * self.ly, self.hdot)
+        self._vo0, self._vo1 = float(self._vo[0]), float(self._vo[1])
+        self._vo_sync = self.hdot
+        self._cspin = 0.0
+        self._mis = [0.0, 0.0]
+        self._set_y_offset()
+        if len(self._a_y):
+            y, g = self._ai_y, self._ag_y
+            V = slice(self._cvx, self._cvx + 2)
+            f.Ac[y, V] = f.Ag[g, V] + self._vo
+            f.Ac[y, self._cw] = 0.0
+
+    def _sync_schedule(self, f: "_SyncFrame", left: int) -> None:
+        """The next sync: no grain (nor an image, relative to its partners) moves more than
+        ``_MAX_MOVE`` before it; with Lees-Edwards, the carriers placed for that interval."""
+        Ag, cx, cvx, dt = f.Ag, self._cx, self._cvx, self.dt
+        vmax = float(np.abs(Ag[:, cvx:cvx + 2]).max()) + 1e-12
         if self.periodic_y:      # images above move gdot ly faster than their grains
-            low = Ag[:, cy] < self.w_out
+            low = Ag[:, cx + 1] < self.w_out
             if low.any():                        # (_vo = (gdot ly, hdot) now)
                 vmax = max(vmax, float(np.abs(Ag[low, cvx:cvx + 2] + self._vo).max()))
         self._until_sync = int(max(1, min(_MAX_INTERVAL, _MAX_MOVE / (vmax * dt))))
@@ -1203,19 +1360,23 @@ class PymunkEngine:
             self._cs = self._carrier_scale(min(self._until_sync, left))
             if len(self._a_y):
                 y, g = self._ai_y, self._ag_y
-                Ac[y, P] = Ag[g, P] - self._vo * (self._cs * dt / _KC)
-                Ac[y, cx] -= _RA
+                P = slice(cx, cx + 2)
+                f.Ac[y, P] = Ag[g, P] - self._vo * (self._cs * dt / _KC)
+                f.Ac[y, cx] -= _RA
                 # angle 0 (what cpBodySetAngle(0) writes: the angle and the rotation part)
-                self._R[self._rix_rot[o + self.N + gs * y + 1]] = (0.0, 1.0, 0.0, -0.0, 1.0)
-        # positions (p and the transform's translation), velocities and spins in the view of
-        # the body structs (_map_velocities, _map_positions)
-        R = self._R
-        R[self._rix_pw] = A[:, [cx, cy, cx, cy]]
+                self._R[self._rix_rot[self._nw + self.N + self._gs * y + 1]] = (0.0, 1.0, 0.0, -0.0, 1.0)
+
+    def _sync_write(self, f: "_SyncFrame", new_g, new_c) -> None:
+        """Positions (p and the transform's translation), velocities and spins into the view
+        of the body structs (``_map_velocities``, ``_map_positions``); the new ghosts; the
+        pressed walls' forces."""
+        A, R, cx, cvx = f.A, self._R, self._cx, self._cvx
+        R[self._rix_pw] = A[:, [cx, cx + 1, cx, cx + 1]]
         R[self._rix] = A[:, cvx:cvx + 3]
         if len(new_g):
-            self._add_ghosts(new_g, new_c, Ag)
+            self._add_ghosts(new_g, new_c, f.Ag)
         if self._pressed:
-            self._apply_wall_forces(wall_vy)
+            self._apply_wall_forces(f.wall_vy)
 
     # ------------------------------------------------------------------ output
     def _grain_state(self):
@@ -1276,22 +1437,22 @@ class PymunkEngine:
                "vx_mean": float(vel[:, 0].mean()) * L / T,
                "kinetic_energy": float(0.5 * np.sum(self.m * (vel**2).sum(1))) * F * L,
                "n_ghosts": float(len(self._ai))}
-        nacc = max(self._acc[4], 1.0)
+        nacc = max(self._acc.steps, 1.0)
         if self.periodic_y:
             out["ly"] = self.ly * L
             out["gap"] = self.ly * L
             out["x_offset"] = self.off_w * L
-            s = F / L / max(self._acc[5], 1.0)
-            out["sigma_xx"] = self._acc[1] * s
-            out["sigma_xy"] = self._acc[2] * s
-            out["sigma_yy"] = self._acc[3] * s
+            s = F / L / max(self._acc.stress_samples, 1.0)
+            out["sigma_xx"] = self._acc.sigma_xx * s
+            out["sigma_xy"] = self._acc.sigma_xy * s
+            out["sigma_yy"] = self._acc.sigma_yy * s
             out["solid_fraction"] = float(np.pi * np.sum(self.r**2) / (self.lx * self.ly))
         else:
             wk = self._wall_kinematics(A)
             gap = wk[1][1] - wk[0][1]
             out["gap"] = gap * L
             out["top_vy"] = wk[1][3] * L / T
-            out["top_fy_mean"] = self._acc[0] / nacc * F
+            out["top_fy_mean"] = self._acc.wall_fy / nacc * F
             ia, ib, J = self._arbiters()[:3]
             for w in self.walls:
                 wid = np.uint64(w.body.id)
@@ -1301,7 +1462,7 @@ class PymunkEngine:
                 out[f"{w.name}_fx"] = float(fx[0])
                 out[f"{w.name}_fy"] = float(fx[1])
             out["solid_fraction"] = float(np.pi * np.sum(self.r**2) / (self.lx * max(gap, 1e-12)))
-        self._acc[:] = 0.0
+        self._acc = _Sums()
         return out
 
     def snapshot(self) -> Snapshot:
@@ -1309,11 +1470,29 @@ class PymunkEngine:
         L, T, F, M = self._L, self._T, self._F, self._M
         pos, vel, om, A = self._grain_state()
         ids = self._row_ids()
+        (P, V, W, Rr, Mm, Kk), wall_base = self._snapshot_particles(pos, vel, om, A)
+        ia, ib, J, nrm, pa, pbp, _ = self._arbiters()
+        order = np.argsort(ids)
+        sid = ids[order]
+        ra, rb = _rows_of(ia, sid, order), _rows_of(ib, sid, order)
+        solve = self._solve_positions(A)
+        a_idx, ca = self._contact_side(ra, pa, -1.0, nrm, A, solve, wall_base)
+        b_idx, cb = self._contact_side(rb, pbp, +1.0, nrm, A, solve, wall_base)
+        a_idx, b_idx, branch, force = _canonical_contacts(a_idx, b_idx, (cb - ca) * L, -J / self.dt * F)
+        return Snapshot(time=self._time * T, positions=np.concatenate(P) * L,
+                        velocities=np.concatenate(V) * L / T, omega=np.concatenate(W) / T,
+                        radii=np.concatenate(Rr) * L, masses=np.concatenate(Mm) * M,
+                        kind=np.concatenate(Kk), box=self._snapshot_box(A),
+                        contact_pairs=np.column_stack([a_idx, b_idx]).astype(np.int64),
+                        contact_forces=force, contact_branches=branch)
+
+    def _snapshot_particles(self, pos, vel, om, A):
+        """The grains, then each wall's grains (one copy, x in ``[0, lx)``), internal units:
+        lists of positions, velocities, spins, radii, masses and kinds (to concatenate), and
+        the index of each wall's first grain."""
         N = self.N
-        radii, masses = self.r.copy(), self.m.copy()
-        kind = np.full(N, FLOWING, np.int64)
         P, V, W = [pos], [vel], [om]
-        Rr, Mm, Kk = [radii], [masses], [kind]
+        Rr, Mm, Kk = [self.r.copy()], [self.m.copy()], [np.full(N, FLOWING, np.int64)]
         wall_base = []
         nb = N
         for w, (bx, by, bvx, bvy) in zip(self.walls, self._wall_kinematics(A)):
@@ -1325,72 +1504,51 @@ class PymunkEngine:
             Mm.append(np.pi * w.r**2)
             Kk.append(np.full(w.K, WALL, np.int64))
             nb += w.K
-        # contacts
-        ia, ib, J, nrm, pa, pbp, dist = self._arbiters()
-        order = np.argsort(ids)
-        sid = ids[order]
+        return (P, V, W, Rr, Mm, Kk), wall_base
 
-        def rows_of(q):
-            k = np.searchsorted(sid, q)
-            if np.any(k >= len(sid)) or np.any(sid[np.minimum(k, len(sid) - 1)] != q):
-                raise RuntimeError("an arbiter refers to a body that is not in the space")
-            return order[k]
-        ra, rb = rows_of(ia), rows_of(ib)
-        o, N = self._nw, self.N
-
-        # positions at the solve: the last step changed some (wraps, ghosts) after it
+    def _solve_positions(self, A):
+        """(grain of each ghost slot, every row's position) at the last solve: a sync step
+        changed some (wraps, ghosts) after it."""
         if self._last_sync:
-            g_solve, p_solve = self._g_grain_solve, self._p_solve
-        else:
-            g_solve, p_solve = self._g_grain, A[:, self._cx:self._cx + 2]
+            return self._g_grain_solve, self._p_solve
+        return self._g_grain, A[:, self._cx:self._cx + 2]
 
-        def resolve(rows, point, sgn):
-            """Grain index and centre at the solve of each contact side."""
-            idx = np.full(len(rows), -1, np.int64)
-            cen = p_solve[rows].copy()
-            g = (rows >= o) & (rows < o + N)
-            idx[g] = rows[g] - o
-            h = rows >= o + N
-            idx[h] = g_solve[(rows[h] - o - N) // self._gs]
-            for w in self.walls:
-                sel = rows == w.row
-                if not sel.any():
-                    continue
-                # the wall's contact point (from its current position) is on one of its
-                # grains' surface: find that grain, then shift back to the solve position
-                now = A[w.row, self._cx:self._cx + 2]
-                cc = np.column_stack([now[0] + w.copy_x, np.full(len(w.copy_x), now[1])])
-                guess = point[sel] + sgn * w.r.mean() * nrm[sel]
-                _, j = cKDTree(cc).query(guess)
-                idx[sel] = wall_base[w.index] + w.copy_primary[j]
-                cen[sel] = cc[j] - now + p_solve[w.row]
-            if np.any(idx < 0):
-                raise RuntimeError("a contact involves a body that is neither a grain, a ghost nor a wall")
-            return idx, cen
-        a_idx, ca = resolve(ra, pa, -1.0)
-        b_idx, cb = resolve(rb, pbp, +1.0)
-        branch = (cb - ca) * L
-        force = -J / self.dt * F
-        # canonical order (the arbiter set is iterated in pointer-hash order): a < b, sorted
-        flip = a_idx > b_idx
-        a_idx, b_idx = np.where(flip, b_idx, a_idx), np.where(flip, a_idx, b_idx)
-        sgn = np.where(flip, -1.0, 1.0)[:, None]
-        branch, force = branch * sgn, force * sgn
-        order = np.lexsort((b_idx, a_idx))
-        a_idx, b_idx, branch, force = a_idx[order], b_idx[order], branch[order], force[order]
+    def _contact_side(self, rows, point, sgn, nrm, A, solve, wall_base):
+        """Snapshot index and centre at the solve of one side of each contact: ``rows`` the
+        side's body rows, ``point`` its contact points, ``sgn`` -1 (side a) or +1 (side b),
+        ``nrm`` the normals a -> b, ``solve`` (``_solve_positions``)."""
+        o, N = self._nw, self.N
+        g_solve, p_solve = solve
+        idx = np.full(len(rows), -1, np.int64)
+        cen = p_solve[rows].copy()
+        g = (rows >= o) & (rows < o + N)
+        idx[g] = rows[g] - o
+        h = rows >= o + N
+        idx[h] = g_solve[(rows[h] - o - N) // self._gs]
+        for w in self.walls:
+            sel = rows == w.row
+            if not sel.any():
+                continue
+            # the wall's contact point (from its current position) is on one of its
+            # grains' surface: find that grain, then shift back to the solve position
+            now = A[w.row, self._cx:self._cx + 2]
+            cc = np.column_stack([now[0] + w.copy_x, np.full(len(w.copy_x), now[1])])
+            guess = point[sel] + sgn * w.r.mean() * nrm[sel]
+            _, j = cKDTree(cc).query(guess)
+            idx[sel] = wall_base[w.index] + w.copy_primary[j]
+            cen[sel] = cc[j] - now + p_solve[w.row]
+        if np.any(idx < 0):
+            raise RuntimeError("a contact involves a body that is neither a grain, a ghost nor a wall")
+        return idx, cen
+
+    def _snapshot_box(self, A) -> Box:
+        L, T = self._L, self._T
         if self.periodic_y:
-            box = Box(lx=self.lx * L, ly=self.ly * L, periodic_x=True, periodic_y=True,
-                      x_offset=self.off_w * L, shear_rate=self.gdot / T, y0=0.0)
-        else:
-            wk = self._wall_kinematics(A)
-            box = Box(lx=self.lx * L, ly=(wk[1][1] - wk[0][1]) * L, periodic_x=True,
-                      periodic_y=False, y0=wk[0][1] * L)
-        return Snapshot(time=self._time * T, positions=np.concatenate(P) * L,
-                        velocities=np.concatenate(V) * L / T, omega=np.concatenate(W) / T,
-                        radii=np.concatenate(Rr) * L, masses=np.concatenate(Mm) * M,
-                        kind=np.concatenate(Kk), box=box,
-                        contact_pairs=np.column_stack([a_idx, b_idx]).astype(np.int64),
-                        contact_forces=force, contact_branches=branch)
+            return Box(lx=self.lx * L, ly=self.ly * L, periodic_x=True, periodic_y=True,
+                       x_offset=self.off_w * L, shear_rate=self.gdot / T, y0=0.0)
+        wk = self._wall_kinematics(A)
+        return Box(lx=self.lx * L, ly=(wk[1][1] - wk[0][1]) * L, periodic_x=True,
+                   periodic_y=False, y0=wk[0][1] * L)
 
     def state(self) -> dict:
         """Everything needed to rebuild this engine (``restore``)."""
@@ -1405,7 +1563,7 @@ class PymunkEngine:
                "off_w": np.asarray(self.off_w), "n_wrap": np.asarray(self.n_wrap),
                "ly": np.asarray(self.ly), "pos": pos, "vel": vel, "omega": om, "walls": walls,
                "g_grain": self._g_grain[self._ai].copy(), "g_code": self._g_code[self._ai].copy(),
-               "acc": self._acc.copy(), "hdot": np.asarray(self.hdot),
+               "acc": self._acc.to_array(), "hdot": np.asarray(self.hdot),
                "kin_yy": np.asarray(self._kin_yy)}
         out = {"sys_" + k: v for k, v in self.system.to_arrays().items()}
         out.update({"dyn_" + k: v for k, v in dyn.items()})
