@@ -12,7 +12,7 @@ together with the non-local relation; the residuals and the regularisation are i
 1. a Newtonian flow with the static stress it implies (a linear solve);
 2. the local mu(I) (viscoplastic) problem from there, by Newton, with the soft
    regularisation ``I_reg = 0.1`` (or the target, if larger). A local solve
-   (``local=True``) eliminates mu (``coupled_forms.local_flow_energy``: one convex
+   (``local=True``) eliminates mu (``coupled.forms.local_flow_energy``: one convex
    problem in w, critical-point line search) and continues down to the target
    ``I_reg``, a step that took more than 10 iterations not being enlarged;
 3. the non-local problem from the mixed local solution at ``I_reg = 0.1`` (the
@@ -221,7 +221,7 @@ class CoupledOptions:
 
     Attributes:
         degree: Lagrange degree of the three fields (1 or 2).
-        I_reg: Regularisation [-], an inertial number (``coupled_forms``): the local law
+        I_reg: Regularisation [-], an inertial number (``coupled.forms``): the local law
             predicts I_reg at yield, and |grad w| is floored smoothly at I_reg/t0.
         rtol: Newton tolerance on the residual norm, relative to the larger of the first
             iterate's and the residual at rest (w, gdot, mu = 0 but the boundary data).
@@ -232,7 +232,7 @@ class CoupledOptions:
             preconditioner for the mixed non-local Jacobian (a saddle point: not
             reliable, MUMPS is the default).
         negative_tol: Largest allowed negative shear rate, relative to the scale.
-        flow_rule: How the non-local solve holds ``|grad w| = gdot`` (``coupled_forms``):
+        flow_rule: How the non-local solve holds ``|grad w| = gdot`` (``coupled.forms``):
             "complementarity" (mu >= 0 by bounds, |grad w| < gdot allowed where mu = 0;
             the equality as a fallback if it fails) or "equality" (only).
         petsc_options: Extra PETSc options (override the defaults).
@@ -446,7 +446,7 @@ def _free_corners(rate_dofs, Vg):
 
 def _stress_ratio_bounds(u, map_m):
     """SNES VI bounds on the mixed unknown: mu >= 0 (a magnitude), w and gdot free. With
-    the complementarity form of (K) (``coupled_forms``), this keeps Newton's iterates out
+    the complementarity form of (K) (``coupled.forms``), this keeps Newton's iterates out
     of the negative-mu roots that stalled the continuations at a duct's corners."""
     lo, hi = u.x.petsc_vec.duplicate(), u.x.petsc_vec.duplicate()
     lo.set(PETSc.NINFINITY)
@@ -904,7 +904,7 @@ def _continuation(newton, F, const, a: float, b: float, kind: str, steps: int, b
 
 
 def _local_flow(u, subs, newton, bcs, options, P, t0, f, model, f_ref, dx, I_reg_c, I_start):
-    """The local problem as one field (``coupled_forms.local_flow_energy``): Newton from
+    """The local problem as one field (``coupled.forms.local_flow_energy``): Newton from
     the w in ``u`` at ``I_start``, continued down in I_reg to the target; then
     ``g = |grad w|_d`` and ``mu = mu_r(t0 g)`` in ``u``. Raises ConvergenceError."""
     (Vw, map_w), (Vg, map_g), (Vm, map_m) = subs

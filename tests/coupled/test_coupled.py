@@ -453,7 +453,7 @@ def test_moving_wall_without_body_force_is_plane_shear():
     assert sol.flow_rate() == pytest.approx(V * h * 4e-3 / 2, rel=1e-9)
     mu = LAW.mu(V / h * T0)
     # the flow rule's smoothing: gdot exceeds |grad w| by the fraction I_reg^2/(2 mu)
-    # (coupled_forms; 1.7e-8 here); allowed: twice that
+    # (coupled.forms; 1.7e-8 here); allowed: twice that
     assert np.allclose(sol.shear_rate.x.array, V / h, rtol=CoupledOptions().I_reg**2 / mu)
     # the regularised law at I_reg = 1e-4 shifts mu by b I_reg^2/(mu - mu0) ~ 3e-6 here
     assert np.allclose(sol.stress_ratio.x.array, mu, rtol=3e-5)
