@@ -1,0 +1,337 @@
+"""DEM run directories (``dem_reference``) -> the data classes of the calibration chain.
+
+The arrays are measured and written by :mod:`dem_reference.export` (``calibration.json``,
+a derived file of each run next to ``summary.json``); this module only reads them.
+:func:`load_run` reads ``summary.json`` + ``calibration.json`` (so a packed bundle
+without most snapshots is enough) into :class:`PlaneShearData` or
+:class:`PoiseuilleData`; when they are missing it computes them in memory: loading
+never writes into a run directory.
+
+:func:`load_runs` reads a set of runs for a calibration and refuses (``ValueError``
+naming the runs) a path given twice, the same run under two names (same seed and
+parameters in ``metadata.json``), runs that are not completed, plane-shear runs with
+walls mixed with Lees-Edwards ones, and grain parameters that differ.
+
+Measurements (all over the steady snapshots; errors are one-sigma block-average
+standard errors, :func:`dem_reference.measure.block_average`, or the naive standard
+error when there are fewer than 4 snapshots):
+
+* plane shear: band ``mu``, ``I``, ``P`` and the grain-weighted cluster size
+  ``ell_w = sum n sqrt(n) d / sum n`` exactly as in ``summary.json``; in addition the
+  number mean ``ell_n`` (each cluster once) and the **shuffled-velocity floor**: the
+  same grain-weighted size with the velocities randomly permuted among the grains
+  (``find_clusters(shuffle_seed=k)`` for snapshot k), i.e. the size that kinematic
+  noise alone gives;
+* Poiseuille, walls: each wall is the row of its glued grains; its **surface** is the
+  row's mean centre height plus (bottom) or minus (top) the mean wall-grain radius, per
+  snapshot, averaged. The solver's domain is between the two surfaces:
+  ``y0 = y_bottom``, ``H = y_top - y_bottom``;
+* Poiseuille, **wall shear rate** and **slip**: per snapshot, the mass-weighted
+  least-squares line ``v_x(y)`` of the flowing grains whose centres lie within
+  ``wall_window`` (default 2 d) of a wall surface; the rate is ``|slope|``, the slip
+  velocity the line's value at the surface;
+* Poiseuille, **solid fraction** ``phi = (area of the flowing grains)/(lx H)``: the
+  mean over the gap, the one that makes ``rho phi g H/2`` the wall shear stress that
+  the body force on all grains must balance; ``P`` the imposed wall pressure (also the
+  measured mean ``sigma_yy`` of the interior layers, ``P_measured``);
+* Poiseuille profiles: the 1-d layers of ``summary.json`` whose centres lie at least
+  ``d/2`` inside the surfaces: ``v_x`` (error from the per-snapshot layer means),
+  ``mu``, ``P``, ``phi``, ``I`` and ``ell_m`` (per-layer jammed criterion).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dem_reference.export import CALIBRATION_FILE, measure
+
+__all__ = ["PlaneShearData", "PoiseuilleData", "load_run", "load_runs",
+           "plane_shear_arrays", "check_same_grains", "check_run_set", "CALIBRATION_FILE"]
+
+
+
+# ----------------------------------------------------------------------------- data classes
+@dataclass(frozen=True)
+class PlaneShearData:
+    """A plane-shear run as calibration data (SI; sizes in m).
+
+    Attributes:
+        name: Run name (directory name).
+        path: Run directory.
+        grain: Grain parameters of the run (dict of dem_reference.params.Grain).
+        n_grains: Flowing grains.
+        lees_edwards: Bi-periodic homogeneous shear.
+        d, rho: Mean diameter [m], density [kg/m^2].
+        mu, mu_err, I, I_err, P, P_err: Band stress ratio, inertial number, pressure [N/m].
+        ell_w, ell_w_err: Grain-weighted mean cluster size [m].
+        ell_n, ell_n_err: Number-mean cluster size [m].
+        floor_w, floor_w_err: Grain-weighted size with shuffled velocities [m].
+        largest_n, largest_n_err: Grains in the largest cluster.
+        steady: Whether the analysis detected the steady state (None: not known).
+    """
+
+    name: str
+    path: Path
+    grain: dict
+    n_grains: int
+    lees_edwards: bool
+    d: float
+    rho: float
+    mu: float
+    mu_err: float
+    I: float
+    I_err: float
+    P: float
+    P_err: float
+    ell_w: float
+    ell_w_err: float
+    ell_n: float
+    ell_n_err: float
+    floor_w: float
+    floor_w_err: float
+    largest_n: float
+    largest_n_err: float
+    steady: bool | None = None
+    kind = "plane-shear"
+
+
+@dataclass(frozen=True)
+class PoiseuilleData:
+    """A Poiseuille run as calibration data (SI).
+
+    Attributes:
+        name, path, grain, n_grains, d, rho: As in :class:`PlaneShearData`.
+        g: Body force per unit mass [m/s^2].
+        y_bottom, y_top: Wall surfaces [m]; ``H = y_top - y_bottom`` [m].
+        y: (n,) layer centres between the surfaces [m].
+        v, v_err: (n,) velocity v_x and its error [m/s].
+        mu, P_profile, phi_profile, I_profile, ell_m: (n,) layer profiles
+            (``ell_m`` [m], NaN where a layer had no cluster grain).
+        wall_rates, wall_rates_err: (2,) |dv_x/dy| at the bottom and top walls [1/s].
+        slip, slip_err: (2,) v_x at the bottom and top surfaces [m/s].
+        phi: Mean solid fraction of the gap [-].
+        P: Imposed wall pressure [N/m]; P_measured the interior mean sigma_yy.
+        wall_window: Distance from a surface of the grains of the wall fit [m].
+        steady: As in :class:`PlaneShearData`.
+    """
+
+    name: str
+    path: Path
+    grain: dict
+    n_grains: int
+    d: float
+    rho: float
+    g: float
+    y_bottom: float
+    y_top: float
+    y: np.ndarray
+    v: np.ndarray
+    v_err: np.ndarray
+    mu: np.ndarray
+    P_profile: np.ndarray
+    phi_profile: np.ndarray
+    I_profile: np.ndarray
+    ell_m: np.ndarray
+    wall_rates: np.ndarray
+    wall_rates_err: np.ndarray
+    slip: np.ndarray
+    slip_err: np.ndarray
+    phi: float
+    P: float
+    P_measured: float
+    wall_window: float
+    extra: dict = field(default_factory=dict)
+    steady: bool | None = None
+    kind = "poiseuille"
+
+    @property
+    def H(self) -> float:
+        """Wall-to-wall distance seen by the solver [m]."""
+        return self.y_top - self.y_bottom
+
+
+# ----------------------------------------------------------------------------- loading
+def _num(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def load_run(run_dir, *, extract_missing: bool = True):
+    """Load a run (or a packed run) into :class:`PlaneShearData` / :class:`PoiseuilleData`.
+
+    Args:
+        run_dir: Run directory with ``metadata.json``; ``summary.json`` and
+            ``calibration.json`` are computed in memory when missing (needs the
+            snapshots); nothing is written into the run directory.
+        extract_missing: Compute the missing files (otherwise ValueError).
+
+    Raises:
+        ValueError: not a run directory, a broken run, or files missing (the message
+            names the run).
+    """
+    from dem_reference.runs import RunError, load_spec
+
+    run_dir = Path(run_dir)
+    try:
+        spec = load_spec(run_dir)
+    except RunError as exc:
+        raise ValueError(f"run {run_dir.name!r}: {exc}") from exc
+    cal_path, sum_path = run_dir / CALIBRATION_FILE, run_dir / "summary.json"
+    if not cal_path.is_file() or not sum_path.is_file():
+        if not extract_missing:
+            raise ValueError(f"run {run_dir.name!r} ({run_dir!s}) has no {CALIBRATION_FILE}; "
+                             f"call dem_reference.export.extract on it")
+        if sum_path.is_file():
+            s = json.loads(sum_path.read_text())
+        else:
+            import warnings
+
+            from dem_reference.analyze import analyze
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")     # unfinished runs: refused by load_runs
+                s = analyze(run_dir, plots=False, write=False)
+        c = measure(run_dir, s)
+    else:
+        s = json.loads(sum_path.read_text())
+        c = json.loads(cal_path.read_text())
+    flow = spec.flow
+    grain = {k: getattr(flow.grain, k) for k in ("diameter", "density", "friction", "restitution",
+                                                  "polydispersity")}
+    d, rho = flow.grain.diameter, flow.grain.density
+    common = dict(name=run_dir.name, path=run_dir, grain=grain, n_grains=flow.n_grains, d=d, rho=rho,
+                  steady=bool(s.get("steady_state", {}).get("detected")))
+    st = lambda k: (_num(s[k]["mean"]), _num(s[k]["stderr"]))  # noqa: E731
+    if flow.kind == "plane-shear":
+        return PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
+                              mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
+                              I_err=st("inertial_number")[1], P=st("pressure")[0],
+                              P_err=st("pressure")[1],
+                              ell_w=st("cluster_ell_weighted_over_d")[0] * d,
+                              ell_w_err=st("cluster_ell_weighted_over_d")[1] * d,
+                              ell_n=_num(c["ell_number_mean"]), ell_n_err=_num(c["ell_number_mean_err"]),
+                              floor_w=_num(c["shuffled_floor_ell_weighted"]),
+                              floor_w_err=_num(c["shuffled_floor_ell_weighted_err"]),
+                              largest_n=st("largest_cluster_n")[0],
+                              largest_n_err=st("largest_cluster_n")[1])
+    pr = {k: np.array([np.nan if v is None else v for v in (s["profiles"][k] or [])], float)
+          for k in ("y", "v_x", "mu", "pressure", "solid_fraction", "inertial_number", "ell_m")}
+    if len(pr["ell_m"]) == 0:
+        pr["ell_m"] = np.full_like(pr["y"], np.nan)
+    verr = np.array([np.nan if v is None else v for v in c["v_x_err"]], float)
+    yb, yt = float(c["y_bottom"]), float(c["y_top"])
+    inside = (pr["y"] >= yb + 0.5 * d) & (pr["y"] <= yt - 0.5 * d) & np.isfinite(pr["v_x"])
+    interior = inside & (pr["y"] >= yb + d) & (pr["y"] <= yt - d)
+    return PoiseuilleData(**common, g=float(flow.body_force), y_bottom=yb, y_top=yt,
+                          y=pr["y"][inside], v=pr["v_x"][inside], v_err=verr[inside],
+                          mu=pr["mu"][inside], P_profile=pr["pressure"][inside],
+                          phi_profile=pr["solid_fraction"][inside],
+                          I_profile=pr["inertial_number"][inside], ell_m=pr["ell_m"][inside],
+                          wall_rates=np.array(c["wall_rates"], float),
+                          wall_rates_err=np.array([_num(v) for v in c["wall_rates_err"]]),
+                          slip=np.array(c["slip"], float), slip_err=np.array([_num(v) for v in c["slip_err"]]),
+                          phi=float(c["phi"]), P=float(flow.pressure),
+                          P_measured=float(np.nanmean(pr["pressure"][interior])),
+                          wall_window=float(c["wall_window"]),
+                          extra={"y_bottom_std": c.get("y_bottom_std"), "y_top_std": c.get("y_top_std")})
+
+
+def check_same_grains(runs: Sequence) -> None:
+    """Raise ValueError naming the runs when runs of different grain parameters are mixed."""
+    groups: dict = {}
+    for r in runs:
+        groups.setdefault(tuple(sorted(r.grain.items())), []).append(r.name)
+    if len(groups) > 1:
+        desc = "; ".join(f"{dict(k)}: {v}" for k, v in groups.items())
+        raise ValueError(f"runs with different grain parameters cannot be calibrated together: {desc}")
+
+
+def check_run_set(runs: Sequence) -> None:
+    """Raise ValueError naming the runs when loaded runs cannot be calibrated together:
+    plane-shear runs with walls among Lees-Edwards ones, or different grain parameters."""
+    plane = [r for r in runs if r.kind == "plane-shear"]
+    walled = [r.name for r in plane if not r.lees_edwards]
+    le = [r.name for r in plane if r.lees_edwards]
+    if walled and le:
+        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
+                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
+                         "the walled runs out")
+    check_same_grains(runs)
+
+
+def _check_metadata_set(paths: list[Path]) -> None:
+    """Checks on the runs' metadata before anything is loaded (see :func:`load_runs`)."""
+    from dem_reference.runs import RunError, load_metadata
+    metas = {}
+    for p in paths:
+        try:
+            metas[p] = load_metadata(p)
+        except RunError as exc:
+            raise ValueError(f"run {p.name!r}: {exc}") from exc
+    unfinished = [f"{p.name} (status {m.get('status')!r})" for p, m in metas.items()
+                  if m.get("status") != "completed"]
+    if unfinished:
+        raise ValueError(f"runs not completed cannot be calibrated on (resume them to the end "
+                         f"first): {', '.join(unfinished)}")
+    same: dict = {}
+    for p, m in metas.items():
+        key = json.dumps({"seed": m.get("seed"), "parameters": m["parameters"]}, sort_keys=True)
+        same.setdefault(key, []).append(p)
+    dups = [v for v in same.values() if len(v) > 1]
+    if dups:
+        desc = "; ".join(" and ".join(f"{p.name!r} ({p})" for p in v) for v in dups)
+        raise ValueError(f"the same run given under different names (same seed and parameters in "
+                         f"metadata.json): {desc}")
+    kinds = {p: (m["parameters"].get("flow") or {}) for p, m in metas.items()}
+    walled = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and not f.get("lees_edwards")]
+    le = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and f.get("lees_edwards")]
+    if walled and le:
+        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
+                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
+                         "the walled runs out")
+
+
+def load_runs(paths: Sequence) -> list:
+    """:func:`load_run` on each path of a calibration's run set; nothing is written.
+
+    Raises:
+        ValueError: a path given twice, the same run under two names (same seed and
+            parameters), a run not completed, walled plane-shear runs among Lees-Edwards
+            ones, or different grain parameters (the message names the runs).
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("no runs given")
+    seen = [p.resolve() for p in paths]
+    dup = sorted({str(p) for p in paths if seen.count(p.resolve()) > 1})
+    if dup:
+        raise ValueError(f"runs given more than once: {dup}")
+    _check_metadata_set(paths)
+    runs = [load_run(p) for p in paths]
+    check_run_set(runs)
+    return runs
+
+
+def plane_shear_arrays(runs: Sequence, min_runs: int = 3, purpose: str = "the mu(I) fit") -> dict:
+    """Arrays over plane-shear runs, sorted by I (dict of (n,) arrays + ``names``).
+
+    Raises:
+        ValueError: a run is not plane shear, fewer than ``min_runs`` runs, or grain
+            parameters differ (the message names the runs).
+    """
+    wrong = [f"{r.name} ({r.kind})" for r in runs if r.kind != "plane-shear"]
+    if wrong:
+        raise ValueError(f"{purpose} needs plane-shear runs; got runs of another kind: {wrong}")
+    if len(runs) < min_runs:
+        raise ValueError(f"{purpose} needs at least {min_runs} plane-shear runs, got {len(runs)}: "
+                         f"{[r.name for r in runs]}")
+    check_same_grains(runs)
+    runs = sorted(runs, key=lambda r: r.I)
+    keys = ("I", "I_err", "mu", "mu_err", "P", "P_err", "ell_w", "ell_w_err", "ell_n", "ell_n_err",
+            "floor_w", "floor_w_err", "largest_n", "largest_n_err", "n_grains")
+    out = {k: np.array([getattr(r, k) for r in runs], float) for k in keys}
+    out["names"] = [r.name for r in runs]
+    return out
