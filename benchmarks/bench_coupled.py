@@ -122,7 +122,7 @@ def _poisson_p2(dom, comm) -> float:
     first compiles) on the domain's mesh, no-slip walls: the momentum block alone."""
     import dolfinx.fem.petsc
     from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
-    from nonlocal_fem.fem.solve import forget_options
+    from nonlocal_fem.fem.newton import forget_options
     mesh = dom.mesh
     V = dolfinx.fem.functionspace(mesh, ("Lagrange", 2))
     mesh.topology.create_connectivity(1, 2)
@@ -139,7 +139,7 @@ def _poisson_p2(dom, comm) -> float:
     t = time.perf_counter()
     lp.solve()
     seconds = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.fem.solve)
+    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.fem.newton)
     return seconds
 
 

@@ -52,7 +52,7 @@ from nonlocal_fem.fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.fem.mesh import Domain
 from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, JopLaw, NonlocalModel, \
     ProfileLength
-from nonlocal_fem.fem.solve import check_newton_options, forget_options, \
+from nonlocal_fem.fem.newton import check_newton_options, forget_options, \
     residual_norm
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",

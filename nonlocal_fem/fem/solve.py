@@ -10,7 +10,7 @@ solution ``gdot_b`` lifted by the wall data. If that fails for the non-linear cl
 continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2``, from the
 linear problem at s = 0 (ell_0 the closure evaluated on the initial guess).
 
-Convergence (:func:`load_norm`, :func:`absolute_test`): ``|F| <= rtol |L|``, with
+Convergence (:func:`load_norm`, :func:`~nonlocal_fem.fem.newton.absolute_test`): ``|F| <= rtol |L|``, with
 ``|F|`` the Euclidean norm of the assembled residual (Dirichlet rows excluded) and
 ``L`` the load, the assembled source ``(1/(c ell^2)) gdot_b v`` of the local solution
 (of the initial guess where gdot_b = 0 everywhere) plus the boundary data. Both vectors scale alike with the mesh (each row is an
@@ -35,8 +35,9 @@ import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.checks import clip_to_range
-from nonlocal_fem.errors import ConvergenceError
 from nonlocal_fem.fem.forms import Flux, Robin, ShearRate, nonlocal_residual
+from nonlocal_fem.fem.newton import absolute_test, check_newton_options, check_not_jammed, \
+    check_shear_rate, continuation, newton_failure, residual_norm, snes_attempt
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
 from nonlocal_fem.parallel import any_rank, collective
@@ -61,18 +62,6 @@ NONLOCAL_FRACTION = 1e-2
 
 class ResolutionWarning(UserWarning):
     """The mesh does not resolve the cluster size ell where the non-local term acts."""
-
-
-def check_newton_options(opts) -> None:
-    """Validate the Newton fields shared by the solvers' options: rtol, max_it,
-    continuation_steps."""
-    if not (0 < opts.rtol < 1):
-        raise ValueError(f"rtol must lie in (0, 1), got {opts.rtol!r}")
-    if not (isinstance(opts.max_it, int) and opts.max_it >= 1):
-        raise ValueError(f"max_it must be an integer >= 1, got {opts.max_it!r}")
-    if not (isinstance(opts.continuation_steps, int) and opts.continuation_steps >= 0):
-        raise ValueError(f"continuation_steps must be an integer >= 0, got "
-                         f"{opts.continuation_steps!r}")
 
 
 @dataclass(frozen=True)
@@ -220,6 +209,36 @@ def _check_drive(gb_max: float, bcs) -> float:
     return scale
 
 
+@dataclass
+class _Stage:
+    """The state one decoupled solve shares between its stages (:func:`solve`)."""
+
+    problem: Problem
+    options: SolverOptions
+    V: object                   # the shear-rate space
+    v: object                   # its test function
+    mu_f: object                # stress ratio, pressure, inertial time, local rate:
+    P_f: object                 # Functions on V
+    t0_f: object
+    gb: object
+    scale: float                # the rate scale of the data [1/s] (_check_drive)
+    g: object = None            # the unknown shear rate
+    weight: object = 1.0        # r in the 1D axisymmetric operator, else 1
+    inv_fixed: object = None    # 1/ell^2 of a ProfileLength closure (a Function)
+    dirichlet: list = field(default_factory=list)
+    boundary_terms: list = field(default_factory=list)   # [(boundary measure, Flux/Robin)]
+    petsc_opts: dict = field(default_factory=dict)
+    load: float = 0.0
+    atol: float = 0.0
+    attempts: list = field(default_factory=list)
+
+    def inv_ell2(self, gg):
+        """1/ell^2 of the closure at the shear rate gg (a UFL expression or Function)."""
+        if self.inv_fixed is not None:
+            return self.inv_fixed
+        return self.problem.model.closure.inv_ell2(gg, self.t0_f, self.problem.model.grain)
+
+
 def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solution:
     """Solve the non-local relation for the shear rate.
 
@@ -228,17 +247,25 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
         ConvergenceError: Newton and the continuation failed, or the result is unphysical.
     """
     t_start = time.perf_counter()
+    st = _local_fields(problem, options)
+    _boundary_conditions(st)
+    _initial_guess(st)
+    _load(st)
+    ok = _newton(st, st.inv_ell2(st.g), "nl_direct_")
+    if not ok and problem.model.closure.nonlinear and options.continuation_steps > 0:
+        ok = _closure_continuation(st)
+    if not ok:
+        raise newton_failure(st.attempts)
+    return _solution(st, t_start)
+
+
+def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
+    """The space, the stress, t0 and the local shear rate gdot_b; raises ValueError on a
+    pressure <= 0 and on data that drive no flow."""
     domain, model = problem.domain, problem.model
     mesh, comm = domain.mesh, domain.mesh.comm
     V = dolfinx.fem.functionspace(mesh, ("Lagrange", options.degree))
-    gdim = domain.gdim
-
-    def field_of(values_fn, name):
-        f = dolfinx.fem.Function(V, name=name)
-        f.interpolate(values_fn)
-        return f
-
-    mu_f, P_f = _stress_functions(problem.flow, V, gdim)
+    mu_f, P_f = _stress_functions(problem.flow, V, domain.gdim)
     P_vals = P_f.x.array
     if any_rank(bool(np.any(~(P_vals > 0))), comm):
         raise ValueError("pressure must be > 0 on the whole domain, got min "
@@ -250,162 +277,128 @@ def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solutio
                                comm=comm)
     gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
     scale = _check_drive(gb_max, problem.bcs)
-
-    # Boundary conditions.
-    fdim = domain.tdim - 1
-    mesh.topology.create_connectivity(fdim, domain.tdim)
-    dirichlet, boundary_terms = [], []
-    ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags)
-    for bc in problem.bcs:
-        tag = domain.tag(bc.where)
-        if isinstance(bc, ShearRate):
-            dofs = dolfinx.fem.locate_dofs_topological(V, fdim, domain.facets(bc.where))
-            dirichlet.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(bc.value), dofs, V))
-        else:
-            boundary_terms.append((ds(tag), bc))
-
-    # Initial guess: local solution lifted by the wall data, floored to stay on the
-    # flowing branch where the local law predicts no flow.
-    g = dolfinx.fem.Function(V, name="shear_rate")
-
-    def reset():
-        g.x.array[:] = np.maximum(gb.x.array, 1e-2 * scale)
-        for bc in dirichlet:
-            bc.set(g.x.array)
-        g.x.scatter_forward()
-
+    st = _Stage(problem, options, V, ufl.TestFunction(V), mu_f, P_f, t0_f, gb, scale)
     x = ufl.SpatialCoordinate(mesh)
     # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
-    weight = x[0] if getattr(problem.flow, "radial", False) and gdim == 1 else 1.0
+    if getattr(problem.flow, "radial", False) and domain.gdim == 1:
+        st.weight = x[0]
     closure = model.closure
     if isinstance(closure, ProfileLength):
-        inv_fixed = field_of(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx), "inv_ell2")
-        inv_of = lambda gg: inv_fixed  # noqa: E731
-    else:
-        inv_of = lambda gg: closure.inv_ell2(gg, t0_f, model.grain)  # noqa: E731
+        st.inv_fixed = dolfinx.fem.Function(V, name="inv_ell2")
+        st.inv_fixed.interpolate(lambda xx: closure.inv_ell2(0.0, None, model.grain, xx))
+    st.petsc_opts = _petsc_options(options, V.dofmap.index_map.size_global)
+    return st
 
-    v = ufl.TestFunction(V)
-    ndofs = V.dofmap.index_map.size_global
-    petsc_opts = _petsc_options(options, ndofs)
-    attempts = []
-    reset()
-    # Convergence is judged against the load, also in the continuation that may follow:
-    # that of the local solution gdot_b, or, where the local law predicts no flow at all
-    # (creep driven by the walls), that of the initial guess (the wall data lifted).
-    load = load_norm(gb, v, inv_of(gb), model.c, weight, boundary_terms, dirichlet)
+
+def _boundary_conditions(st: _Stage) -> None:
+    """ShearRate as Dirichlet conditions, Flux and Robin as boundary terms."""
+    domain, V = st.problem.domain, st.V
+    fdim = domain.tdim - 1
+    domain.mesh.topology.create_connectivity(fdim, domain.tdim)
+    measure = ufl.Measure("ds", domain=domain.mesh, subdomain_data=domain.facet_tags)
+    for bc in st.problem.bcs:
+        if isinstance(bc, ShearRate):
+            dofs = dolfinx.fem.locate_dofs_topological(V, fdim, domain.facets(bc.where))
+            st.dirichlet.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(bc.value), dofs, V))
+        else:
+            st.boundary_terms.append((measure(domain.tag(bc.where)), bc))
+
+
+def _initial_guess(st: _Stage) -> None:
+    """The local solution lifted by the wall data, floored to stay on the flowing branch
+    where the local law predicts no flow."""
+    if st.g is None:
+        st.g = dolfinx.fem.Function(st.V, name="shear_rate")
+    st.g.x.array[:] = np.maximum(st.gb.x.array, 1e-2 * st.scale)
+    for bc in st.dirichlet:
+        bc.set(st.g.x.array)
+    st.g.x.scatter_forward()
+
+
+def _load(st: _Stage) -> None:
+    """The load convergence is judged against, also in the continuation that may follow:
+    that of the local solution gdot_b, or, where the local law predicts no flow at all
+    (creep driven by the walls), that of the initial guess (the wall data lifted)."""
+    c = st.problem.model.c
+    load = load_norm(st.gb, st.v, st.inv_ell2(st.gb), c, st.weight, st.boundary_terms,
+                     st.dirichlet)
     if not load > 0:
-        load = load_norm(g, v, inv_of(g), model.c, weight, boundary_terms, dirichlet)
+        load = load_norm(st.g, st.v, st.inv_ell2(st.g), c, st.weight, st.boundary_terms,
+                         st.dirichlet)
     if not (np.isfinite(load) and load > 0):
         raise ValueError(f"the load of the problem (the norm of its reaction term and boundary "
                          f"data) must be a finite number > 0, got {load!r}")
-    atol = max(options.rtol * load, 1e-300)
+    st.load, st.atol = load, max(st.options.rtol * load, 1e-300)
 
-    def newton(inv_ell2, prefix, linear=False):
-        F = nonlocal_residual(g, v, inv_ell2, gb, model.c, weight, boundary_terms)
-        opts = dict(petsc_opts)
-        if linear:
-            opts = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
-        prob = dolfinx.fem.petsc.NonlinearProblem(F, g, bcs=dirichlet, petsc_options_prefix=prefix,
-                                                  petsc_options=opts)
-        snes = prob.solver
-        snes.setConvergenceHistory()
-        snes.setTolerances(atol=atol)
-        snes.setConvergenceTest(absolute_test(atol, options.max_it))
-        prob.solve()
-        forget_options(prefix, opts)
-        reason = snes.getConvergedReason()
-        hist = list(snes.getConvergenceHistory()[0])
-        its = snes.getIterationNumber()
-        attempts.append({"kind": prefix.rstrip("_"), "reason": int(reason), "iterations": int(its),
-                         "residuals": [float(r) for r in hist]})
-        return reason > 0
 
-    def frozen_closure():
-        inv0 = dolfinx.fem.Function(V)
-        inv0.interpolate(dolfinx.fem.Expression(inv_of(g), V.element.interpolation_points))
-        return inv0
+def _newton(st: _Stage, inv_ell2, prefix: str, linear: bool = False) -> bool:
+    """One Newton attempt on eq. 4 with the closure ``inv_ell2``; ``linear``: one linear
+    solve (the closure frozen)."""
+    F = nonlocal_residual(st.g, st.v, inv_ell2, st.gb, st.problem.model.c, st.weight,
+                          st.boundary_terms)
+    opts = dict(st.petsc_opts)
+    if linear:
+        opts = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
+    test = absolute_test(st.atol, st.options.max_it)
+    record, _ = snes_attempt(F, st.g, st.dirichlet, kind=prefix.rstrip("_"), prefix=prefix,
+                             petsc_options=opts, atol=st.atol,
+                             convergence_test=lambda snes: test)
+    st.attempts.append(record)
+    return record["reason"] > 0
 
-    ok = newton(inv_of(g), "nl_direct_")
-    if not ok and closure.nonlinear and options.continuation_steps > 0:
-        reset()
-        s = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
-        form_inv = (1 - s) * frozen_closure() + s * inv_of(g)
-        ok = newton(form_inv, "nl_cont0_", linear=True)  # s = 0: the linear problem
-        s_done, ds, k = 0.0, 1.0 / options.continuation_steps, 0
-        while ok and s_done < 1.0:
-            saved = g.x.array.copy()
-            k += 1
-            s.value = min(1.0, s_done + ds)
-            if newton(form_inv, f"nl_cont{k}_"):
-                s_done = float(s.value)
-                ds = min(2 * ds, 1.0 - s_done)
-            else:  # halve the step, back to the last converged field
-                g.x.array[:] = saved
-                ds /= 2
-                if ds < 1.0 / (64 * options.continuation_steps):
-                    ok = False
-        ok = ok and s_done >= 1.0
-    if not ok:
-        last = attempts[-1]
-        raise ConvergenceError(
-            f"Newton did not converge (SNES reason {last['reason']} after {last['iterations']} "
-            f"iterations; attempts: {[a['kind'] for a in attempts]}); residual history of the last "
-            f"attempt: {np.array2string(np.array(last['residuals']), precision=3)}",
-            last["residuals"], last["reason"])
 
+def _closure_continuation(st: _Stage) -> bool:
+    """Continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2`` from
+    the linear problem at s = 0 (ell_0 the closure at the initial guess)."""
+    _initial_guess(st)
+    V = st.V
+    frozen = dolfinx.fem.Function(V)
+    frozen.interpolate(dolfinx.fem.Expression(st.inv_ell2(st.g), V.element.interpolation_points))
+    s = dolfinx.fem.Constant(V.mesh, PETSc.ScalarType(0.0))
+    form_inv = (1 - s) * frozen + s * st.inv_ell2(st.g)
+    if not _newton(st, form_inv, "nl_cont0_", linear=True):  # s = 0: the linear problem
+        return False
+    return continuation(lambda k: _newton(st, form_inv, f"nl_cont{k}_"), st.g, s, 0.0, 1.0,
+                        st.options.continuation_steps, geometric=False, min_fraction=1 / 64)
+
+
+def _solution(st: _Stage, t_start: float) -> Solution:
+    """The converged field checked (no negative or jammed root), its derived fields, the
+    resolution check and the diagnostics."""
+    g, V, comm = st.g, st.V, st.V.mesh.comm
+    model = st.problem.model
     gmin = comm.allreduce(float(np.min(g.x.array, initial=np.inf)), op=MPI.MIN)
     gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
-
-    def negative_root(message):
-        return ConvergenceError(
-            f"Newton converged to a field with negative shear rate, an unphysical root ("
-            f"{message}). Refine the mesh or check the boundary data.",
-            attempts[-1]["residuals"], attempts[-1]["reason"])
-
-    # a magnitude: undershoot within negative_tol of the drive's scale is clipped to 0
-    g.x.array[:] = clip_to_range(g.x.array, "the shear rate", lower=0.0, scale=scale,
-                                 tol=options.negative_tol, unit=" 1/s", comm=comm,
-                                 error=negative_root)
-    if gmax < 1e-6 * scale:
-        raise ConvergenceError(
-            f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the data "
-            f"drive flow at {scale:.3e} 1/s)", attempts[-1]["residuals"], attempts[-1]["reason"])
-
-    # Derived fields.
+    g.x.array[:] = check_shear_rate(g.x.array, scale=st.scale, tol=st.options.negative_tol,
+                                    attempts=st.attempts, comm=comm)
+    check_not_jammed(gmax, st.scale, st.attempts)
     I_f = dolfinx.fem.Function(V, name="inertial_number")
-    I_f.x.array[:] = g.x.array * t0_f.x.array
+    I_f.x.array[:] = g.x.array * st.t0_f.x.array
     ell_f = dolfinx.fem.Function(V, name="cluster_size")
-    if isinstance(closure, ProfileLength):
-        inv = inv_fixed.x.array
+    if st.inv_fixed is not None:
+        inv = st.inv_fixed.x.array
     else:
-        inv = np.asarray(closure.inv_ell2(g.x.array, t0_f.x.array, model.grain), dtype=float)
+        inv = np.asarray(model.closure.inv_ell2(g.x.array, st.t0_f.x.array, model.grain),
+                         dtype=float)
     with np.errstate(divide="ignore"):
         ell_f.x.array[:] = np.minimum(1.0 / np.sqrt(inv), 1e30)
-    dofs_per_ell = resolution(V, g, gb, ell_f, scale)
+    dofs_per_ell = resolution(V, g, st.gb, ell_f, st.scale)
     if dofs_per_ell < MIN_DOFS_PER_ELL:
         warnings.warn(
             f"the mesh does not resolve the cluster size: {dofs_per_ell:.3g} DOF intervals per "
             f"smallest ell where the non-local term acts (need >= {MIN_DOFS_PER_ELL:g}: h <= "
             f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(_global_min(ell_f.x.array, comm)):.3g} m"
             f"); the shear rate may be wrong by 5-20 % or more. Refine the mesh near the walls.",
-            ResolutionWarning, stacklevel=2)
-    info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in attempts),
-            "load_norm": load, "atol": atol, "dofs_per_ell": dofs_per_ell,
-            "attempts": attempts, "ndofs": int(ndofs), "ranks": comm.size,
-            "linear_solver": petsc_opts.get("pc_factor_mat_solver_type", petsc_opts["ksp_type"]),
-            "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": scale,
+            ResolutionWarning, stacklevel=3)
+    opts = st.petsc_opts
+    info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in st.attempts),
+            "load_norm": st.load, "atol": st.atol, "dofs_per_ell": dofs_per_ell,
+            "attempts": st.attempts, "ndofs": int(V.dofmap.index_map.size_global),
+            "ranks": comm.size,
+            "linear_solver": opts.get("pc_factor_mat_solver_type", opts["ksp_type"]),
+            "solve_seconds": time.perf_counter() - t_start, "shear_rate_scale": st.scale,
             "shear_rate_min": gmin, "shear_rate_max": gmax}  # min: before clipping
-    return Solution(problem, g, gb, I_f, ell_f, mu_f, P_f, info)
-
-
-def forget_options(prefix: str, options) -> None:
-    """Remove a problem's PETSc options from PETSc's database after its solve. dolfinx's
-    tidy-up after setFromOptions misses the options prefix, so they stay (MUMPS reads its
-    own at the first factorisation, inside the solve); without this every solve leaves
-    its options behind, and PETSc lists the unread ones at exit."""
-    database = PETSc.Options(prefix)
-    for key in options:
-        database.delValue(key)
+    return Solution(st.problem, g, st.gb, I_f, ell_f, st.mu_f, st.P_f, info)
 
 
 def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) -> float:
@@ -420,39 +413,6 @@ def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) ->
         q = abs(bc.value) if isinstance(bc, Flux) else abs(bc.alpha * bc.value)
         L = L + q * v * weight * ds
     return residual_norm(L, g, dirichlet)
-
-
-def absolute_test(atol: float, max_it: int):
-    """SNES convergence test: converged when ``|F| <= atol`` (CONVERGED_FNORM_ABS), or
-    when ``|F|`` is at its round-off floor ``eps |diag(J)| |x|`` (the rounding of the
-    row sums of the stiffness terms, J the last Jacobian; 600000 cells, wall rate 1e4
-    1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10 of the load 1.8e-5);
-    fails on a NaN/inf residual and after ``max_it`` iterations."""
-    R = PETSc.SNES.ConvergedReason
-    eps = np.finfo(float).eps
-
-    def floor(snes):
-        J = snes.getJacobian()[0]
-        d = J.getDiagonal()
-        d.pointwiseMult(d, snes.getSolution())
-        d.abs()
-        out = eps * d.norm()
-        d.destroy()
-        return out
-
-    def test(snes, it, norms):
-        fnorm = norms[2]
-        if not np.isfinite(fnorm):
-            return R.DIVERGED_FUNCTION_NANORINF
-        if fnorm <= atol:
-            return R.CONVERGED_FNORM_ABS
-        if it > 0 and fnorm <= floor(snes):
-            return R.CONVERGED_FNORM_ABS
-        if it >= max_it:
-            return R.DIVERGED_MAX_IT
-        return R.CONVERGED_ITERATING
-
-    return test
 
 
 def _global_min(a, comm) -> float:
@@ -487,17 +447,6 @@ def resolution(V, g, gb, ell, scale: float) -> float:
     active = (np.abs(g.x.array - gb.x.array)[dofs] >= NONLOCAL_FRACTION * scale).any(axis=1)
     ratio = ell.x.array[dofs].min(axis=1) / h
     return _global_min(ratio[active], mesh.comm)
-
-
-def residual_norm(F, g, dirichlet) -> float:
-    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it);
-    also used by the coupled solver."""
-    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    dolfinx.fem.petsc.set_bc(b, dirichlet, g.x.petsc_vec, alpha=0.0)
-    norm = b.norm()
-    b.destroy()
-    return norm
 
 
 def _stress_functions(flow, V, gdim):

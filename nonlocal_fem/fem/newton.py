@@ -1,0 +1,257 @@
+"""Newton attempts, adaptive continuation and the failure rules shared by both solvers.
+
+The decoupled solver (:mod:`nonlocal_fem.fem.solve`) and the coupled one
+(:mod:`nonlocal_fem.coupled.solver`) run SNES the same way: one attempt is a
+``NonlinearProblem`` solved from the field in ``u`` with an absolute tolerance, its
+history kept as a record ``{"kind", "reason", "iterations", "residuals"}``
+(:func:`snes_attempt`). A failed attempt can be followed by a continuation in a
+parameter (:func:`continuation`), and a converged field is rejected when it is the jammed
+root (gdot = 0) or has negative shear rates beyond a tolerance (:func:`check_shear_rate`);
+every failure is a :class:`~nonlocal_fem.errors.ConvergenceError` carrying the last
+attempt's residual history (:func:`newton_failure`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from nonlocal_fem._dolfinx import PETSc, dolfinx
+from nonlocal_fem.checks import clip_to_range
+from nonlocal_fem.errors import ConvergenceError
+
+__all__ = ["check_newton_options", "forget_options", "residual_norm", "snes_attempt",
+           "absolute_test", "stall_test", "continuation", "newton_failure",
+           "check_shear_rate", "check_not_jammed", "JAMMED_FRACTION"]
+
+# A converged field whose largest shear rate is below this fraction of the rate scale of
+# the data is the jammed root gdot = 0, rejected.
+JAMMED_FRACTION = 1e-6
+
+
+def check_newton_options(opts) -> None:
+    """Validate the Newton fields shared by the solvers' options: rtol, max_it,
+    continuation_steps."""
+    if not (0 < opts.rtol < 1):
+        raise ValueError(f"rtol must lie in (0, 1), got {opts.rtol!r}")
+    if not (isinstance(opts.max_it, int) and opts.max_it >= 1):
+        raise ValueError(f"max_it must be an integer >= 1, got {opts.max_it!r}")
+    if not (isinstance(opts.continuation_steps, int) and opts.continuation_steps >= 0):
+        raise ValueError(f"continuation_steps must be an integer >= 0, got "
+                         f"{opts.continuation_steps!r}")
+
+
+def forget_options(prefix: str, options) -> None:
+    """Remove a problem's PETSc options from PETSc's database after its solve. dolfinx's
+    tidy-up after setFromOptions misses the options prefix, so they stay (MUMPS reads its
+    own at the first factorisation, inside the solve); without this every solve leaves
+    its options behind, and PETSc lists the unread ones at exit."""
+    database = PETSc.Options(prefix)
+    for key in options:
+        database.delValue(key)
+
+
+def residual_norm(F, g, dirichlet) -> float:
+    """Norm of the assembled residual at g, Dirichlet rows excluded (as SNES sees it)."""
+    b = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(F))
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, dirichlet, g.x.petsc_vec, alpha=0.0)
+    norm = b.norm()
+    b.destroy()
+    return norm
+
+
+def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol: float,
+                 convergence_test: Callable | None = None, bounds=None, force: bool = False,
+                 max_it: int | None = None) -> tuple[dict, PETSc.SNES]:
+    """One Newton attempt on ``F(u) = 0`` from the field in ``u`` (updated in place).
+
+    Args:
+        F: The residual form; bcs: its Dirichlet conditions.
+        kind: The attempt's name in its record; prefix: its PETSc options prefix
+            (removed from PETSc's database after the solve).
+        petsc_options: SNES/KSP/PC options.
+        atol: Absolute tolerance on the residual norm.
+        convergence_test: ``snes -> test`` (the SNES convergence test), after the
+            tolerances are set; None: SNES's own.
+        bounds: (lower, upper) PETSc Vecs of a variational-inequality Newton.
+        force: At least one Newton step, also from a field that meets the tolerance.
+        max_it: A lower iteration limit than the options'.
+
+    Returns:
+        The record ``{"kind", "reason", "iterations", "residuals"}`` and the SNES (for
+        its failure reasons).
+    """
+    prob = dolfinx.fem.petsc.NonlinearProblem(F, u, bcs=bcs, petsc_options_prefix=prefix,
+                                              petsc_options=petsc_options)
+    snes = prob.solver
+    if bounds is not None:
+        snes.setVariableBounds(*bounds)
+    snes.setConvergenceHistory()
+    snes.setTolerances(atol=atol)
+    if force:
+        snes.setForceIteration(True)
+    if max_it is not None:
+        snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
+    if convergence_test is not None:
+        snes.setConvergenceTest(convergence_test(snes))
+    prob.solve()
+    forget_options(prefix, petsc_options)
+    record = {"kind": kind, "reason": int(snes.getConvergedReason()),
+              "iterations": int(snes.getIterationNumber()),
+              "residuals": [float(r) for r in snes.getConvergenceHistory()[0]]}
+    return record, snes
+
+
+def absolute_test(atol: float, max_it: int):
+    """SNES convergence test: converged when ``|F| <= atol`` (CONVERGED_FNORM_ABS), or
+    when ``|F|`` is at its round-off floor ``eps |diag(J)| |x|`` (the rounding of the
+    row sums of the stiffness terms, J the last Jacobian; 600000 cells, wall rate 1e4
+    1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10 of the load 1.8e-5);
+    fails on a NaN/inf residual and after ``max_it`` iterations."""
+    R = PETSc.SNES.ConvergedReason
+    eps = np.finfo(float).eps
+
+    def floor(snes):
+        J = snes.getJacobian()[0]
+        d = J.getDiagonal()
+        d.pointwiseMult(d, snes.getSolution())
+        d.abs()
+        out = eps * d.norm()
+        d.destroy()
+        return out
+
+    def test(snes, it, norms):
+        fnorm = norms[2]
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FUNCTION_NANORINF
+        if fnorm <= atol:
+            return R.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= floor(snes):
+            return R.CONVERGED_FNORM_ABS
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        return R.CONVERGED_ITERATING
+
+    return test
+
+
+def stall_test(snes, window: int):
+    """SNES's own test (``atol``, ``rtol``, ``max_it``; no step-size test) plus a stall
+    test: after ``2 window`` iterations, stop (DIVERGED_LOCAL_MIN) once the last
+    ``window`` iterations have not halved the best residual before them. Used for the
+    steps of a continuation: Newton there can be stuck near a minimum of |F| that is not
+    a root, and the continuation then takes a smaller step at once. The convergence
+    criteria are SNES's, unchanged."""
+    rtol, atol, _, max_it = snes.getTolerances()
+    hist = []
+    R = PETSc.SNES.ConvergedReason
+
+    def test(snes_, it, norms):
+        fnorm = norms[2]
+        if it == 0:
+            hist.clear()
+        hist.append(fnorm)
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FUNCTION_NANORINF
+        if fnorm < atol:
+            return R.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= rtol * hist[0]:
+            return R.CONVERGED_FNORM_RELATIVE
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        if it >= 2 * window and min(hist[-window:]) > 0.5 * min(hist[:-window]):
+            return R.DIVERGED_LOCAL_MIN
+        return R.CONVERGED_ITERATING
+
+    return test
+
+
+def continuation(attempt: Callable[[int], bool], u, const, a: float, b: float, steps: int, *,
+                 geometric: bool, min_fraction: float,
+                 may_grow: Callable[[], bool] | None = None) -> bool:
+    """Move the Constant ``const`` from a (solved) to b, adaptively.
+
+    ``steps`` equal steps at first (in ``log`` of the value when ``geometric``, else in
+    the value); a step doubles after a success (when ``may_grow()`` says so, default
+    always) and halves, from the last converged field in ``u``, after a failure; the
+    last step is cut to reach b exactly, and a failure there halves what is left. Gives
+    up when a step falls below ``min_fraction`` of the first, ``const`` back at the last
+    converged value.
+
+    Args:
+        attempt: ``attempt(k)``: Newton at the k-th step (k = 1, 2, ...), with ``const``
+            set; True on convergence.
+        u: The unknown (its array saved before each step).
+    """
+    if steps <= 0:
+        return False
+    to_x, to_value = (np.log, np.exp) if geometric else (float, float)
+    x, x_end = to_x(a), to_x(b)
+    step0 = (x_end - x) / steps
+    step, k = step0, 0
+    while abs(x_end - x) > 1e-12:
+        saved = u.x.array.copy()
+        k += 1
+        if abs(x_end - x) <= abs(step):
+            step = x_end - x  # the last step: a failure halves what is left
+        trial = x + step
+        const.value = to_value(trial)
+        if attempt(k):
+            grow = may_grow is None or may_grow()
+            x, step = trial, (2 * step if grow else step)
+        else:
+            u.x.array[:] = saved
+            step /= 2
+            if abs(step) < abs(step0) * min_fraction:
+                const.value = to_value(x)
+                return False
+    const.value = b
+    return True
+
+
+def _last(attempts: Sequence[dict]) -> dict:
+    return attempts[-1] if attempts else {"residuals": [], "reason": 0, "iterations": 0}
+
+
+def newton_failure(attempts: Sequence[dict], what: str = "") -> ConvergenceError:
+    """The error of a solve whose Newton attempts all failed: the last one's reason,
+    iterations and residual history; ``what`` names the stage (a prefix)."""
+    last = _last(attempts)
+    prefix = f"{what}: " if what else ""
+    return ConvergenceError(
+        f"{prefix}Newton did not converge (SNES reason {last['reason']} after "
+        f"{last['iterations']} iterations; attempts: {[a['kind'] for a in attempts]}); "
+        f"residual history of the last attempt: "
+        f"{np.array2string(np.array(last['residuals']), precision=3)}",
+        last["residuals"], last["reason"])
+
+
+def check_shear_rate(values, *, scale: float, tol: float, attempts: Sequence[dict],
+                     comm) -> np.ndarray:
+    """A converged shear rate [1/s] checked against the negative (unphysical) roots: a
+    ConvergenceError when it is NaN or below ``-tol scale`` (a magnitude: undershoot
+    within that of the drive's scale is the discretisation's). Returns the values
+    clipped to >= 0 (the caller decides whether to keep them)."""
+    last = _last(attempts)
+
+    def negative_root(message: str) -> ConvergenceError:
+        return ConvergenceError(
+            f"Newton converged to a field with negative shear rate, an unphysical root ("
+            f"{message}). Refine the mesh or check the boundary data.",
+            last["residuals"], last["reason"])
+
+    return clip_to_range(values, "the shear rate", lower=0.0, scale=scale, tol=tol,
+                         unit=" 1/s", comm=comm, error=negative_root)
+
+
+def check_not_jammed(gmax: float, scale: float, attempts: Sequence[dict]) -> None:
+    """A ConvergenceError when the converged field is the jammed root: its largest shear
+    rate ``gmax`` [1/s] below ``JAMMED_FRACTION`` of the rate scale the data drive."""
+    if gmax < JAMMED_FRACTION * scale:
+        last = _last(attempts)
+        raise ConvergenceError(
+            f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the "
+            f"data drive flow at {scale:.3e} 1/s)", last["residuals"], last["reason"])
