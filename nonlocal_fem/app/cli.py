@@ -1,4 +1,5 @@
-"""Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem demo``,
+"""Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem check CASE.toml``,
+``nonlocal-fem demo``,
 ``nonlocal-fem calibrate RUN... --out params.toml``, ``nonlocal-fem validate --out DIR``.
 
 Thin: parses, calls the library, reports. Every error ends as one line on stderr,
@@ -32,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("case", type=Path)
     s.add_argument("--out", type=Path, required=True,
                    help="output directory (new, empty, or a previous result: replaced whole)")
+    k = sub.add_parser("check", help="read a TOML case and build its mesh and problem, with "
+                                     "every check of solve, without solving", parents=[common])
+    k.add_argument("case", type=Path)
     d = sub.add_parser("demo", help="the main job: verified solves of the canonical flows, "
                                     "with figures", parents=[common])
     d.add_argument("--out", type=Path, default=Path("results/demo"))
@@ -57,6 +61,8 @@ def _command(args) -> int:
         case = load_case(args.case)
         run_case(case, args.out)
         say(f"results in {args.out}/")
+    elif args.command == "check":
+        say(_check_case(args.case))
     elif args.command == "demo":
         from nonlocal_fem.app.demo import run_demo
         return 0 if run_demo(args.out, progress=say) else 1
@@ -78,6 +84,19 @@ def _command(args) -> int:
                 f"local {w['rms_local']:.3g} m/s")
         say(f"best closure: {m['best_closure']}; results in {args.out}/")
     return 0
+
+
+def _check_case(path: Path) -> str:
+    """Parse a case and build its mesh and problem (the checks of a solve, no solve); the
+    one-line description of what would be solved."""
+    from nonlocal_fem.app.case import load_case
+    case = load_case(path)
+    problem = case.problem()
+    mesh = problem.domain.mesh
+    cells = mesh.topology.index_map(mesh.topology.dim).size_global
+    kind = getattr(case, "kind", None) or type(problem.flow).__name__
+    return (f"{path}: ok ({kind} flow; {case.mesh_kind} mesh of {cells} cells in "
+            f"{mesh.geometry.dim}D; grain d = {case.model.grain.d:.4g} m)")
 
 
 def _known_errors() -> tuple:
