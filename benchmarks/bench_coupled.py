@@ -35,7 +35,7 @@ SIDE = 20e-3
 
 def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI, PETSc
-    from nonlocal_fem.coupled.solver import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
+    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
     from nonlocal_fem.model.flows import StressField
     from nonlocal_fem.fem.forms import ShearRate
     from nonlocal_fem.fem.mesh import rectangle

@@ -21,7 +21,7 @@
 #
 # $$\dot\gamma - c\,\ell^2\nabla^2\dot\gamma = \dot\gamma_b(\mu),\qquad \ell = A d/\sqrt{I},\quad I = \dot\gamma t_0 .$$
 #
-# `nonlocal_fem.coupled.solver` solves for $(w, \dot\gamma, \mu)$ in one mixed space
+# `nonlocal_fem.coupled` solves for $(w, \dot\gamma, \mu)$ in one mixed space
 # ($P_2\times P_1\times P_1$), with $\mu$ the multiplier of $|\nabla w| = \dot\gamma$ below
 # yield, a regularised inverse law (parameter `I_reg`, an inertial number) and Newton from
 # the local solution. The local problem (`local=True`) is solved with $\mu$ eliminated,
@@ -35,7 +35,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from nonlocal_fem.coupled.solver import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, solve
+from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, solve
 from nonlocal_fem.fem.forms import Flux, ShearRate
 from nonlocal_fem.fem.mesh import read_gmsh
 from nonlocal_fem.plot import map_figure

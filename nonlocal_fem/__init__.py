@@ -10,7 +10,7 @@ lower ones): :mod:`~nonlocal_fem.model`, :mod:`~nonlocal_fem.reference`,
 :mod:`~nonlocal_fem.fem`, :mod:`~nonlocal_fem.coupled`,
 :mod:`~nonlocal_fem.calibration`, :mod:`~nonlocal_fem.app`. The names below are the
 public API; the coupled solver's own ``Wall`` and ``solve`` are in
-:mod:`nonlocal_fem.coupled.solver`.
+:mod:`nonlocal_fem.coupled`.
 """
 
 from importlib import metadata as _metadata
@@ -22,7 +22,7 @@ from nonlocal_fem.calibration.calibrate import Calibration, calibrate, calibrate
     write_params
 from nonlocal_fem.calibration.dem_data import load_run, load_runs
 from nonlocal_fem.calibration.validate import bundled_dataset, validate
-from nonlocal_fem.coupled.solver import AntiPlaneProblem, AntiPlaneSolution, CoupledOptions, \
+from nonlocal_fem.coupled import AntiPlaneProblem, AntiPlaneSolution, CoupledOptions, \
     HydrostaticPressure, UniformPressure, solve_sequence
 from nonlocal_fem.errors import CaseError, ConvergenceError, NonlocalError, OutputError, \
     RemoteError

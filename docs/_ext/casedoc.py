@@ -168,7 +168,7 @@ def _layout(case) -> str:
 
 def render() -> str:
     from nonlocal_fem.app import case
-    from nonlocal_fem.coupled import solver as coupled
+    from nonlocal_fem import coupled
     from nonlocal_fem.fem.solve import SolverOptions
     from nonlocal_fem.model.rheology import Grain
 
@@ -256,7 +256,7 @@ def render() -> str:
               "Decoupled problems: the fields of {py:obj}`nonlocal_fem.fem.solve.SolverOptions`.", "",
               table(parameters(SolverOptions)), "",
               "Coupled (`anti-plane`) problems: the fields of "
-              "{py:obj}`nonlocal_fem.coupled.solver.CoupledOptions`, and `mesh_sequence`, a list of "
+              "{py:obj}`nonlocal_fem.coupled.problem.CoupledOptions`, and `mesh_sequence`, a list of "
               "decreasing coarsening factors > 1 (e.g. `[4, 2]`): the problem is solved on "
               "meshes that many times coarser first (a rectangle's cells divided, a gmsh "
               "`.geo` script's element sizes multiplied; {py:func}`nonlocal_fem.coupled.solver.solve_sequence`).",

@@ -31,7 +31,7 @@ Layout (see ``examples/*.toml``; all values SI)::
     [solver]    SolverOptions fields
     [output]    vtx (bool), figure (bool)
 
-Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled.solver`) on a 2D mesh::
+Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled`) on a 2D mesh::
 
     [flow]      kind = "anti-plane"; body_force [N/m^3]; walls = [names] (no slip);
                 wall_velocity = {name = m/s, ...} (moving walls, added to walls);
@@ -145,7 +145,7 @@ SOLVER_RANGES = {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS
 def _ranges() -> dict:
     """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py),
     whose length bounds the other lengths share."""
-    from nonlocal_fem.coupled import solver as coupled
+    from nonlocal_fem import coupled
     from nonlocal_fem.fem import mesh
     from nonlocal_fem.fem.solve import SolverOptions
     LENGTH = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
@@ -668,7 +668,7 @@ class CoupledCase:
         return [self.problem(self.domain(f)) for f in self.mesh_sequence] + [self.problem()]
 
     def problem(self, domain=None):
-        from nonlocal_fem.coupled.solver import AntiPlaneProblem
+        from nonlocal_fem.coupled import AntiPlaneProblem
         domain = domain or self.domain()
         try:
             _check_domain(self, domain)
@@ -693,7 +693,7 @@ def _names(table: str, key: str, value) -> tuple:
 
 
 def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
-    from nonlocal_fem.coupled import solver as coupled
+    from nonlocal_fem import coupled
 
     allowed = {"kind", "body_force", "walls", "wall_velocity", "free_surfaces", "pressure",
                "local"}

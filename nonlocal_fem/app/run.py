@@ -96,7 +96,7 @@ def _run_decoupled(case, out: Path, progress) -> dict:
 
 
 def _run_anti_plane(case, out: Path, progress) -> dict:
-    from nonlocal_fem.coupled.solver import cut_figure, section_cut, solve, solve_sequence, \
+    from nonlocal_fem.coupled import cut_figure, section_cut, solve, solve_sequence, \
         write_vtx
     from nonlocal_fem.io import SCHEMA_VERSION, ResultDir, write_csv
     from nonlocal_fem.plot import map_figure

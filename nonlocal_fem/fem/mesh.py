@@ -162,7 +162,7 @@ def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
     ``diagonal`` (triangles): how each square is cut (DOLFINx's options). With "right"
     or "left", two corners of the rectangle lie in a single triangle with two edges on
     the boundary; "crossed" (four triangles per square) has none, which matters when
-    both sides are no-slip walls (:mod:`nonlocal_fem.coupled.solver`)."""
+    both sides are no-slip walls (:mod:`nonlocal_fem.coupled`)."""
     check_rectangle(Lx, H, nx, ny)
     cells = {"triangle": dolfinx.mesh.CellType.triangle,
              "quadrilateral": dolfinx.mesh.CellType.quadrilateral}

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,9 +23,10 @@ from nonlocal_fem._dolfinx import PETSc, dolfinx
 from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.errors import ConvergenceError
 
-__all__ = ["check_newton_options", "forget_options", "residual_norm", "snes_attempt",
-           "absolute_test", "stall_test", "continuation", "newton_failure",
-           "check_shear_rate", "check_not_jammed", "JAMMED_FRACTION"]
+__all__ = ["check_newton_options", "forget_options", "residual_norm", "reference_residual",
+           "snes_attempt", "Residual", "NewtonRunner", "absolute_test", "stall_test",
+           "continuation", "newton_failure", "check_shear_rate", "check_not_jammed",
+           "JAMMED_FRACTION"]
 
 # A converged field whose largest shear rate is below this fraction of the rate scale of
 # the data is the jammed root gdot = 0, rejected.
@@ -63,9 +65,25 @@ def residual_norm(F, g, dirichlet) -> float:
     return norm
 
 
+def reference_residual(F, u, bcs) -> float:
+    """What a stage's Newton tolerance is relative to: the larger of the residual norm at
+    ``u`` and at rest (``u = 0`` but the Dirichlet data: the size of the load), so that a
+    start that already solves the problem (a converged initial) does not make the
+    tolerance unreachable."""
+    saved = u.x.array.copy()
+    u.x.array[:] = 0.0
+    for bc in bcs:
+        bc.set(u.x.array)
+    u.x.scatter_forward()
+    at_rest = residual_norm(F, u, bcs)
+    u.x.array[:] = saved
+    u.x.scatter_forward()
+    return max(residual_norm(F, u, bcs), at_rest)
+
+
 def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol: float,
                  convergence_test: Callable | None = None, bounds=None, force: bool = False,
-                 max_it: int | None = None) -> tuple[dict, PETSc.SNES]:
+                 max_it: int | None = None) -> tuple[dict, bool]:
     """One Newton attempt on ``F(u) = 0`` from the field in ``u`` (updated in place).
 
     Args:
@@ -81,8 +99,9 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
         max_it: A lower iteration limit than the options'.
 
     Returns:
-        The record ``{"kind", "reason", "iterations", "residuals"}`` and the SNES (for
-        its failure reasons).
+        The record ``{"kind", "reason", "iterations", "residuals"}``, and whether the
+        linear solve failed for want of factorisation memory (MUMPS's workspace; read
+        while the problem, which owns the SNES, is alive).
     """
     prob = dolfinx.fem.petsc.NonlinearProblem(F, u, bcs=bcs, petsc_options_prefix=prefix,
                                               petsc_options=petsc_options)
@@ -102,7 +121,84 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
     record = {"kind": kind, "reason": int(snes.getConvergedReason()),
               "iterations": int(snes.getIterationNumber()),
               "residuals": [float(r) for r in snes.getConvergenceHistory()[0]]}
-    return record, snes
+    out_of_memory = record["reason"] == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and \
+        snes.getKSP().getPC().getFailedReason() == PETSc.PC.FailedReason.FACTOR_OUTMEMORY
+    return record, out_of_memory
+
+
+@dataclass
+class Residual:
+    """A stage's residual form ``F`` and the norm its Newton tolerance is relative to
+    (:func:`reference_residual`, taken at the stage's first attempt, with the parameters
+    the form depends on as they are then)."""
+
+    F: object
+    reference: float | None = None
+
+
+class NewtonRunner:
+    """Runs Newton attempts on the unknown ``u`` (a :func:`snes_attempt` each) and keeps
+    every attempt's record in ``attempts`` (with its ``seconds``).
+
+    The tolerance of an attempt is ``rtol`` times its :class:`Residual`'s reference.
+    While ``bounds`` is set ((lower, upper) PETSc Vecs), the attempts are a
+    reduced-space variational-inequality Newton.
+    """
+
+    def __init__(self, u, bcs, petsc_options: dict, rtol: float, attempts: list | None = None):
+        self.u, self.bcs, self.opts, self.rtol = u, bcs, petsc_options, rtol
+        self.bounds = None
+        self.attempts = [] if attempts is None else attempts
+        self._count = 0
+
+    def tolerance(self, residual: Residual, bcs) -> float:
+        if residual.reference is None:
+            residual.reference = reference_residual(residual.F, self.u, bcs)
+        return max(self.rtol * residual.reference, 1e-300)
+
+    def __call__(self, residual: Residual, kind: str, bcs=None, max_it: int | None = None,
+                 stall: int = 0, force: bool = False) -> bool:
+        """One Newton attempt from the field in ``u``; ``stall``: give up after that many
+        iterations without halving the residual (:func:`stall_test`; 0: never);
+        ``force``: at least one Newton step. When MUMPS runs out of its workspace (the
+        stiff first step of the continuation in s on a 250k-DOF duct: INFOG(1) = -9 with
+        4x the estimate), the attempt is repeated from the same field with twice, then
+        four times that workspace (it is allocated up front, so the default stays small),
+        and the later attempts keep the larger workspace."""
+        start = self.u.x.array.copy()
+        for _ in range(3):
+            ok, out_of_memory = self._attempt(residual, kind, bcs, max_it, stall, force)
+            if not out_of_memory or "mat_mumps_icntl_14" not in self.opts:
+                return ok
+            extra = self.opts["mat_mumps_icntl_14"]          # % over MUMPS's estimate
+            self.opts = self.opts | {"mat_mumps_icntl_14": 2 * (100 + extra) - 100}
+            self.attempts[-1]["kind"] += "_out_of_memory"
+            self.u.x.array[:] = start
+        return ok
+
+    def _attempt(self, residual, kind, bcs, max_it, stall, force) -> tuple[bool, bool]:
+        self._count += 1
+        bcs = self.bcs if bcs is None else bcs
+        opts = self.opts
+        if self.bounds is not None:
+            # Newton with bounds (reduced-space VI): the type among the options, so that
+            # setFromOptions configures its line search with them
+            opts = opts | {"snes_type": "vinewtonrsls"}
+        atol = self.tolerance(residual, bcs)
+        test = (lambda snes: stall_test(snes, stall)) if stall else None
+        t = time.perf_counter()
+        record, out_of_memory = snes_attempt(residual.F, self.u, bcs, kind=kind,
+                                    prefix=f"ap{self._count}_{kind}_", petsc_options=opts,
+                                    atol=atol, convergence_test=test, bounds=self.bounds,
+                                    force=force, max_it=max_it)
+        record["seconds"] = time.perf_counter() - t
+        self.attempts.append(record)
+        finite = bool(np.all(np.isfinite(self.u.x.array)))
+        return record["reason"] > 0 and finite, out_of_memory
+
+    def fail(self, what: str):
+        """Raise the ConvergenceError of the last attempt (``what``: the stage)."""
+        raise newton_failure(self.attempts, what)
 
 
 def absolute_test(atol: float, max_it: int):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
-from nonlocal_fem.coupled.solver import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
+from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, HydrostaticPressure, Wall, \
     solve, solve_sequence, vertex_average
 from nonlocal_fem.coupled.forms import gradient_floor, local_flow_potential, \
     regularised_inertial_number, regularised_stress_ratio
@@ -563,7 +563,8 @@ def test_initial_on_another_mesh_is_interpolated():
     from nonlocal_fem.fem.post import sample
     X = coarse.velocity.function_space.tabulate_dof_coordinates()
     start = dolfinx.fem.Function(sol._mixed.function_space)
-    from nonlocal_fem.coupled.solver import _collapse, _transfer
+    from nonlocal_fem.coupled.problem import collapse as _collapse
+    from nonlocal_fem.coupled.start import transfer as _transfer
     subs = [_collapse(start.function_space.sub(i)) for i in range(3)]
     _transfer(coarse, start, subs)
     w_start = dolfinx.fem.Function(subs[0][0])

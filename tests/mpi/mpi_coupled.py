@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI
-from nonlocal_fem.coupled.solver import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
+from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
 from nonlocal_fem.fem.forms import ShearRate
 from nonlocal_fem.fem.mesh import rectangle
 from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
