@@ -21,7 +21,7 @@ comparison and the eq. 3 / eq. 4 distances).
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -84,9 +84,10 @@ def validate(out, data=None, progress=print) -> dict:
     Raises:
         ValueError: no dataset, or the chain fails (messages name the runs).
     """
-    from nonlocal_fem.calibration.calibrate import calibrate, fit_A, model_of, velocity_profiles, write_params
-    from nonlocal_fem.io import versions, write_json
-    from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, ProfileLength
+    from nonlocal_fem.calibration.calibrate import calibrate, model_of, velocity_profiles, \
+        write_params
+    from nonlocal_fem.io import write_json
+    from nonlocal_fem.model.rheology import ClusterLength
 
     if data is None:
         data = bundled_dataset()
@@ -98,10 +99,28 @@ def validate(out, data=None, progress=print) -> dict:
     progress(f"calibrating on {data}")
     cal = calibrate(_run_dirs(data))
     write_params(cal, out / "params.toml")
-    d = cal.grain["diameter"]
     model = model_of(cal.grain, cal.local_law, ClusterLength(cal.A["A"]))
     profiles = velocity_profiles(cal.poiseuille)
     progress("comparing the closures")
+    closures = _closures(cal, profiles, model)
+    progress("widths: non-local vs local, eq. 3 vs eq. 4")
+    widths, curves = {}, {}
+    for p, r in zip(profiles, cal.poiseuille):
+        widths[r.name], curves[r.name] = _width(p, r, model, cal.grain["diameter"])
+    metrics = _metrics(data, cal, widths, closures, curves)
+    progress("figures")
+    _fig_mu_I(cal, metrics["poiseuille_local_rheology"], out / "mu_of_I.png")
+    _fig1b(cal.cluster, out / "fig1b_cluster_size.png")
+    _fig3(curves, cal, model, out / "fig3_poiseuille.png")
+    write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def _closures(cal, profiles, model) -> dict:
+    """The three closures (constant, profile, cluster) fitted on the same profiles, and
+    the cluster closure with the linear law when another law was chosen; an entry is
+    ``{"error": ...}`` where a fit failed."""
+    from nonlocal_fem.calibration.calibrate import fit_A, model_of
     closures = {}
     for kind in ("constant", "profile", "cluster"):
         try:
@@ -115,51 +134,88 @@ def validate(out, data=None, progress=print) -> dict:
                 fit_A(profiles, model_of(cal.grain, cal.linear), "cluster"))
         except ValueError as exc:
             closures["cluster_linear_law"] = {"error": str(exc)}
-    ok = {k: v for k, v in closures.items() if "rms" in v and k != "cluster_linear_law"}
-    best = min(ok, key=lambda k: ok[k]["rms"]) if ok else None
-    progress("widths: non-local vs local, eq. 3 vs eq. 4")
-    widths, curves = {}, {}
+    return closures
+
+
+def _width(p, r, model, d: float) -> tuple[dict, tuple]:
+    """One width's metrics: the run's data, the RMS velocity error of the non-local model
+    and of the local law, the creep in the plug (where the local law predicts no flow)
+    and the eq. 3 / eq. 4 distances; and its curves (profile, run, non-local profile,
+    local velocity) for Fig. 3."""
     from nonlocal_fem.calibration.fits import predict_velocity
-    for p, r in zip(profiles, cal.poiseuille):
-        v_nl, prof = predict_velocity(p, model, return_profile=True)
-        v_loc, gb = local_velocity(p, model, p.y)
-        plug = gb == 0
-        t0 = model.grain.inertial_time(r.P)
-        gd_nl = np.interp(p.y, prof["y"], prof["shear_rate"])
-        w = {"H_over_d": r.H / d, "g": r.g, "phi": r.phi, "P": r.P, "P_measured": r.P_measured,
-             "mu_wall": p.flow.mu_wall, "wall_rates": r.wall_rates.tolist(),
-             "wall_rates_err": r.wall_rates_err.tolist(), "slip": r.slip.tolist(),
-             "rms_nonlocal": _rms(v_nl - p.v), "rms_local": _rms(v_loc - p.v),
-             "v_max_dem": float(np.max(np.abs(p.v))),
-             "plug_fraction": float(np.mean(plug)),
-             "plug_I_dem": float(np.nanmean(np.abs(r.I_profile[plug]))) if plug.any() else None,
-             "plug_I_nonlocal": float(np.mean(gd_nl[plug] * t0)) if plug.any() else None,
-             "plug_I_local": 0.0 if plug.any() else None}
-        w["rms_ratio_local_over_nonlocal"] = w["rms_local"] / max(w["rms_nonlocal"], 1e-300)
-        try:
-            from nonlocal_fem.reference.integral import compare_with_eq4
-            from nonlocal_fem.reference.bvp import Wall, problem_from_model
-            prob = problem_from_model(model, p.flow, (p.flow.y0, p.flow.y0 + p.flow.H),
-                                      Wall("rate", p.wall_rates[0]), Wall("rate", p.wall_rates[1]))
-            cmp = compare_with_eq4(prob, np.linspace(p.flow.y0, p.flow.y0 + p.flow.H, 401))
-            w["eq3_vs_eq4"] = {"rel_l2_gdot": cmp["rel_l2_gdot"], "rel_l2_velocity": cmp["rel_l2_velocity"]}
-        except (ValueError, RuntimeError) as exc:
-            w["eq3_vs_eq4"] = {"error": str(exc)}
-        widths[r.name] = w
-        curves[r.name] = (p, r, prof, v_loc)
+    v_nl, prof = predict_velocity(p, model, return_profile=True)
+    v_loc, gb = local_velocity(p, model, p.y)
+    plug = gb == 0
+    t0 = model.grain.inertial_time(r.P)
+    gd_nl = np.interp(p.y, prof["y"], prof["shear_rate"])
+    w = {"H_over_d": r.H / d, "g": r.g, "phi": r.phi, "P": r.P, "P_measured": r.P_measured,
+         "mu_wall": p.flow.mu_wall, "wall_rates": r.wall_rates.tolist(),
+         "wall_rates_err": r.wall_rates_err.tolist(), "slip": r.slip.tolist(),
+         "rms_nonlocal": _rms(v_nl - p.v), "rms_local": _rms(v_loc - p.v),
+         "v_max_dem": float(np.max(np.abs(p.v))),
+         "plug_fraction": float(np.mean(plug)),
+         "plug_I_dem": float(np.nanmean(np.abs(r.I_profile[plug]))) if plug.any() else None,
+         "plug_I_nonlocal": float(np.mean(gd_nl[plug] * t0)) if plug.any() else None,
+         "plug_I_local": 0.0 if plug.any() else None}
+    w["rms_ratio_local_over_nonlocal"] = w["rms_local"] / max(w["rms_nonlocal"], 1e-300)
+    w["eq3_vs_eq4"] = _eq3_vs_eq4(p, model)
+    return w, (p, r, prof, v_loc)
+
+
+def _eq3_vs_eq4(p, model) -> dict:
+    """Relative L2 distances of eq. 3 from eq. 4 (shear rate, velocity) with the measured
+    wall rates, or ``{"error": ...}``."""
+    from nonlocal_fem.reference.bvp import Wall, problem_from_model
+    from nonlocal_fem.reference.integral import compare_with_eq4
+    try:
+        prob = problem_from_model(model, p.flow, (p.flow.y0, p.flow.y0 + p.flow.H),
+                                  Wall("rate", p.wall_rates[0]), Wall("rate", p.wall_rates[1]))
+        cmp = compare_with_eq4(prob, np.linspace(p.flow.y0, p.flow.y0 + p.flow.H, 401))
+        return {"rel_l2_gdot": cmp["rel_l2_gdot"], "rel_l2_velocity": cmp["rel_l2_velocity"]}
+    except (ValueError, RuntimeError) as exc:
+        return {"error": str(exc)}
+
+
+@dataclass(frozen=True)
+class _ClusterPoint:
+    """One run's point of Fig. 1b in ``metrics.json``: I, the grain-weighted cluster size
+    and the shuffled-velocity floor [d], the largest cluster [grains], and whether the
+    fit kept it (else why not)."""
+
+    I: float
+    ell_w_over_d: float
+    floor_over_d: float
+    largest_n: float
+    kept: bool
+    excluded_because: str | None
+
+
+def _cluster_points(cl: dict) -> dict[str, dict]:
+    """``{run name: _ClusterPoint as a dict}`` from the calibration's cluster table (one
+    list per quantity, in the order of ``cl["names"]``)."""
+    points = {}
+    for i, name in enumerate(cl["names"]):
+        points[name] = asdict(_ClusterPoint(
+            I=float(cl["I"][i]), ell_w_over_d=float(cl["ell_w_over_d"][i]),
+            floor_over_d=float(cl["floor_over_d"][i]), largest_n=float(cl["largest_n"][i]),
+            kept=bool(cl["keep"][i]), excluded_because=cl["reasons"][i]))
+    return points
+
+
+def _metrics(data: Path, cal, widths: dict, closures: dict, curves: dict) -> dict:
+    """The content of ``metrics.json``."""
+    from nonlocal_fem.io import versions
     cl = cal.cluster
     f = cl.get("fit")
-    metrics = {
+    ok = {k: v for k, v in closures.items() if "rms" in v and k != "cluster_linear_law"}
+    best = min(ok, key=lambda k: ok[k]["rms"]) if ok else None
+    return {
         "data": str(data), "mu0": cal.linear["mu0"], "mu0_err": cal.linear.errors["mu0"],
         "b": cal.linear["b"], "b_err": cal.linear.errors["b"],
         "alpha": None if f is None else f["alpha"], "alpha_err": None if f is None else f.errors["alpha"],
         "c": None if f is None else f["c"], "cluster_fit_range_I": None if f is None else f.info["I_range"],
         "cluster_average": cl["average"], "cluster_local_exponents": cl["local_exponents"],
-        "cluster_points": {n: {"I": float(i), "ell_w_over_d": float(e), "floor_over_d": float(fl),
-                               "largest_n": float(b), "kept": bool(k), "excluded_because": rr}
-                           for n, i, e, fl, b, k, rr in zip(cl["names"], cl["I"], cl["ell_w_over_d"],
-                                                           cl["floor_over_d"], cl["largest_n"],
-                                                           cl["keep"], cl["reasons"])},
+        "cluster_points": _cluster_points(cl),
         "A": cal.A["A"], "A_err": cal.A.errors["A"], "A_chi2_red": cal.A.chi2_red,
         "jop": None if cal.jop is None else {"params": cal.jop.params, "errors": cal.jop.errors,
                                              "chi2_red": cal.jop.chi2_red},
@@ -170,12 +226,6 @@ def validate(out, data=None, progress=print) -> dict:
         "figures": ["fig1b_cluster_size.png", "fig3_poiseuille.png", "mu_of_I.png"],
         "poiseuille_local_rheology": {name: _layers_mu_I(p, r) for name, (p, r, _, _) in curves.items()},
     }
-    progress("figures")
-    _fig_mu_I(cal, metrics["poiseuille_local_rheology"], out / "mu_of_I.png")
-    _fig1b(cl, out / "fig1b_cluster_size.png")
-    _fig3(curves, cal, model, out / "fig3_poiseuille.png")
-    write_json(out / "metrics.json", metrics)
-    return metrics
 
 
 def _closure_entry(f) -> dict:
