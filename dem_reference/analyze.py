@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from dem_reference.clusters import cluster_profile, cluster_stats, snapshot_clusters
-from dem_reference.measure import (block_average, layer_edges, layer_profiles, love_weber_stress,
+from dem_reference.measure import (layer_edges, layer_profiles, love_weber_stress, mean_and_stderr,
                                    steady_state_start)
 from dem_reference.params import PlaneShear, Poiseuille
 from dem_reference.runs import (CHECKPOINT, SNAPDIR, TIMESERIES, RunError, RunWarning,
@@ -76,14 +76,9 @@ def shear_rate_of(snap, band) -> float:
 
 
 def _stat(x) -> dict:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return {"mean": float("nan"), "stderr": float("nan"), "n": 0}
-    if len(x) < 4:
-        return {"mean": float(x.mean()), "stderr": float("nan"), "n": int(len(x))}
-    b = block_average(x)
-    return {"mean": b.mean, "stderr": b.stderr, "n": int(len(x))}
+    """``{"mean", "stderr", "n"}`` of a steady series (:func:`~dem_reference.measure.mean_and_stderr`)."""
+    mean, stderr, n = mean_and_stderr(x)
+    return {"mean": mean, "stderr": stderr, "n": n}
 
 
 def snapshot_measures(snap, flow) -> dict:

@@ -7,9 +7,9 @@ runner (:mod:`dem_reference.dataset`) next to ``summary.json``. The calibration
 (``nonlocal_fem.calibration.dem_data``) reads these files; this module imports nothing
 of ``nonlocal_fem``.
 
-Measurements (all over the steady snapshots; errors are one-sigma block-average
-standard errors, :func:`dem_reference.measure.block_average`, or the naive standard
-error when there are fewer than 4 snapshots):
+Measurements (all over the steady snapshots; one-sigma errors by
+:func:`dem_reference.measure.mean_and_stderr`: block averages, the naive standard error
+with 2 or 3 snapshots):
 
 * plane shear: the number mean cluster size ``ell_n`` (each cluster once) and the
   **shuffled-velocity floor**: the grain-weighted size ``ell_w = sum n sqrt(n) d / sum n``
@@ -44,15 +44,10 @@ VERSION = 1
 
 # ----------------------------------------------------------------------------- statistics
 def _stat(x) -> tuple[float, float]:
-    from dem_reference.measure import block_average
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return float("nan"), float("nan")
-    if len(x) >= 4:
-        b = block_average(x)
-        return b.mean, b.stderr
-    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+    """Mean and standard error (:func:`dem_reference.measure.mean_and_stderr`)."""
+    from dem_reference.measure import mean_and_stderr
+    mean, stderr, _ = mean_and_stderr(x)
+    return mean, stderr
 
 
 def _stat_columns(a) -> tuple[np.ndarray, np.ndarray]:

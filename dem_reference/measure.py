@@ -47,7 +47,7 @@ from dem_reference.snapshot import FLOWING, Snapshot
 
 __all__ = [
     "layer_edges", "layer_stress", "love_weber_stress", "LayerProfiles", "layer_profiles",
-    "SteadyState", "steady_state_start", "BlockAverage", "block_average",
+    "SteadyState", "steady_state_start", "BlockAverage", "block_average", "mean_and_stderr",
 ]
 
 
@@ -539,3 +539,20 @@ def block_average(x, *, block_size: int | None = None) -> BlockAverage:
     k = int(np.argmax(passed)) if passed.any() else levels - 1
     return BlockAverage(mean, float(se_level[k]), 2**k, int(n[k]), bool(passed.any() and n[k] >= 8),
                         se_level)
+
+
+def mean_and_stderr(x) -> tuple[float, float, int]:
+    """Mean, one-sigma standard error and count of the finite samples of a steady series:
+    the block average (:func:`block_average`) from 4 samples, the naive standard error
+    ``std(ddof=1)/sqrt(n)`` for 2 or 3 (too few to block), NaN for one (and both NaN
+    for none). The one rule of the run summaries (``analyze``) and the calibration
+    arrays (``export``)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    n = int(len(x))
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    if n >= 4:
+        b = block_average(x)
+        return b.mean, b.stderr, n
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan"), n

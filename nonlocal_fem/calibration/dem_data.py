@@ -12,31 +12,18 @@ naming the runs) a path given twice, the same run under two names (same seed and
 parameters in ``metadata.json``), runs that are not completed, plane-shear runs with
 walls mixed with Lees-Edwards ones, and grain parameters that differ.
 
-Measurements (all over the steady snapshots; errors are one-sigma block-average
-standard errors, :func:`dem_reference.measure.block_average`, or the naive standard
-error when there are fewer than 4 snapshots):
-
-* plane shear: band ``mu``, ``I``, ``P`` and the grain-weighted cluster size
-  ``ell_w = sum n sqrt(n) d / sum n`` exactly as in ``summary.json``; in addition the
-  number mean ``ell_n`` (each cluster once) and the **shuffled-velocity floor**: the
-  same grain-weighted size with the velocities randomly permuted among the grains
-  (``find_clusters(shuffle_seed=k)`` for snapshot k), i.e. the size that kinematic
-  noise alone gives;
-* Poiseuille, walls: each wall is the row of its glued grains; its **surface** is the
-  row's mean centre height plus (bottom) or minus (top) the mean wall-grain radius, per
-  snapshot, averaged. The solver's domain is between the two surfaces:
-  ``y0 = y_bottom``, ``H = y_top - y_bottom``;
-* Poiseuille, **wall shear rate** and **slip**: per snapshot, the mass-weighted
-  least-squares line ``v_x(y)`` of the flowing grains whose centres lie within
-  ``wall_window`` (default 2 d) of a wall surface; the rate is ``|slope|``, the slip
-  velocity the line's value at the surface;
-* Poiseuille, **solid fraction** ``phi = (area of the flowing grains)/(lx H)``: the
-  mean over the gap, the one that makes ``rho phi g H/2`` the wall shear stress that
-  the body force on all grains must balance; ``P`` the imposed wall pressure (also the
-  measured mean ``sigma_yy`` of the interior layers, ``P_measured``);
-* Poiseuille profiles: the 1-d layers of ``summary.json`` whose centres lie at least
-  ``d/2`` inside the surfaces: ``v_x`` (error from the per-snapshot layer means),
-  ``mu``, ``P``, ``phi``, ``I`` and ``ell_m`` (per-layer jammed criterion).
+Measurements: those of the run's ``summary.json`` (:mod:`dem_reference.analyze`: band
+``mu``, ``I``, ``P``, the grain-weighted cluster size ``ell_w``, the layer profiles) and
+``calibration.json`` (:mod:`dem_reference.export`: the number-mean cluster size ``ell_n``,
+the shuffled-velocity floor, the wall surfaces, wall shear rates and slips, the solid
+fraction ``phi``), all over the steady snapshots, with one-sigma errors by one rule
+(:func:`dem_reference.measure.mean_and_stderr`). The solver's domain lies between the
+two wall surfaces: ``y0 = y_bottom``, ``H = y_top - y_bottom``; ``rho phi g H/2`` is the
+wall shear stress the body force on all grains must balance, ``P`` the imposed wall
+pressure (also the measured mean ``sigma_yy`` of the interior layers, ``P_measured``).
+The Poiseuille profiles are the 1-d layers of ``summary.json`` whose centres lie at least
+``d/2`` inside the surfaces: ``v_x`` (error from the per-snapshot layer means), ``mu``,
+``P``, ``phi``, ``I`` and ``ell_m`` (per-layer jammed criterion).
 """
 
 from __future__ import annotations

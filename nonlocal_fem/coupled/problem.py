@@ -396,24 +396,24 @@ class Discrete:
 
     problem: AntiPlaneProblem
     options: CoupledOptions
-    W: object
-    V: object
-    subs: list
-    P: object
-    P_f: object
-    t0: object
-    f: object
-    w_bcs: list = field(default_factory=list)
-    g_bcs: list = field(default_factory=list)
-    w_bcs_collapsed: list = field(default_factory=list)
-    boundary_terms: list = field(default_factory=list)
-    inv_fixed: object = None
+    W: dolfinx.fem.FunctionSpace
+    V: dolfinx.fem.FunctionSpace
+    subs: list[tuple[dolfinx.fem.FunctionSpace, np.ndarray]]
+    P: ufl.core.expr.Expr
+    P_f: dolfinx.fem.Function
+    t0: ufl.core.expr.Expr
+    f: dolfinx.fem.Constant | dolfinx.fem.Function
+    w_bcs: list[dolfinx.fem.DirichletBC] = field(default_factory=list)
+    g_bcs: list[dolfinx.fem.DirichletBC] = field(default_factory=list)
+    w_bcs_collapsed: list[dolfinx.fem.DirichletBC] = field(default_factory=list)
+    boundary_terms: list[tuple[ufl.Measure, Flux | Robin]] = field(default_factory=list)
+    inv_fixed: dolfinx.fem.Function | None = None
     g_ref: float = 0.0
     f_ref: float = 0.0
-    u: object = None
-    dx: object = None
-    I_reg_c: object = None
-    s_c: object = None
+    u: dolfinx.fem.Function | None = None
+    dx: ufl.Measure | None = None
+    I_reg_c: dolfinx.fem.Constant | None = None
+    s_c: dolfinx.fem.Constant | None = None
 
     def inv_ell2(self, gg):
         """1/ell^2 of the closure at the shear rate gg (UFL)."""
