@@ -117,6 +117,22 @@ def minimum_width(grain: Grain, wall_diameter: float | None) -> float:
     return w
 
 
+def _check_flow(name: str, flow, walls: bool) -> None:
+    """The fields a plane-shear and a Poiseuille run share: ``n_grains`` >= 2, ``pressure``
+    [N/m] and ``strain`` > 0, ``aspect_ratio`` in [0.05, 20], ``wall_diameter_ratio`` in
+    [0.5, 5], a Grain, and a box that holds the grains (:func:`_check_box`; with wall
+    grains of ``wall_diameter_ratio d`` when ``walls``)."""
+    integer(f"{name}.n_grains", flow.n_grains, 2)
+    positive(f"{name}.pressure", flow.pressure, "N/m")
+    positive(f"{name}.strain", flow.strain, "-")
+    in_range(f"{name}.aspect_ratio", flow.aspect_ratio, 0.05, 20.0)
+    in_range(f"{name}.wall_diameter_ratio", flow.wall_diameter_ratio, 0.5, 5.0)
+    if not isinstance(flow.grain, Grain):
+        raise TypeError(f"{name}.grain must be a Grain, got {type(flow.grain).__name__}")
+    _check_box(name, flow.n_grains, flow.grain, flow.aspect_ratio,
+               flow.wall_diameter_ratio * flow.grain.diameter if walls else None)
+
+
 def _check_box(cls_name: str, n_grains: int, grain: Grain, aspect_ratio: float,
                wall_diameter: float | None) -> None:
     lx = nominal_width(n_grains, grain, aspect_ratio)
@@ -167,18 +183,10 @@ class PlaneShear:
     kind = "plane-shear"
 
     def __post_init__(self) -> None:
-        integer("PlaneShear.n_grains", self.n_grains, 2)
         positive("PlaneShear.inertial_number", self.inertial_number, "-")
-        positive("PlaneShear.pressure", self.pressure, "N/m")
-        positive("PlaneShear.strain", self.strain, "-")
         if not isinstance(self.lees_edwards, bool):
             raise TypeError(f"PlaneShear.lees_edwards must be a bool, got {self.lees_edwards!r}")
-        in_range("PlaneShear.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
-        in_range("PlaneShear.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
-        if not isinstance(self.grain, Grain):
-            raise TypeError(f"PlaneShear.grain must be a Grain, got {type(self.grain).__name__}")
-        _check_box("PlaneShear", self.n_grains, self.grain, self.aspect_ratio,
-                   None if self.lees_edwards else self.wall_diameter_ratio * self.grain.diameter)
+        _check_flow("PlaneShear", self, walls=not self.lees_edwards)
 
     @property
     def t0(self) -> float:
@@ -230,17 +238,9 @@ class Poiseuille:
     kind = "poiseuille"
 
     def __post_init__(self) -> None:
-        integer("Poiseuille.n_grains", self.n_grains, 2)
         positive("Poiseuille.body_force", self.body_force, "m/s^2")
-        positive("Poiseuille.pressure", self.pressure, "N/m")
-        positive("Poiseuille.strain", self.strain, "-")
-        in_range("Poiseuille.aspect_ratio", self.aspect_ratio, 0.05, 20.0)
-        in_range("Poiseuille.wall_diameter_ratio", self.wall_diameter_ratio, 0.5, 5.0)
         positive("Poiseuille.max_time_t0", self.max_time_t0, "-")
-        if not isinstance(self.grain, Grain):
-            raise TypeError(f"Poiseuille.grain must be a Grain, got {type(self.grain).__name__}")
-        _check_box("Poiseuille", self.n_grains, self.grain, self.aspect_ratio,
-                   self.wall_diameter_ratio * self.grain.diameter)
+        _check_flow("Poiseuille", self, walls=True)
 
     @property
     def t0(self) -> float:
