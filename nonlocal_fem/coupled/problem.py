@@ -292,10 +292,9 @@ def corner_locked_cells(dom, walls) -> int:
     """Cells (all ranks) with two or more facets on walls with a given velocity, with a
     warning when there are any: w is fixed on all their boundary nodes but the interior
     ones (P2: 5 of 6), so the velocity is locked there: |grad w| = 0 at the corner while
-    eq. 4 gives gdot > 0, the flow rule cannot hold and mu sits at its bound 0 (without
-    the bound it went to -0.5 at the two locked corners of a duct meshed with
-    ``diagonal="right"``). Mesh corners with two cells (``rectangle(...,
-    diagonal="crossed")``; gmsh meshes usually have them)."""
+    eq. 4 gives gdot > 0, the flow rule cannot hold and mu sits at its bound 0. Mesh
+    corners with two cells (``rectangle(..., diagonal="crossed")``; gmsh meshes usually
+    have them)."""
     tdim = dom.tdim
     mesh = dom.mesh
     mesh.topology.create_connectivity(tdim - 1, tdim)

@@ -127,7 +127,7 @@ def _start(d: Discrete, newton: NewtonRunner, initial: AntiPlaneSolution | None)
 def _stress_ratio_bounds(u, map_m):
     """SNES VI bounds on the mixed unknown: mu >= 0 (a magnitude), w and gdot free. With
     the complementarity form of (K) (``coupled.forms``), this keeps Newton's iterates out
-    of the negative-mu roots that stalled the continuations at a duct's corners."""
+    of the negative-mu roots (at a duct's corners)."""
     lo, hi = u.x.petsc_vec.duplicate(), u.x.petsc_vec.duplicate()
     lo.set(PETSc.NINFINITY)
     hi.set(PETSc.INFINITY)

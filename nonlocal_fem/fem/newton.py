@@ -160,9 +160,8 @@ class NewtonRunner:
                  stall: int = 0, force: bool = False) -> bool:
         """One Newton attempt from the field in ``u``; ``stall``: give up after that many
         iterations without halving the residual (:func:`stall_test`; 0: never);
-        ``force``: at least one Newton step. When MUMPS runs out of its workspace (the
-        stiff first step of the continuation in s on a 250k-DOF duct: INFOG(1) = -9 with
-        4x the estimate), the attempt is repeated from the same field with twice, then
+        ``force``: at least one Newton step. When MUMPS runs out of its workspace
+        (INFOG(1) = -9), the attempt is repeated from the same field with twice, then
         four times that workspace (it is allocated up front, so the default stays small),
         and the later attempts keep the larger workspace."""
         start = self.u.x.array.copy()

@@ -188,8 +188,7 @@ def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
     if kind == "lu":
         linear = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
     else:
-        # inexact Newton (Eisenstat-Walker) and the GAMG prolongators kept across Newton
-        # steps: measured 1.5x faster than exact solves with a new hierarchy each step
+        # inexact Newton (Eisenstat-Walker), the GAMG prolongators kept across Newton steps
         linear = {"ksp_type": kind.split("-")[0], "pc_type": "gamg", "ksp_rtol": 1e-9,
                   "ksp_norm_type": "unpreconditioned", "snes_ksp_ew": True,
                   "pc_gamg_reuse_interpolation": True}
