@@ -34,7 +34,7 @@ def _poiseuille_check(out: Path) -> dict:
     from nonlocal_fem.fem.mesh import interval
     from nonlocal_fem.plot import pyplot
     from nonlocal_fem.fem.post import velocity_profile
-    from nonlocal_fem.reference.bvp import Wall, problem_from_model
+    from nonlocal_fem.reference.bvp import WallCondition, problem_from_model
     from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
     from nonlocal_fem.fem.solve import Problem, SolverOptions, solve
 
@@ -46,7 +46,7 @@ def _poiseuille_check(out: Path) -> dict:
                 SolverOptions(degree=2))
     p = sol.profile()
     k, yc = analytic.poiseuille_bulk(flow, law, grain)
-    prob1d = problem_from_model(model, flow, (0.0, H), Wall("rate", gw), Wall("rate", gw))
+    prob1d = problem_from_model(model, flow, (0.0, H), WallCondition("rate", gw), WallCondition("rate", gw))
     grid = np.union1d(np.linspace(0.0, H, 1201), [H / 2 - yc, H / 2 + yc])
     cmp = compare_with_eq4(prob1d, grid)
     ref = cmp["eq4"].diagnostics["gdot_at"]
@@ -125,7 +125,7 @@ def _plane_shear_check() -> float:
     from nonlocal_fem.model.flows import PlaneShear
     from nonlocal_fem.fem.forms import ShearRate
     from nonlocal_fem.fem.mesh import interval
-    from nonlocal_fem.reference.bvp import Wall
+    from nonlocal_fem.reference.bvp import WallCondition
     from nonlocal_fem.model.rheology import ConstantLength, Grain, LinearLaw, NonlocalModel, local_shear_rate
     from nonlocal_fem.fem.solve import Problem, solve
 
@@ -134,7 +134,7 @@ def _plane_shear_check() -> float:
     sol = solve(Problem(interval(H, 600), NonlocalModel(grain, law, ConstantLength(ell)),
                         PlaneShear(0.32, 1000.0), (ShearRate("bottom", 1.0), ShearRate("top", 10.0))))
     p = sol.profile()
-    ex = analytic.plane_shear(p["y"], H, gb, ell, Wall("rate", 1.0), Wall("rate", 10.0))
+    ex = analytic.plane_shear(p["y"], H, gb, ell, WallCondition("rate", 1.0), WallCondition("rate", 10.0))
     return float(np.abs(p["shear_rate"] - ex).max() / ex.max())
 
 

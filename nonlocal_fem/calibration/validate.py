@@ -165,11 +165,11 @@ def _width(p, r, model, d: float) -> tuple[dict, tuple]:
 def _eq3_vs_eq4(p, model) -> dict:
     """Relative L2 distances of eq. 3 from eq. 4 (shear rate, velocity) with the measured
     wall rates, or ``{"error": ...}``."""
-    from nonlocal_fem.reference.bvp import Wall, problem_from_model
+    from nonlocal_fem.reference.bvp import WallCondition, problem_from_model
     from nonlocal_fem.reference.integral import compare_with_eq4
     try:
         prob = problem_from_model(model, p.flow, (p.flow.y0, p.flow.y0 + p.flow.H),
-                                  Wall("rate", p.wall_rates[0]), Wall("rate", p.wall_rates[1]))
+                                  WallCondition("rate", p.wall_rates[0]), WallCondition("rate", p.wall_rates[1]))
         cmp = compare_with_eq4(prob, np.linspace(p.flow.y0, p.flow.y0 + p.flow.H, 401))
         return {"rel_l2_gdot": cmp["rel_l2_gdot"], "rel_l2_velocity": cmp["rel_l2_velocity"]}
     except (ValueError, RuntimeError) as exc:

@@ -71,7 +71,7 @@ from nonlocal_fem.fem.forms import Flux, Robin
 from nonlocal_fem.model.rheology import JopLaw, LinearLaw
 
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
-           "gradient_floor", "local_shear_rate", "local_flow_potential", "local_flow_energy",
+           "gradient_floor", "velocity_shear_rate", "local_flow_potential", "local_flow_energy",
            "momentum_residual", "yield_slope",
            "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual",
            "anti_plane_residual"]
@@ -196,7 +196,7 @@ def local_flow_potential(law, I, I_reg, mod=ufl):
     return law.yield_ratio * I + excess - corner
 
 
-def local_shear_rate(w, law, t0, I_reg):
+def velocity_shear_rate(w, law, t0, I_reg):
     """``|grad w|_d`` [1/s], the shear rate of the local problem with mu eliminated (its
     stress ratio is ``regularised_stress_ratio(law, t0 |grad w|_d, I_reg)``)."""
     return _norm_d(ufl.grad(w), gradient_floor(law, I_reg) / t0)
@@ -213,7 +213,7 @@ def local_flow_energy(w, *, law, P, t0, f, I_reg, dx=ufl.dx):
     the dead zones of corners, where the mixed form (mu the multiplier of |grad w| = g)
     stalls.
     """
-    I_w = t0 * local_shear_rate(w, law, t0, I_reg)
+    I_w = t0 * velocity_shear_rate(w, law, t0, I_reg)
     return (P / t0) * local_flow_potential(law, I_w, I_reg) * dx - f * w * dx
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
-from nonlocal_fem.coupled.forms import gradient_floor, local_shear_rate, \
+from nonlocal_fem.coupled.forms import gradient_floor, velocity_shear_rate, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, Discrete, integral
 from nonlocal_fem.errors import ConvergenceError
@@ -186,7 +186,7 @@ def _wall_forces(d: Discrete, wh, gh, mh) -> dict[str, dict[str, float]]:
     count = np.maximum(np.sum(indicators, axis=0), 1.0)
     vi = dolfinx.fem.Function(Vw)
     if problem.local:  # the flux of the one-field problem that was solved
-        gn = local_shear_rate(wh, law, d.t0, options.I_reg)
+        gn = velocity_shear_rate(wh, law, d.t0, options.I_reg)
         tau = d.P * regularised_stress_ratio(law, gn * d.t0, options.I_reg) * ufl.grad(wh) / gn
     else:
         floor = gradient_floor(law, options.I_reg) / d.t0

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
-from nonlocal_fem.coupled.forms import gradient_floor, local_flow_energy, local_shear_rate, \
+from nonlocal_fem.coupled.forms import gradient_floor, local_flow_energy, velocity_shear_rate, \
     regularised_stress_ratio, yield_slope
 from nonlocal_fem.coupled.post import AntiPlaneSolution, vertex_average
 from nonlocal_fem.coupled.problem import Discrete, collapse, petsc_options
@@ -62,7 +62,7 @@ def local_flow(d: Discrete, newton: NewtonRunner, I_start: float) -> None:
     if not ok:
         newton_w.fail("local mu(I) problem")
     d.I_reg_c.value = options.I_reg
-    gn = local_shear_rate(wl, law, d.t0, options.I_reg)
+    gn = velocity_shear_rate(wl, law, d.t0, options.I_reg)
     mu = regularised_stress_ratio(law, gn * d.t0, options.I_reg)
     for V_, map_, expr in ((Vg, map_g, gn), (Vm, map_m, mu)):
         u.x.array[map_] = vertex_average(expr, V_)

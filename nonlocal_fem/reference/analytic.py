@@ -3,7 +3,7 @@
 
 Pure functions of NumPy arrays, SI units (y [m], rates [1/s]). With a constant ell
 write ``lam = sqrt(c) ell`` (``lam^2 = ell^2/24`` for the paper's window). Wall
-conditions are :class:`~nonlocal_fem.reference.bvp.Wall` objects (``"rate"``: Dirichlet,
+conditions are :class:`~nonlocal_fem.reference.bvp.WallCondition` objects (``"rate"``: Dirichlet,
 ``"flux"``: outward normal derivative). Hyperbolic functions are evaluated as ratios
 of decaying exponentials, so thin boundary layers (H/lam in the thousands) do not
 overflow.
@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from nonlocal_fem.checks import clip_to_range
-from nonlocal_fem.reference.bvp import Wall, check_grid
+from nonlocal_fem.reference.bvp import WallCondition, check_grid
 
 __all__ = ["plane_shear", "exponential_creep", "power_law_creep", "poiseuille", "poiseuille_bulk"]
 
@@ -46,7 +46,7 @@ def _coords(y, H):
                          range_name=f"the layer [0, H] = [0, {H:.6g}] m")
 
 
-def plane_shear(y, H: float, gdot_b: float, ell: float, left: Wall, right: Wall,
+def plane_shear(y, H: float, gdot_b: float, ell: float, left: WallCondition, right: WallCondition,
                 c: float = 1.0 / 24.0) -> np.ndarray:
     """Plane shear with uniform ``gdot_b`` and constant ell, walls at y = 0 and y = H.
 
@@ -122,7 +122,7 @@ def power_law_creep(y, gdot_w: float, t0: float, A: float, d: float,
     return K / (y + y0) ** 2 / t0
 
 
-def poiseuille(y, H: float, k: float, y_c: float, ell: float, wall: Wall,
+def poiseuille(y, H: float, k: float, y_c: float, ell: float, wall: WallCondition,
                c: float = 1.0 / 24.0) -> np.ndarray:
     """Poiseuille flow, linear stress, constant ell, the same condition at both walls.
 

@@ -14,8 +14,8 @@ Writing the equation with ``1/ell^2`` keeps it regular where the closure
 The jammed state ``gdot = 0`` then also solves it with zero-flux walls; both solvers
 start from a positive guess and raise if they land on it while the data drive flow.
 
-Wall conditions are :class:`Wall` objects: ``Wall("rate", v)`` imposes ``gdot = v``
-(Dirichlet, the paper's measured wall rates), ``Wall("flux", q)`` imposes the outward
+Wall conditions are :class:`WallCondition` objects: ``WallCondition("rate", v)`` imposes ``gdot = v``
+(Dirichlet, the paper's measured wall rates), ``WallCondition("flux", q)`` imposes the outward
 normal derivative ``dgdot/dn = q`` [1/(s m)] (``n = -1`` at the left wall, ``+1`` at the
 right one; zero flux by default). One of each is the mixed case. The same objects
 select the wall rule of the integral form (:mod:`nonlocal_fem.reference.integral`).
@@ -34,12 +34,12 @@ from scipy.sparse.linalg import spsolve
 from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.model.rheology import local_shear_rate
 
-__all__ = ["Wall", "Problem1D", "Profile", "problem_from_model", "solve_reference", "solve_fd",
+__all__ = ["WallCondition", "Problem1D", "Profile", "problem_from_model", "solve_reference", "solve_fd",
            "velocity"]
 
 
 @dataclass(frozen=True)
-class Wall:
+class WallCondition:
     """A wall condition of the 1D problem.
 
     Attributes:
@@ -53,9 +53,9 @@ class Wall:
 
     def __post_init__(self) -> None:
         if self.kind not in ("rate", "flux"):
-            raise ValueError(f"Wall.kind must be 'rate' or 'flux', got {self.kind!r}")
+            raise ValueError(f"WallCondition.kind must be 'rate' or 'flux', got {self.kind!r}")
         if not np.isfinite(self.value):
-            raise ValueError(f"Wall.value must be finite, got {self.value!r}")
+            raise ValueError(f"WallCondition.value must be finite, got {self.value!r}")
         if self.kind == "rate" and self.value < 0:
             raise ValueError(f"a wall shear rate must be >= 0, got {self.value!r} 1/s")
 
@@ -77,8 +77,8 @@ class Problem1D:
     span: tuple[float, float]
     gdot_b: Callable[[np.ndarray], np.ndarray]
     inv_ell2: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    left: Wall = field(default_factory=lambda: Wall("flux"))
-    right: Wall = field(default_factory=lambda: Wall("flux"))
+    left: WallCondition = field(default_factory=lambda: WallCondition("flux"))
+    right: WallCondition = field(default_factory=lambda: WallCondition("flux"))
     c: float = 1.0 / 24.0
     shear_sign: Callable[[np.ndarray], np.ndarray] | None = None
 
@@ -89,8 +89,8 @@ class Problem1D:
         if not (np.isfinite(self.c) and self.c > 0):
             raise ValueError(f"Problem1D.c must be > 0, got {self.c!r}")
         for name in ("left", "right"):
-            if not isinstance(getattr(self, name), Wall):
-                raise TypeError(f"Problem1D.{name} must be a Wall, got {getattr(self, name)!r}")
+            if not isinstance(getattr(self, name), WallCondition):
+                raise TypeError(f"Problem1D.{name} must be a WallCondition, got {getattr(self, name)!r}")
         object.__setattr__(self, "span", (a, b))
 
     @property
@@ -117,7 +117,7 @@ class Profile:
     diagnostics: dict = field(default_factory=dict)
 
 
-def problem_from_model(model, flow, span, left: Wall, right: Wall) -> Problem1D:
+def problem_from_model(model, flow, span, left: WallCondition, right: WallCondition) -> Problem1D:
     """The 1D problem of a :class:`~nonlocal_fem.model.rheology.NonlocalModel` in a 1D ``flow``.
 
     Args:

@@ -7,11 +7,11 @@ average of that interpolant is integrated exactly, so the discrete equation is
 ``(2 I - W(ell)) g = gdot_b + s(ell)`` with an affine averaging operator ``(W, s)``.
 
 Wall rules (where the window reaches past a wall), chosen by the problem's
-:class:`~nonlocal_fem.reference.bvp.Wall` at that wall:
+:class:`~nonlocal_fem.reference.bvp.WallCondition` at that wall:
 
-- ``Wall("rate", v)`` -- *wall value*: gdot outside the layer equals v; the average is
+- ``WallCondition("rate", v)`` -- *wall value*: gdot outside the layer equals v; the average is
   over the full window of length ell. The analogue of the Dirichlet condition of eq. 4.
-- ``Wall("flux", 0)`` -- *truncated*: the average is over the part of the window inside
+- ``WallCondition("flux", 0)`` -- *truncated*: the average is over the part of the window inside
   the layer. The analogue of zero flux (a non-zero flux has no analogue: ValueError).
 
 An infinite ell (gdot -> 0 with the cluster closure) is the limit of these rules: a
@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
 from nonlocal_fem.checks import clip_to_range
-from nonlocal_fem.reference.bvp import (Problem1D, Profile, Wall, check_branch, check_grid,
+from nonlocal_fem.reference.bvp import (Problem1D, Profile, WallCondition, check_branch, check_grid,
                                         dinv_ell2, solve_reference, start, velocity)
 
 __all__ = ["window_operator", "solve_integral", "compare_with_eq4"]
@@ -45,10 +45,10 @@ __all__ = ["window_operator", "solve_integral", "compare_with_eq4"]
 _BIG = 1e30  # an infinite ell is replaced by _BIG * (layer width): weights exact to 1e-30
 
 
-def _windows(y, ell, left: Wall, right: Wall):
+def _windows(y, ell, left: WallCondition, right: WallCondition):
     """Clipped window ends, outside lengths counted by the wall rule, and normaliser."""
     for w in (left, right):
-        if not isinstance(w, Wall):
+        if not isinstance(w, WallCondition):
             raise TypeError(f"walls must be Wall objects, got {w!r}")
         if w.kind == "flux" and w.value != 0:
             raise ValueError(f"the integral form supports a rate wall or zero flux (truncated "
@@ -74,7 +74,7 @@ def _cumulative_rows(y, x):
     return k, t - t**2 / (2 * h), t**2 / (2 * h)
 
 
-def window_operator(y, ell, left: Wall = Wall("flux"), right: Wall = Wall("flux")):
+def window_operator(y, ell, left: WallCondition = WallCondition("flux"), right: WallCondition = WallCondition("flux")):
     """The exact window average of the piecewise-linear interpolant, as an affine map.
 
     ``avg_i = (1/N_i) [Int_{a_i}^{b_i} g + v_L o_{L,i} + v_R o_{R,i}] = (W g + s)_i`` with
@@ -87,7 +87,7 @@ def window_operator(y, ell, left: Wall = Wall("flux"), right: Wall = Wall("flux"
     Args:
         y: (n,) strictly increasing nodes [m].
         ell: Window lengths [m], scalar or (n,), >= 0 (inf allowed).
-        left, right: Wall rules (``Wall("rate", v)``: wall value; ``Wall("flux")``: truncated).
+        left, right: Wall rules (``WallCondition("rate", v)``: wall value; ``WallCondition("flux")``: truncated).
 
     Returns:
         (W, s): W (n, n) [-], a ``scipy.sparse.csr_array``, or a dense ndarray when the

@@ -11,7 +11,7 @@ from nonlocal_fem.reference import analytic
 from nonlocal_fem.model.flows import PlaneShear, Poiseuille
 from nonlocal_fem.fem.forms import Flux, ShearRate
 from nonlocal_fem.fem.mesh import interval
-from nonlocal_fem.reference.bvp import Wall, problem_from_model, solve_reference
+from nonlocal_fem.reference.bvp import WallCondition, problem_from_model, solve_reference
 from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, Grain, LinearLaw, NonlocalModel, \
     local_shear_rate
 from nonlocal_fem.fem.solve import Problem, SolverOptions, solve
@@ -46,8 +46,8 @@ def test_plane_shear_two_wall_rates():
     bcs = (ShearRate("bottom", 2.0), ShearRate("top", 60.0))
     ns = [100, 200, 400]
     errs = fem_errors(lambda n: Problem(interval(H, n), model, PlaneShear(mu, P), bcs),
-                      lambda y: analytic.plane_shear(y, H, gb, ell, Wall("rate", 2.0),
-                                                     Wall("rate", 60.0)), ns)
+                      lambda y: analytic.plane_shear(y, H, gb, ell, WallCondition("rate", 2.0),
+                                                     WallCondition("rate", 60.0)), ns)
     assert_second_order(ns, errs, 2e-4)
 
 
@@ -83,7 +83,7 @@ def test_power_law_creep_of_the_nonlinear_closure():
     assert pr["shear_rate"][-1] / gw > 1e3 * np.exp(-H / (A * GRAIN.d / np.sqrt(gw * T0) / np.sqrt(24)))
 
 
-@pytest.mark.parametrize("wall", [Wall("rate", 20.0), Wall("flux", 0.0)], ids=["rate", "flux"])
+@pytest.mark.parametrize("wall", [WallCondition("rate", 20.0), WallCondition("flux", 0.0)], ids=["rate", "flux"])
 def test_poiseuille_constant_ell(wall):
     """Solution 5: plug C cosh, sheared zone k s + D1 cosh + D2 sinh, both wall kinds.
     g is chosen to put the yield points (kinks of gdot_b) at y_c = 12 mm from the centre,
@@ -108,8 +108,8 @@ def test_poiseuille_nonlinear_closure_against_solve_bvp():
     model = NonlocalModel(GRAIN, LAW, ClusterLength(0.55))
     k, yc = analytic.poiseuille_bulk(flow, LAW, GRAIN)
     y0 = np.union1d(np.linspace(0, H, 601), [H / 2 - yc, H / 2 + yc])
-    ref = solve_reference(problem_from_model(model, flow, (0.0, H), Wall("rate", 40.0),
-                                             Wall("rate", 40.0)), y0, tol=1e-8)
+    ref = solve_reference(problem_from_model(model, flow, (0.0, H), WallCondition("rate", 40.0),
+                                             WallCondition("rate", 40.0)), y0, tol=1e-8)
     exact = ref.diagnostics["gdot_at"]
     ns = [150, 300, 600]
     errs = fem_errors(lambda n: Problem(interval(H, n), model, flow,

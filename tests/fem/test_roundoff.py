@@ -10,7 +10,7 @@ from nonlocal_fem.model.flows import Poiseuille, StressField
 from nonlocal_fem.fem.forms import ShearRate
 from nonlocal_fem.reference.integral import window_operator
 from nonlocal_fem.fem.mesh import interval
-from nonlocal_fem.reference.bvp import Wall
+from nonlocal_fem.reference.bvp import WallCondition
 from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
 from nonlocal_fem.fem.solve import Problem, SolverOptions, solve
 
@@ -114,17 +114,17 @@ def test_analytic_and_integral_accept_coordinates_and_lengths_with_roundoff():
     y = np.linspace(0.0, H, 9)
     g = an.exponential_creep(y - 1e-20, 1.0, 4e-3)
     assert np.isfinite(g).all() and g[0] == 1.0
-    assert an.plane_shear(y * (1 + 1e-15), H, 1.0, 4e-3, Wall("flux"), Wall("flux"))[-1] == \
+    assert an.plane_shear(y * (1 + 1e-15), H, 1.0, 4e-3, WallCondition("flux"), WallCondition("flux"))[-1] == \
         pytest.approx(1.0, rel=1e-12)
     with pytest.raises(ValueError, match="distance from the wall"):
         an.exponential_creep(y - 1e-6 * H, 1.0, 4e-3)
     ell = np.full(y.shape, 4e-3)
     ell[3] = -1e-20
-    W, s = window_operator(y, ell, Wall("rate", 1.0), Wall("rate", 1.0))
+    W, s = window_operator(y, ell, WallCondition("rate", 1.0), WallCondition("rate", 1.0))
     ell[3] = 0.0
-    W0, s0 = window_operator(y, ell, Wall("rate", 1.0), Wall("rate", 1.0))
+    W0, s0 = window_operator(y, ell, WallCondition("rate", 1.0), WallCondition("rate", 1.0))
     dense = lambda A: A.toarray() if hasattr(A, "toarray") else A  # noqa: E731
     assert np.array_equal(dense(W), dense(W0)) and np.array_equal(s, s0)
     ell[3] = -1e-6 * 4e-3
     with pytest.raises(ValueError, match="ell must be >= 0 m, got -4e-09 m"):
-        window_operator(y, ell, Wall("rate", 1.0), Wall("rate", 1.0))
+        window_operator(y, ell, WallCondition("rate", 1.0), WallCondition("rate", 1.0))

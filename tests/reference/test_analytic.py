@@ -11,7 +11,7 @@ from scipy.integrate import quad
 
 from nonlocal_fem.reference import analytic as an
 from nonlocal_fem.model.flows import Poiseuille
-from nonlocal_fem.reference.bvp import Wall
+from nonlocal_fem.reference.bvp import WallCondition
 from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, local_shear_rate
 
 C = 1.0 / 24.0
@@ -28,8 +28,8 @@ def fd_rate(f, yy, lam2, src, steps):
     return np.array(res), np.polyfit(np.log(steps), np.log(res), 1)[0]
 
 
-WALLS = [(Wall("rate", 2.0), Wall("rate", 9.0)), (Wall("rate", 1.0), Wall("flux", 300.0)),
-         (Wall("flux", -100.0), Wall("flux", 50.0)), (Wall("flux"), Wall("rate", 0.0))]
+WALLS = [(WallCondition("rate", 2.0), WallCondition("rate", 9.0)), (WallCondition("rate", 1.0), WallCondition("flux", 300.0)),
+         (WallCondition("flux", -100.0), WallCondition("flux", 50.0)), (WallCondition("flux"), WallCondition("rate", 0.0))]
 
 
 @pytest.mark.parametrize("left,right", WALLS)
@@ -57,11 +57,11 @@ def test_plane_shear_cosh_form_and_zero_flux():
     g0, g1, gb = 2.0, 9.0, 5.0
     u, h = (y - H / 2) / LAM, H / (2 * LAM)
     cosh_form = gb + ((g0 + g1) / 2 - gb) * np.cosh(u) / np.cosh(h) + (g1 - g0) / 2 * np.sinh(u) / np.sinh(h)
-    assert np.allclose(an.plane_shear(y, H, gb, ELL, Wall("rate", g0), Wall("rate", g1)), cosh_form,
+    assert np.allclose(an.plane_shear(y, H, gb, ELL, WallCondition("rate", g0), WallCondition("rate", g1)), cosh_form,
                        rtol=1e-12)
-    assert np.array_equal(an.plane_shear(y, H, gb, ELL, Wall("flux"), Wall("flux")), np.full(51, gb))
+    assert np.array_equal(an.plane_shear(y, H, gb, ELL, WallCondition("flux"), WallCondition("flux")), np.full(51, gb))
     # thin layers: H/lam = 1e4 must not overflow (cosh(5000) does)
-    g = an.plane_shear(y, H, gb, H / 1e4 / np.sqrt(C), Wall("rate", g0), Wall("rate", g1))
+    g = an.plane_shear(y, H, gb, H / 1e4 / np.sqrt(C), WallCondition("rate", g0), WallCondition("rate", g1))
     assert np.all(np.isfinite(g)) and g[0] == pytest.approx(g0) and g[25] == pytest.approx(gb)
 
 
@@ -93,7 +93,7 @@ def test_power_law_creep_solves_the_nonlinear_equation(c):
 POIS = dict(H=0.06, k=3000.0, y_c=0.01, ell=0.003)
 
 
-@pytest.mark.parametrize("wall", [Wall("rate", 20.0), Wall("flux"), Wall("flux", 1000.0)])
+@pytest.mark.parametrize("wall", [WallCondition("rate", 20.0), WallCondition("flux"), WallCondition("flux", 1000.0)])
 def test_poiseuille_ode_continuity_walls(wall):
     Hp, k, yc, ell = POIS.values()
     lam = np.sqrt(C) * ell
@@ -126,10 +126,10 @@ def test_poiseuille_limits_and_bulk():
     Hp, k, yc, ell = POIS.values()
     y = np.linspace(0, Hp, 101)
     # no sheared zone: the plane-shear solution with gdot_b = 0
-    assert np.allclose(an.poiseuille(y, Hp, k, Hp, ell, Wall("rate", 7.0)),
-                       an.plane_shear(y, Hp, 0.0, ell, Wall("rate", 7.0), Wall("rate", 7.0)), rtol=1e-12)
+    assert np.allclose(an.poiseuille(y, Hp, k, Hp, ell, WallCondition("rate", 7.0)),
+                       an.plane_shear(y, Hp, 0.0, ell, WallCondition("rate", 7.0), WallCondition("rate", 7.0)), rtol=1e-12)
     # thin layers: no overflow, and far from the kink gdot -> gdot_b
-    g = an.poiseuille(y, Hp, k, yc, Hp / 5e3, Wall("flux"))
+    g = an.poiseuille(y, Hp, k, yc, Hp / 5e3, WallCondition("flux"))
     assert np.all(np.isfinite(g)) and g[10] == pytest.approx(k * (Hp / 2 - yc - y[10]), rel=1e-9)
     flow, law, grain = Poiseuille(H=Hp, P=1000.0, g=8.0, rho=2500.0), LinearLaw(), Grain(1e-3, 2500.0)
     kk, ycc = an.poiseuille_bulk(flow, law, grain)
@@ -142,17 +142,17 @@ def test_poiseuille_limits_and_bulk():
 def test_bad_input():
     y = np.linspace(0, H, 5)
     with pytest.raises(ValueError, match="ell must be"):
-        an.plane_shear(y, H, 1.0, -1.0, Wall("flux"), Wall("flux"))
+        an.plane_shear(y, H, 1.0, -1.0, WallCondition("flux"), WallCondition("flux"))
     with pytest.raises(ValueError, match="y must lie in the layer"):
-        an.plane_shear(y + 1.0, H, 1.0, ELL, Wall("flux"), Wall("flux"))
+        an.plane_shear(y + 1.0, H, 1.0, ELL, WallCondition("flux"), WallCondition("flux"))
     with pytest.raises(ValueError, match="gdot_b must be >= 0"):
-        an.plane_shear(y, H, -1.0, ELL, Wall("flux"), Wall("flux"))
+        an.plane_shear(y, H, -1.0, ELL, WallCondition("flux"), WallCondition("flux"))
     with pytest.raises(ValueError, match="wall shear rate must be >= 0, got -1"):
-        Wall("rate", -1.0)
+        WallCondition("rate", -1.0)
     with pytest.raises(ValueError, match="'slip'"):
-        Wall("slip")
+        WallCondition("slip")
     with pytest.raises(ValueError, match="k must be >= 0"):
-        an.poiseuille(y, H, -1.0, 0.0, ELL, Wall("flux"))
+        an.poiseuille(y, H, -1.0, 0.0, ELL, WallCondition("flux"))
     with pytest.raises(ValueError, match="gdot_w must be"):
         an.power_law_creep(y, 0.0, 1e-3, 0.5, 1e-3)
     with pytest.raises(ValueError, match="distance from the wall"):

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from nonlocal_fem.reference.integral import _window_slope, compare_with_eq4, solve_integral, window_operator
-from nonlocal_fem.reference.bvp import Problem1D, Wall
+from nonlocal_fem.reference.bvp import Problem1D, WallCondition
 
 from test_reference import paper_case
 
 RNG = np.random.default_rng(7)
-WALLS = [(Wall("flux"), Wall("flux")), (Wall("rate", 2.0), Wall("rate", 3.0)),
-         (Wall("rate", 2.0), Wall("flux")), (Wall("flux"), Wall("rate", 0.5))]
+WALLS = [(WallCondition("flux"), WallCondition("flux")), (WallCondition("rate", 2.0), WallCondition("rate", 3.0)),
+         (WallCondition("rate", 2.0), WallCondition("flux")), (WallCondition("flux"), WallCondition("rate", 0.5))]
 
 
 def exact_linear_average(y0, y1, yi, ell, alpha, beta, left, right):
@@ -107,7 +107,7 @@ def test_window_slope_is_the_derivative():
         assert np.max(np.abs(ana - fd)) < 1e-6
 
 
-def cosine_problem(ell, walls=(Wall("flux"), Wall("flux")), a=0.5):
+def cosine_problem(ell, walls=(WallCondition("flux"), WallCondition("flux")), a=0.5):
     k = 2 * np.pi
     return Problem1D((0.0, 1.0), lambda y: 1 + a * np.cos(k * y),
                      lambda g, y: np.full(np.shape(y), 1 / ell**2), *walls)
@@ -195,8 +195,8 @@ def test_bad_input():
     with pytest.raises(ValueError, match=r"shape of y \(11,\), got \(3,\)"):
         window_operator(y, np.ones(3))
     with pytest.raises(ValueError, match="got a flux 2.0"):
-        window_operator(y, 0.1, Wall("flux", 2.0))
+        window_operator(y, 0.1, WallCondition("flux", 2.0))
     with pytest.raises(ValueError, match="wall shear rate must be >= 0"):
-        window_operator(y, 0.1, Wall("rate", -2.0))
+        window_operator(y, 0.1, WallCondition("rate", -2.0))
     with pytest.raises(ValueError, match="from wall to wall"):
         solve_integral(cosine_problem(0.1), np.linspace(0, 0.5, 11))

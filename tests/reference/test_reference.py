@@ -11,7 +11,7 @@ import pytest
 
 from nonlocal_fem.reference import analytic as an
 from nonlocal_fem.model.flows import Poiseuille
-from nonlocal_fem.reference.bvp import (Problem1D, Wall, problem_from_model, solve_fd,
+from nonlocal_fem.reference.bvp import (Problem1D, WallCondition, problem_from_model, solve_fd,
                                         solve_reference, velocity)
 from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
 
@@ -23,8 +23,8 @@ def constant(ell):
     return lambda g, y: np.full(np.shape(y), 1.0 / ell**2)
 
 
-WALLS = [(Wall("rate", 2.0), Wall("rate", 9.0)), (Wall("flux"), Wall("flux")),
-         (Wall("rate", 1.0), Wall("flux", 300.0)), (Wall("flux", -100.0), Wall("flux", 50.0))]
+WALLS = [(WallCondition("rate", 2.0), WallCondition("rate", 9.0)), (WallCondition("flux"), WallCondition("flux")),
+         (WallCondition("rate", 1.0), WallCondition("flux", 300.0)), (WallCondition("flux", -100.0), WallCondition("flux", 50.0))]
 
 
 @pytest.mark.parametrize("left,right", WALLS)
@@ -40,7 +40,7 @@ def test_exponential_creep():
     """gdot_b = 0, wall rate at y = 0, zero flux 40 lam away (exp(-40) ~ 4e-18 from a half-line)."""
     lam = np.sqrt(C) * ELL
     pr = Problem1D((0, 40 * lam), lambda y: np.zeros(np.shape(y)), constant(ELL),
-                   Wall("rate", 3.0), Wall("flux"))
+                   WallCondition("rate", 3.0), WallCondition("flux"))
     y = np.linspace(0, 40 * lam, 201)
     p = solve_reference(pr, y, tol=1e-8)
     assert np.max(np.abs(p.gdot - an.exponential_creep(y, 3.0, ELL))) < 1e-6 * 3.0
@@ -53,8 +53,8 @@ def test_power_law_creep(c):
     L = 20 * grain.d
     f = lambda y: an.power_law_creep(y, gw, t0, A, grain.d, c)
     pr = Problem1D((0, L), lambda y: np.zeros(np.shape(y)),
-                   lambda g, y: ClusterLength(A).inv_ell2(g, t0, grain), Wall("rate", gw),
-                   Wall("rate", float(f(L))), c)
+                   lambda g, y: ClusterLength(A).inv_ell2(g, t0, grain), WallCondition("rate", gw),
+                   WallCondition("rate", float(f(L))), c)
     y = np.linspace(0, L, 101)
     assert np.max(np.abs(solve_reference(pr, y, tol=1e-8).gdot / f(y) - 1)) < 1e-6
     # the FV solver: 2nd order on a graded grid (smooth map y = L s^1.5)
@@ -66,7 +66,7 @@ def test_power_law_creep(c):
     assert 1.8 < np.polyfit(np.log(hs), np.log(errs), 1)[0] < 2.2, errs
 
 
-@pytest.mark.parametrize("wall", [Wall("rate", 20.0), Wall("flux"), Wall("flux", 1000.0)])
+@pytest.mark.parametrize("wall", [WallCondition("rate", 20.0), WallCondition("flux"), WallCondition("flux", 1000.0)])
 def test_poiseuille_constant_ell(wall):
     Hp, k, yc, ell = 0.06, 3000.0, 0.01, 0.003
     pr = Problem1D((0, Hp), lambda y: k * np.maximum(np.abs(y - Hp / 2) - yc, 0), constant(ell),
@@ -91,7 +91,7 @@ def paper_case(wall_factor):
     flow = Poiseuille(H=60 * d, P=P, g=G * P / (rho * 0.8), rho=rho, phi=0.8)
     model = NonlocalModel(Grain(d, rho), LinearLaw(0.266, 1.54), ClusterLength(0.55))
     k, yc = an.poiseuille_bulk(flow, model.law, model.grain)
-    wall = Wall("flux") if wall_factor is None else Wall("rate", wall_factor * k * (flow.H / 2 - yc))
+    wall = WallCondition("flux") if wall_factor is None else WallCondition("rate", wall_factor * k * (flow.H / 2 - yc))
     return problem_from_model(model, flow, (0, flow.H), wall, wall), model, flow
 
 
@@ -136,7 +136,7 @@ def test_jammed_root_is_refused():
 
 def test_failures_raise_with_diagnostics():
     pr = Problem1D((0, H), lambda y: np.full(np.shape(y), GB), constant(ELL / 50),
-                   Wall("rate", 0.0), Wall("rate", 9.0))
+                   WallCondition("rate", 0.0), WallCondition("rate", 9.0))
     with pytest.raises(RuntimeError, match=r"solve_bvp failed .*max rms residual"):
         solve_reference(pr, np.linspace(0, H, 5), max_nodes=20)
     pr2, _, _ = paper_case(1.0)
@@ -156,5 +156,5 @@ def test_bad_input():
         solve_fd(pr, np.linspace(0, H, 11), guess=np.ones(3))
     with pytest.raises(ValueError, match="span must be"):
         Problem1D((H, 0), pr.gdot_b, pr.inv_ell2)
-    with pytest.raises(TypeError, match="must be a Wall"):
+    with pytest.raises(TypeError, match="must be a WallCondition"):
         Problem1D((0, H), pr.gdot_b, pr.inv_ell2, left=("rate", 1.0))
