@@ -128,8 +128,7 @@ def newtonian_start(d: Discrete, I_reg: float, iterations: int = 8) -> None:
     d = gradient_floor(law, I_reg) / t0
 
     def mu_of(I):
-        viscous = law.b * I if hasattr(law, "b") else (law.mu_2 - law.mu_s) * I / (I + law.I0)
-        return law.yield_ratio * I / ufl.sqrt(I * I + I_reg**2) + viscous
+        return law.yield_ratio * I / ufl.sqrt(I * I + I_reg**2) + law.excess(I)
 
     eta = P * t0 * yield_slope(law)
     opts = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}

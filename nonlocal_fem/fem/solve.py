@@ -174,7 +174,7 @@ class Solution:
         flow = self.problem.flow
         sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # noqa: E731
         vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign, self.problem.wall_velocity,
-                                            radial=getattr(self.problem.flow, "radial", False))
+                                            radial=self.problem.flow.radial)
         return {"y": y, **vals}
 
 
@@ -279,7 +279,7 @@ def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
     st = _Stage(problem, options, V, ufl.TestFunction(V), mu_f, P_f, t0_f, gb, scale)
     x = ufl.SpatialCoordinate(mesh)
     # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
-    if getattr(problem.flow, "radial", False) and domain.gdim == 1:
+    if problem.flow.radial and domain.gdim == 1:
         st.weight = x[0]
     closure = model.closure
     if isinstance(closure, ProfileLength):

@@ -13,13 +13,30 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.model.rheology import positive
 
-__all__ = ["PlaneShear", "Poiseuille", "Incline", "Annular", "StressField"]
+__all__ = ["StressSource", "PlaneShear", "Poiseuille", "Incline", "Annular", "StressField"]
+
+
+@runtime_checkable
+class StressSource(Protocol):
+    """What the decoupled solver and the 1D references use of a flow whose stress is known.
+
+    ``radial``: the 1D coordinate is a radius (the axisymmetric Laplacian); ``stress(x,
+    gdim)``: (mu, P) [-, Pa] at points x (shape (3, n)); ``shear_sign(x, gdim)``: the
+    sign of the velocity gradient there.
+    """
+
+    radial: bool
+
+    def stress(self, x, gdim: int) -> tuple: ...
+
+    def shear_sign(self, x, gdim: int): ...
 
 
 def transverse(x: np.ndarray, gdim: int) -> np.ndarray:

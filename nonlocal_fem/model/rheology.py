@@ -11,10 +11,12 @@ inertial number, ``mu = tau/P`` the stress ratio.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 __all__ = [
+    "LocalLaw",
     "Grain", "LinearLaw", "JopLaw", "ConstantLength", "ProfileLength", "ClusterLength",
     "NonlocalModel", "local_shear_rate",
 ]
@@ -37,6 +39,24 @@ def positive(name: str, value: float) -> float:
     if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return float(value)
+
+
+@runtime_checkable
+class LocalLaw(Protocol):
+    """What the solvers use of a local law mu(I) (:class:`LinearLaw`, :class:`JopLaw`)."""
+
+    @property
+    def yield_ratio(self) -> float:
+        """Stress ratio below which the law predicts no flow."""
+
+    def mu(self, I):
+        """Stress ratio at inertial number I >= 0."""
+
+    def excess(self, I):
+        """``mu(I) - yield_ratio`` (NumPy or UFL), >= 0."""
+
+    def inertial_number(self, mu):
+        """Inverse law ``I_b(mu)``, zero below ``yield_ratio``."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +112,10 @@ class LinearLaw:
         """Stress ratio at inertial number I >= 0."""
         return self.mu0 + self.b * I
 
+    def excess(self, I):
+        """``mu(I) - mu0 = b I`` (NumPy or UFL)."""
+        return self.b * I
+
     def inertial_number(self, mu):
         """Inverse law: ``I_b(mu) = max(mu - mu0, 0)/b`` (zero below yield)."""
         return _maximum(mu - self.mu0, 0.0) / self.b
@@ -122,6 +146,10 @@ class JopLaw:
     @property
     def yield_ratio(self) -> float:
         return self.mu_s
+
+    def excess(self, I):
+        """``mu(I) - mu_s = (mu_2 - mu_s) I/(I + I0)`` (NumPy or UFL)."""
+        return (self.mu_2 - self.mu_s) * I / (I + self.I0)
 
     def mu(self, I):
         I = np.asarray(I, dtype=float)

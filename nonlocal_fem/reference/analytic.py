@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from nonlocal_fem.checks import clip_to_range
+from nonlocal_fem.model.rheology import LinearLaw
 from nonlocal_fem.reference.bvp import WallCondition, check_grid
 
 __all__ = ["plane_shear", "exponential_creep", "power_law_creep", "poiseuille", "poiseuille_bulk"]
@@ -187,7 +188,7 @@ def poiseuille_bulk(flow, law, grain) -> tuple[float, float]:
         flow: :class:`~nonlocal_fem.model.flows.Poiseuille`. law: :class:`~nonlocal_fem.model.rheology.LinearLaw`.
         grain: :class:`~nonlocal_fem.model.rheology.Grain`.
     """
-    if not hasattr(law, "mu0"):
+    if not isinstance(law, LinearLaw):
         raise TypeError(f"poiseuille_bulk needs the linear law (mu0, b), got {type(law).__name__}")
     G = flow.rho * flow.phi * flow.g / flow.P                      # d mu / dy' [1/m]
     return G / (law.b * float(grain.inertial_time(flow.P))), law.mu0 / G

@@ -129,7 +129,7 @@ def problem_from_model(model, flow, span, left: WallCondition, right: WallCondit
     Returns:
         Problem1D whose ``gdot_b`` and ``inv_ell2`` evaluate the model at points y [m].
     """
-    if getattr(flow, "radial", False):
+    if flow.radial:
         raise ValueError(f"{type(flow).__name__} is radial: the 1D planar solvers do not apply")
 
     def pts(y):

@@ -54,3 +54,20 @@ def test_cluster_cap_bounds_ell_and_reduces_creep_in_the_plug():
     assert capped["cluster_size"].max() <= cap * (1 + 1e-9)
     mid = len(free["y"]) // 2
     assert capped["shear_rate"][mid] < 0.5 * free["shear_rate"][mid]
+
+
+@pytest.mark.parametrize("law", [LinearLaw(), JopLaw()], ids=["linear", "jop"])
+def test_laws_are_local_laws_whose_excess_is_mu_above_yield(law):
+    from nonlocal_fem.model.rheology import LocalLaw
+    assert isinstance(law, LocalLaw)
+    I = np.array([0.0, 1e-3, 0.05, 0.3, 2.0])
+    assert np.allclose(law.excess(I), law.mu(I) - law.yield_ratio, rtol=1e-13, atol=0.0)
+    assert np.allclose(law.inertial_number(law.yield_ratio + law.excess(I)), I, rtol=1e-12)
+
+
+def test_flows_are_stress_sources():
+    from nonlocal_fem.model.flows import Annular, Incline, PlaneShear, Poiseuille, StressSource
+    flows = [PlaneShear(0.3, 1000.0), Poiseuille(H=0.04, P=1000.0, g=7.0, rho=2500.0),
+             Incline(angle_deg=25.0, h=0.02), Annular(mu_in=0.4, R_in=0.01, P=1e3)]
+    assert all(isinstance(f, StressSource) for f in flows)
+    assert [f.radial for f in flows] == [False, False, False, True]
