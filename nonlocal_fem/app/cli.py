@@ -21,6 +21,16 @@ from nonlocal_fem.app.run import run_case, say
 __all__ = ["main"]
 
 
+CALIBRATE_RUNS = (
+    "Fit the model from completed dem_reference runs (one grain population). The local law "
+    "(linear mu0, b; and Jop) and the cluster law ell = c d I^-alpha need homogeneous "
+    "(Lees-Edwards) plane-shear runs, 3 or more (at different inertial numbers); A of "
+    "ell = A d/sqrt(I) needs at least one Poiseuille run, whose measured wall shear rates "
+    "are the boundary data. Walled plane-shear runs, unfinished runs and the same run under two names are "
+    "refused. `python -m dem_reference.dataset list --table tiny` lists a quick set of "
+    "runs; `--table v2` the reference dataset.")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nonlocal-fem", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true",
@@ -41,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("results/demo"))
     c = sub.add_parser("calibrate", help="fit mu0, b, the cluster law and A from DEM run "
                                          "directories (plane shear and Poiseuille)",
-                       parents=[common])
+                       parents=[common], description=CALIBRATE_RUNS)
     c.add_argument("runs", type=Path, nargs="+", help="dem_reference run directories")
     c.add_argument("--out", type=Path, required=True,
                    help="params.toml ([material], [law], [closure]; sidecar params.json)")

@@ -31,3 +31,13 @@ def test_bad_cases_are_refused_in_one_line(edit, named, capsys, tmp_path):
     assert main(["check", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("nonlocal-fem: error: ") and named in err[0]
+
+
+def test_calibrate_help_says_which_runs_each_fit_needs(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["calibrate", "--help"])
+    assert stop.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for needed in ("plane-shear runs, 3 or more", "at least one Poiseuille run",
+                   "measured wall shear rates", "dataset list --table tiny"):
+        assert needed in text, needed
