@@ -22,6 +22,7 @@ import numpy as np
 from nonlocal_fem._dolfinx import PETSc, dolfinx
 from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.errors import ConvergenceError
+from nonlocal_fem.parallel import any_rank
 
 __all__ = ["check_newton_options", "forget_options", "residual_norm", "reference_residual",
            "snes_attempt", "Residual", "NewtonRunner", "absolute_test", "stall_test",
@@ -192,8 +193,11 @@ class NewtonRunner:
                                     force=force, max_it=max_it)
         record["seconds"] = time.perf_counter() - t
         self.attempts.append(record)
-        finite = bool(np.all(np.isfinite(self.u.x.array)))
-        return record["reason"] > 0 and finite, out_of_memory
+        # decided on all ranks: a NaN on one rank must not send the ranks down different
+        # branches (continuation on one, finish on another) and into mismatched collectives
+        nonfinite = any_rank(not np.all(np.isfinite(self.u.x.array)),
+                             self.u.function_space.mesh.comm)
+        return record["reason"] > 0 and not nonfinite, out_of_memory
 
     def fail(self, what: str):
         """Raise the ConvergenceError of the last attempt (``what``: the stage)."""
