@@ -54,6 +54,14 @@ def any_rank(flag: bool, comm=None) -> bool:
     return bool(comm.allreduce(bool(flag), op=MPI.LOR))
 
 
+def global_min(a, comm=None) -> float:
+    """The smallest value of the arrays ``a`` of all ranks (+inf where all are empty)."""
+    import numpy as np
+
+    from nonlocal_fem._dolfinx import MPI
+    return (comm or world()).allreduce(float(np.min(a, initial=np.inf)), op=MPI.MIN)
+
+
 def one_line(exc: BaseException) -> str:
     """The exception's message on one line (whitespace runs collapsed)."""
     text = " ".join(str(exc).split())

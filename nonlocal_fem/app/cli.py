@@ -146,16 +146,11 @@ def main(argv=None) -> int:
                   flush=True)
         return 2
     except Exception as exc:             # this rank failed: agree, then report on rank 0
-        try:
-            known = isinstance(exc, _known_errors())
-        except Exception:                # the package itself does not import
-            known = False
+        known = isinstance(exc, _known_errors())
         if getattr(args, "debug", False):
             traceback.print_exc()
         try:
-            agree(exc, known=known)
-        except RemoteError:
-            pass
+            agree(exc, known=known)      # re-raises exc here, RemoteError on the others
         except Exception:
             pass
         if on_rank0():

@@ -43,17 +43,16 @@ def run_case(case, out: Path, progress=say) -> dict:
 
 
 def summary(stage: Path, case, info: dict, units: dict, files: list, rank0: bool, *,
-            head: dict | None = None, tail: dict | None = None, diagnostics: dict | None = None
-            ) -> dict:
+            head: dict | None = None, tail: dict | None = None) -> dict:
     """The summary of a solved case, written as ``stage/summary.json`` on rank 0.
 
-    ``head`` goes before the Newton iteration count, ``tail`` after it; ``diagnostics``
-    (default ``info``) is stored as ``info``.
+    ``head`` goes before the Newton iteration count, ``tail`` after it; ``info`` (the
+    solve's diagnostics) is stored as ``info``.
     """
     from nonlocal_fem.io import SCHEMA_VERSION, versions, write_json
     out = {"schema_version": SCHEMA_VERSION, "case": case.source, "converged": True,
            **(head or {}), "newton_iterations": info["newton_iterations"], **(tail or {}),
-           "info": info if diagnostics is None else diagnostics, "units": units,
+           "info": info, "units": units,
            "parameters": case.parameters(), "versions": versions(), "files": files}
     if rank0:
         write_json(stage / "summary.json", out)
@@ -136,11 +135,8 @@ def _run_anti_plane(case, out: Path, progress) -> dict:
         if case.output["vtx"]:
             write_vtx(sol, stage / "fields.bp")
             files.append("fields.bp")
-        diag = {k: v for k, v in info.items() if k != "attempts"}
-        diag["attempts"] = [{k: v for k, v in a.items()} for a in info["attempts"]]
         out_summary = summary(stage, case, info, ANTI_PLANE_UNITS, files, rank0,
                               head={"kind": "anti-plane"},
                               tail={"flow_rate": info["flow_rate"],
-                                    "wall_forces": info["wall_forces"]},
-                              diagnostics=diag)
+                                    "wall_forces": info["wall_forces"]})
     return out_summary

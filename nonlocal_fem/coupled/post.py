@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.parallel import global_min
 from nonlocal_fem.coupled.forms import gradient_floor, velocity_shear_rate, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, Discrete, integral
@@ -129,9 +130,9 @@ def _checked_extrema(d: Discrete, gh, mh, attempts: list) -> dict[str, float]:
     """Min and max of the shear rate and the stress ratio over all ranks; ConvergenceError
     for a negative or jammed shear rate and, with the Jop law, mu >= mu_2."""
     comm = d.V.mesh.comm
-    gmin = comm.allreduce(float(np.min(gh.x.array, initial=np.inf)), op=MPI.MIN)
+    gmin = global_min(gh.x.array, comm)
     gmax = comm.allreduce(float(np.max(gh.x.array, initial=-np.inf)), op=MPI.MAX)
-    mmin = comm.allreduce(float(np.min(mh.x.array, initial=np.inf)), op=MPI.MIN)
+    mmin = global_min(mh.x.array, comm)
     mmax = comm.allreduce(float(np.max(mh.x.array, initial=-np.inf)), op=MPI.MAX)
     # checked, not clipped: the fields stay those Newton converged to
     check_shear_rate(gh.x.array, scale=d.g_ref, tol=d.options.negative_tol, attempts=attempts,

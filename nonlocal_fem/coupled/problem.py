@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
+from nonlocal_fem.parallel import global_min
 from nonlocal_fem.coupled.forms import anti_plane_residual, regularised_inertial_number
 from nonlocal_fem.fem.forms import Flux, Robin, ShearRate
 from nonlocal_fem.fem.mesh import Domain
@@ -477,7 +478,7 @@ def _spaces_and_data(problem: AntiPlaneProblem, options: CoupledOptions) -> Disc
     P = pressure_expression(problem, mesh, V)
     P_f = dolfinx.fem.Function(V, name="pressure")
     P_f.interpolate(dolfinx.fem.Expression(P, V.element.interpolation_points))
-    pmin = comm.allreduce(float(np.min(P_f.x.array, initial=np.inf)), op=MPI.MIN)
+    pmin = global_min(P_f.x.array, comm)
     if not pmin > 0:
         raise ValueError(f"pressure must be > 0 on the whole section, got min {pmin:.4g} Pa")
     t0 = model.grain.inertial_time(P)

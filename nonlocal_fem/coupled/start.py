@@ -132,7 +132,6 @@ def newtonian_start(d: Discrete, I_reg: float, iterations: int = 8) -> None:
 
     eta = P * t0 * yield_slope(law)
     opts = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-    a_form = None
     for it in range(iterations + 1):
         if it > 0:
             I = ufl.sqrt(ufl.inner(ufl.grad(wk), ufl.grad(wk)) + d * d) * t0

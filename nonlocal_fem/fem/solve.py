@@ -40,7 +40,7 @@ from nonlocal_fem.fem.newton import absolute_test, check_newton_options, check_n
     check_shear_rate, continuation, newton_failure, residual_norm, snes_attempt
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
-from nonlocal_fem.parallel import any_rank, collective
+from nonlocal_fem.parallel import any_rank, collective, global_min
 from nonlocal_fem.model.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
 __all__ = ["Problem", "SolverOptions", "Solution", "ResolutionWarning",
@@ -268,7 +268,7 @@ def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
     P_vals = P_f.x.array
     if any_rank(bool(np.any(~(P_vals > 0))), comm):
         raise ValueError("pressure must be > 0 on the whole domain, got min "
-                         f"{_global_min(P_vals, comm):.4g} Pa")
+                         f"{global_min(P_vals, comm):.4g} Pa")
     t0_f = dolfinx.fem.Function(V, name="inertial_time")
     t0_f.x.array[:] = model.grain.inertial_time(P_vals)
     gb = dolfinx.fem.Function(V, name="local_shear_rate")
@@ -366,7 +366,7 @@ def _solution(st: _Stage, t_start: float) -> Solution:
     resolution check and the diagnostics."""
     g, V, comm = st.g, st.V, st.V.mesh.comm
     model = st.problem.model
-    gmin = comm.allreduce(float(np.min(g.x.array, initial=np.inf)), op=MPI.MIN)
+    gmin = global_min(g.x.array, comm)
     gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
     g.x.array[:] = check_shear_rate(g.x.array, scale=st.scale, tol=st.options.negative_tol,
                                     attempts=st.attempts, comm=comm)
@@ -386,7 +386,7 @@ def _solution(st: _Stage, t_start: float) -> Solution:
         warnings.warn(
             f"the mesh does not resolve the cluster size: {dofs_per_ell:.3g} DOF intervals per "
             f"smallest ell where the non-local term acts (need >= {MIN_DOFS_PER_ELL:g}: h <= "
-            f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(_global_min(ell_f.x.array, comm)):.3g} m"
+            f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(global_min(ell_f.x.array, comm)):.3g} m"
             f"); the shear rate may be wrong by 5-20 % or more. Refine the mesh near the walls.",
             ResolutionWarning, stacklevel=3)
     opts = st.petsc_opts
@@ -412,10 +412,6 @@ def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) ->
         q = abs(bc.value) if isinstance(bc, Flux) else abs(bc.alpha * bc.value)
         L = L + q * v * weight * ds
     return residual_norm(L, g, dirichlet)
-
-
-def _global_min(a, comm) -> float:
-    return comm.allreduce(float(np.min(a, initial=np.inf)), op=MPI.MIN)
 
 
 def resolution(V, g, gb, ell, scale: float) -> float:
@@ -445,7 +441,7 @@ def resolution(V, g, gb, ell, scale: float) -> float:
     h = h / V.element.basix_element.degree
     active = (np.abs(g.x.array - gb.x.array)[dofs] >= NONLOCAL_FRACTION * scale).any(axis=1)
     ratio = ell.x.array[dofs].min(axis=1) / h
-    return _global_min(ratio[active], mesh.comm)
+    return global_min(ratio[active], mesh.comm)
 
 
 def _stress_functions(flow, V, gdim):

@@ -110,7 +110,7 @@ class LinearLaw:
 
     def mu(self, I):
         """Stress ratio at inertial number I >= 0."""
-        return self.mu0 + self.b * I
+        return self.mu0 + self.excess(I)
 
     def excess(self, I):
         """``mu(I) - mu0 = b I`` (NumPy or UFL)."""
@@ -154,7 +154,7 @@ class JopLaw:
     def mu(self, I):
         I = np.asarray(I, dtype=float)
         with np.errstate(divide="ignore"):
-            return self.mu_s + (self.mu_2 - self.mu_s) * I / (I + self.I0)
+            return self.mu_s + self.excess(I)
 
     def inertial_number(self, mu):
         """Inverse law ``I = I0 (mu - mu_s)/(mu_2 - mu)``, zero below mu_s.
