@@ -114,8 +114,9 @@ def steady_start(signal) -> tuple[int, bool]:
     return lead + ss.start, bool(ss.reached)
 
 
-def check_run(run_dir) -> tuple[object, dict, list, list[str]]:
-    """Check a run directory before its analysis: (spec, metadata, snapshot paths, warnings).
+def check_run(run_dir) -> tuple[object, dict, list, dict, list[str]]:
+    """Check a run directory before its analysis: (spec, metadata, snapshot paths, time
+    series, warnings).
 
     Raises:
         RunError: the run cannot be analysed (the message names the run directory and
@@ -152,7 +153,7 @@ def check_run(run_dir) -> tuple[object, dict, list, list[str]]:
                     + ("" if (run_dir / CHECKPOINT).is_file() or status != "running" else ", no checkpoint")
                     + f"): the summary covers its strain up to {float(ts['strain'][-1]):.4g} of "
                     f"{spec.flow.strain:g}")
-    return spec, meta, paths, warn
+    return spec, meta, paths, ts, warn
 
 
 def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dict:
@@ -177,7 +178,7 @@ def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dic
         RunError: a broken run (:func:`check_run`), or ``out`` is not a directory.
     """
     run_dir = Path(run_dir)
-    spec, meta, paths, warn = check_run(run_dir)
+    spec, meta, paths, ts, warn = check_run(run_dir)
     dest = None
     if write:
         dest = run_dir if out is None else Path(out)
@@ -187,10 +188,10 @@ def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dic
     for w in warn:
         warnings.warn(w, RunWarning, stacklevel=2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return _analyze(run_dir, spec, meta, paths, plots and dest is not None, dest, warn)
+        return _analyze(run_dir, spec, meta, paths, ts, plots and dest is not None, dest, warn)
 
 
-def _analyze(run_dir, spec, meta, paths, plots, dest, warn) -> dict:
+def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
     flow = spec.flow
     le = isinstance(flow, PlaneShear) and flow.lees_edwards
     poiseuille = isinstance(flow, Poiseuille)
@@ -232,7 +233,6 @@ def _analyze(run_dir, spec, meta, paths, plots, dest, warn) -> dict:
     }
     if isinstance(flow, PlaneShear) and not le:
         summary["imposed_inertial_number"] = flow.inertial_number
-    ts = load_timeseries(run_dir)
     keep = ts["strain"] >= strains[start]
     if "top_fy" in ts and keep.sum() >= 4:
         summary["wall_mu"] = _stat(np.abs(ts["top_fx"][keep]) / ts["top_fy"][keep])

@@ -192,8 +192,10 @@ class Clusters:
 
 
 def _fold(pos, vel, box: Box):
-    """Fold centres into the cell; crossing the Lees-Edwards seam shifts x and v_x."""
+    """Fold centres into the cell; crossing the Lees-Edwards seam shifts x and v_x.
+    (folded pos, folded vel, the periods ``k`` removed along y: zeros when not y-periodic)."""
     pos, vel = pos.copy(), vel.copy()
+    k = np.zeros(len(pos))
     if box.periodic_y:
         k = np.floor((pos[:, 1] - box.y0) / box.ly)
         pos[:, 1] -= k * box.ly
@@ -201,7 +203,7 @@ def _fold(pos, vel, box: Box):
         vel[:, 0] -= k * box.shear_rate * box.ly
     if box.periodic_x:
         pos[:, 0] %= box.lx
-    return pos, vel
+    return pos, vel, k
 
 
 def _images(pos, box: Box, margin: float):
@@ -284,13 +286,6 @@ def _layer_of(y, edges, box: Box):
     return np.clip(np.searchsorted(edges, y, side="right") - 1, 0, len(edges) - 2)
 
 
-def _fold_count(pos, box: Box):
-    """Periods ``k`` that :func:`_fold` removes along y (zeros when not y-periodic)."""
-    if not box.periodic_y:
-        return np.zeros(len(pos))
-    return np.floor((pos[:, 1] - box.y0) / box.ly)
-
-
 def _profile_layers(y, box: Box, width: float) -> np.ndarray:
     """Layer edges of about ``width`` for the mean profile: the cell when y-periodic,
     else the span of ``y``."""
@@ -363,8 +358,7 @@ def shuffle_fluctuations(positions, velocities, box: Box, *, seed: int, layer_wi
     if not (np.isfinite(layer_width) and layer_width > 0):
         raise ValueError(f"layer_width must be a finite number > 0 [m], got {layer_width!r}")
     inc = np.ones(n, bool) if included is None else as_array("included", included, (n,), dtype=bool)
-    k = _fold_count(pos, box)
-    fpos, fvel = _fold(pos, vel, box)
+    fpos, fvel, k = _fold(pos, vel, box)
     sel = np.flatnonzero(inc)
     out = vel.copy()
     if len(sel) == 0:
@@ -511,7 +505,7 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
     d = float(2 * rad[included].mean())
     if shuffle_seed is not None:
         vel = shuffle_fluctuations(pos, vel, box, seed=shuffle_seed, layer_width=d, included=included)
-    pos, vel = _fold(pos, vel, box)
+    pos, vel, _ = _fold(pos, vel, box)
     margin = 4.0 * float(rad.max()) if margin is None else float(margin)
     pts, real, kx, ky, tri = _periodic_delaunay(pos, box, margin)
     edges, tri_edges = _unique_edges(tri, real, kx, ky, n)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CALIBRATION_FILE", "FORMAT", "VERSION", "measure", "extract"]
+__all__ = ["CALIBRATION_FILE", "FORMAT", "VERSION", "measure", "extract", "summary_of"]
 
 CALIBRATION_FILE = "calibration.json"
 FORMAT = "nonlocal-fem calibration arrays"
@@ -81,13 +81,23 @@ def _steady_snapshots(run_dir: Path, summary: dict):
     return out
 
 
+def summary_of(run_dir) -> dict:
+    """A run's summary: its ``summary.json``, else :func:`dem_reference.analyze.analyze`
+    computed in memory (nothing is written)."""
+    run_dir = Path(run_dir)
+    if (run_dir / "summary.json").is_file():
+        return json.loads((run_dir / "summary.json").read_text())
+    from dem_reference.analyze import analyze
+    return analyze(run_dir, plots=False, write=False)
+
+
 def measure(run_dir, summary: dict | None = None, *, wall_window_d: float = 2.0) -> dict:
     """The calibration arrays of a run (the content of ``calibration.json``); writes nothing.
 
     Args:
         run_dir: A run directory with its snapshots.
-        summary: Its summary (default: its ``summary.json``, else
-            :func:`dem_reference.analyze.analyze` computed in memory).
+        summary: Its summary (default: :func:`summary_of`, i.e. its ``summary.json``,
+            else :func:`dem_reference.analyze.analyze` computed in memory).
         wall_window_d: Poiseuille wall fits use the grains within this many d of a wall.
     """
     from dem_reference.runs import load_spec
@@ -95,11 +105,7 @@ def measure(run_dir, summary: dict | None = None, *, wall_window_d: float = 2.0)
     run_dir = Path(run_dir)
     spec = load_spec(run_dir)
     if summary is None:
-        if (run_dir / "summary.json").is_file():
-            summary = json.loads((run_dir / "summary.json").read_text())
-        else:
-            from dem_reference.analyze import analyze
-            summary = analyze(run_dir, plots=False, write=False)
+        summary = summary_of(run_dir)
     snaps = _steady_snapshots(run_dir, summary)
     flow = spec.flow
     d = flow.grain.diameter
@@ -126,10 +132,11 @@ def extract(run_dir, *, wall_window_d: float = 2.0) -> dict:
     from dem_reference.runs import atomic_write_json
 
     run_dir = Path(run_dir)
+    summary = None                           # None: measure reads summary.json
     if not (run_dir / "summary.json").is_file():
         from dem_reference.analyze import analyze
-        analyze(run_dir, plots=False)
-    out = measure(run_dir, wall_window_d=wall_window_d)
+        summary = analyze(run_dir, plots=False)
+    out = measure(run_dir, summary, wall_window_d=wall_window_d)
     atomic_write_json(run_dir / CALIBRATION_FILE, out)
     return out
 

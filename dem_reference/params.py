@@ -58,10 +58,6 @@ def integer(name: str, value, lo: int) -> None:
         raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
 
 
-# the names engines/lammps_engine.py imports until it moves to the public ones
-_in_range, _integer = in_range, integer
-
-
 @dataclass(frozen=True)
 class Grain:
     """Grain material (the paper: friction 0.5, restitution 0.5, +-20 % sizes).

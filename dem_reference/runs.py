@@ -218,6 +218,12 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _is_orphan(p: Path) -> bool:
+    """Whether ``p`` is named like a temporary (``.tmp-PID-*``) of a process no longer alive."""
+    m = _TMP_RE.match(p.name)
+    return bool(m) and not _pid_alive(int(m.group(1)))
+
+
 def remove_orphan_temporaries(run_dir) -> list[Path]:
     """Remove the ``.tmp-PID-*`` files of processes no longer alive in a run directory
     (and its ``snapshots/``); the files removed."""
@@ -227,8 +233,7 @@ def remove_orphan_temporaries(run_dir) -> list[Path]:
         if not d.is_dir():
             continue
         for p in sorted(d.iterdir()):
-            m = _TMP_RE.match(p.name)
-            if m and p.is_file() and not _pid_alive(int(m.group(1))):
+            if p.is_file() and _is_orphan(p):
                 _remove(p)
                 gone.append(p)
     return gone
@@ -544,12 +549,9 @@ def _only_leftovers(out: Path) -> bool:
     """Whether ``out`` holds nothing but orphan temporaries and an empty ``snapshots/``
     (a run killed while writing its first file)."""
     for p in out.iterdir():
-        m = _TMP_RE.match(p.name)
-        if m and p.is_file() and not _pid_alive(int(m.group(1))):
+        if p.is_file() and _is_orphan(p):
             continue
-        if p.name == SNAPDIR and p.is_dir() and all(
-                _TMP_RE.match(q.name) and not _pid_alive(int(_TMP_RE.match(q.name).group(1)))
-                for q in p.iterdir()):
+        if p.name == SNAPDIR and p.is_dir() and all(_is_orphan(q) for q in p.iterdir()):
             continue
         return False
     return True

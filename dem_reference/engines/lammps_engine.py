@@ -89,7 +89,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dem_reference.flows import System
-from dem_reference.params import _in_range, _integer
+from dem_reference.params import in_range, integer
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 __all__ = ["LammpsEngine", "LammpsOptions", "load_lammps", "contact_time", "options_from_state",
@@ -172,15 +172,15 @@ class LammpsOptions:
     top_margin: float = field(default=0.5, metadata={"unit": "H0"})
 
     def __post_init__(self) -> None:
-        _in_range("LammpsOptions.kappa", self.kappa, 0.0, 0.1, lo_open=True)
-        _in_range("LammpsOptions.tangential_stiffness_ratio", self.tangential_stiffness_ratio,
+        in_range("LammpsOptions.kappa", self.kappa, 0.0, 0.1, lo_open=True)
+        in_range("LammpsOptions.tangential_stiffness_ratio", self.tangential_stiffness_ratio,
                   0.0, 10.0, lo_open=True)
-        _in_range("LammpsOptions.tangential_damping_ratio", self.tangential_damping_ratio, 0.0, 10.0)
-        _in_range("LammpsOptions.dt_tc", self.dt_tc, 0.0, 0.2, lo_open=True)
-        _in_range("LammpsOptions.skin_d", self.skin_d, 0.0, 2.0, lo_open=True)
-        _in_range("LammpsOptions.barostat_max_step", self.barostat_max_step, 0.0, 10.0, lo_open=True)
-        _integer("LammpsOptions.barostat_steps", self.barostat_steps, 1)
-        _in_range("LammpsOptions.top_margin", self.top_margin, 0.0, 10.0, lo_open=True)
+        in_range("LammpsOptions.tangential_damping_ratio", self.tangential_damping_ratio, 0.0, 10.0)
+        in_range("LammpsOptions.dt_tc", self.dt_tc, 0.0, 0.2, lo_open=True)
+        in_range("LammpsOptions.skin_d", self.skin_d, 0.0, 2.0, lo_open=True)
+        in_range("LammpsOptions.barostat_max_step", self.barostat_max_step, 0.0, 10.0, lo_open=True)
+        integer("LammpsOptions.barostat_steps", self.barostat_steps, 1)
+        in_range("LammpsOptions.top_margin", self.top_margin, 0.0, 10.0, lo_open=True)
 
 
 def contact_time(mass_eff: float, k_n: float, restitution: float) -> float:

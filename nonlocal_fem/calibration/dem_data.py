@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dem_reference.export import CALIBRATION_FILE, measure
+from dem_reference.export import CALIBRATION_FILE, measure, summary_of
 
 __all__ = ["PlaneShearData", "PoiseuilleData", "load_run", "load_runs",
            "plane_shear_arrays", "check_same_grains", "check_run_set", "CALIBRATION_FILE"]
@@ -172,15 +172,10 @@ def load_run(run_dir, *, extract_missing: bool = True):
         if not extract_missing:
             raise ValueError(f"run {run_dir.name!r} ({run_dir!s}) has no {CALIBRATION_FILE}; "
                              f"call dem_reference.export.extract on it")
-        if sum_path.is_file():
-            s = json.loads(sum_path.read_text())
-        else:
-            import warnings
-
-            from dem_reference.analyze import analyze
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")     # unfinished runs: refused by load_runs
-                s = analyze(run_dir, plots=False, write=False)
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")         # unfinished runs: refused by load_runs
+            s = summary_of(run_dir)
         c = measure(run_dir, s)
     else:
         s = json.loads(sum_path.read_text())
@@ -236,16 +231,21 @@ def check_same_grains(runs: Sequence) -> None:
         raise ValueError(f"runs with different grain parameters cannot be calibrated together: {desc}")
 
 
+def _check_walled_among_le(walled: list, le: list) -> None:
+    """Raise ValueError naming the runs when walled plane-shear runs are among Lees-Edwards ones."""
+    if walled and le:
+        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
+                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
+                         "the walled runs out")
+
+
 def check_run_set(runs: Sequence) -> None:
     """Raise ValueError naming the runs when loaded runs cannot be calibrated together:
     plane-shear runs with walls among Lees-Edwards ones, or different grain parameters."""
     plane = [r for r in runs if r.kind == "plane-shear"]
     walled = [r.name for r in plane if not r.lees_edwards]
     le = [r.name for r in plane if r.lees_edwards]
-    if walled and le:
-        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
-                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
-                         "the walled runs out")
+    _check_walled_among_le(walled, le)
     check_same_grains(runs)
 
 
@@ -275,10 +275,7 @@ def _check_metadata_set(paths: list[Path]) -> None:
     kinds = {p: (m["parameters"].get("flow") or {}) for p, m in metas.items()}
     walled = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and not f.get("lees_edwards")]
     le = [p.name for p, f in kinds.items() if f.get("kind") == "plane-shear" and f.get("lees_edwards")]
-    if walled and le:
-        raise ValueError(f"plane-shear runs with walls {walled} among Lees-Edwards runs {le}: the "
-                         "mu(I) and cluster fits take homogeneous (Lees-Edwards) shear only; leave "
-                         "the walled runs out")
+    _check_walled_among_le(walled, le)
 
 
 def load_runs(paths: Sequence) -> list:
