@@ -401,9 +401,9 @@ def check_flow_geometry(flow, lo: float, hi: float, gdim: int, r_min: float | No
                             f"mesh: {mesh} spans {axis} in [{lo:g}, {hi:g}] m (allowed: h >= {hi:g} "
                             f"and the mesh above {axis} = 0)")
     elif isinstance(flow, flows.Annular) and r_min is not None:
-        if r_min < 0.98 * flow.R_in:
+        if r_min < flow.inner_tolerance * flow.R_in:
             raise CaseError(f"[flow]: R_in = {flow.R_in:g} m, but {mesh} reaches r = {r_min:.4g} m "
-                            f"inside the inner wall (allowed: R_in <= {r_min / 0.98:.4g} m; in 1D the "
+                            f"inside the inner wall (allowed: R_in <= {r_min / flow.inner_tolerance:.4g} m; in 1D the "
                             "coordinate is r, so [mesh] y0 >= R_in)")
 
 
@@ -416,7 +416,7 @@ def check_stress_below_mu2(law, flow, x: np.ndarray, gdim: int, comm=None) -> No
     try:
         mu = flow.stress(x, gdim)[0]
     except ValueError:  # a domain outside the flow's: check_flow_geometry says why
-        return
+        mu = ()         # (this rank still joins the reduction below)
     mu_max = float(np.max(mu)) if len(mu) else -np.inf
     if comm is not None:
         from nonlocal_fem._dolfinx import MPI
@@ -442,7 +442,7 @@ def _domain_extent(domain) -> tuple:
 def _r_min(domain) -> float:
     from nonlocal_fem._dolfinx import MPI
     x = domain.mesh.geometry.x
-    r = x[:, 0] if domain.gdim == 1 else np.hypot(x[:, 0], x[:, 1])
+    r = flows.Annular.radius(x.T, domain.gdim)
     return domain.mesh.comm.allreduce(float(r.min()) if len(r) else np.inf, op=MPI.MIN)
 
 

@@ -178,6 +178,9 @@ class Annular:
     P: float
 
     radial = True
+    #: points of a straight-edged mesh of the circle lie slightly inside it: the stress is
+    #: defined down to this fraction of R_in
+    inner_tolerance = 0.98
 
     def __post_init__(self) -> None:
         for k in ("mu_in", "R_in", "P"):
@@ -189,8 +192,7 @@ class Annular:
 
     def stress(self, x, gdim):
         r = self.radius(x, gdim)
-        # 2 %: points of a straight-edged mesh of the circle lie slightly inside it
-        if np.any(r < self.R_in * 0.98):
+        if np.any(r < self.R_in * self.inner_tolerance):
             raise ValueError(f"Annular flow: the domain reaches r = {r.min():.4g} m inside "
                              f"R_in = {self.R_in} m")
         return self.mu_in * (self.R_in / r) ** 2, np.full(x.shape[1], float(self.P))
