@@ -12,9 +12,14 @@ Definitions used in the summary:
 * the shear rate: the mass-weighted least-squares slope of ``v_x(y)`` of the band's
   flowing grains, per snapshot; ``I = gdot d sqrt(rho / P)`` (measured, since the first
   layer slips on the walls);
-* clusters: :func:`~dem_reference.clusters.snapshot_clusters` (system-wide jammed
-  criterion; per-layer for Poiseuille), number mean and grain-weighted mean
-  ``sum n^2 / sum n`` of the cluster size n [grains], and ``ell = sqrt(n) d``;
+* clusters, every flow: the whole-cell statistics (number mean and grain-weighted mean
+  ``sum n^2 / sum n`` of the cluster size n [grains], ``ell = sqrt(n) d``, the largest
+  cluster) by :data:`SUMMARY_PROTOCOL` (the paper's homogeneous reading: vertex
+  connectivity, threshold the mean ``|dv|`` of the whole system); the profile ``ell_m(y)``
+  by :data:`PROFILE_PROTOCOL` (the paper's profile reading: the same with the mean
+  ``|dv|`` of each horizontal layer, layers of :data:`THRESHOLD_LAYER_D` d spanning the
+  cell, :func:`threshold_layers`); ``summary["cluster_protocols"]`` records both
+  (``ClusterProtocol.to_dict()`` and label) and which summary keys each produced;
 * the steady state starts where MSER-5 (:func:`~dem_reference.measure.steady_state_start`)
   cuts the per-snapshot series of the quantity that develops: mu in plane shear, the
   mean flowing-grain velocity in Poiseuille flow (whose central mu is ~0 in the plug
@@ -43,7 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dem_reference.clusters import cluster_profile, cluster_stats, snapshot_clusters
+from dem_reference.clusters import (PAPER_HOMOGENEOUS, PAPER_PROFILE, cluster_profile, cluster_stats,
+                                    snapshot_cluster_variants)
 from dem_reference.measure import (layer_edges, layer_profiles, love_weber_stress, mean_and_stderr,
                                    steady_state_start)
 from dem_reference.params import PlaneShear, Poiseuille
@@ -54,7 +60,33 @@ from dem_reference.runs import (CHECKPOINT, SNAPDIR, TIMESERIES, RunError, RunWa
 from dem_reference.snapshot import FLOWING
 
 __all__ = ["analyze", "check_run", "format_summary", "band_of", "shear_rate_of", "snapshot_measures",
-           "steady_start"]
+           "steady_start", "threshold_layers", "jsonable", "protocols_record", "SUMMARY_PROTOCOL",
+           "PROFILE_PROTOCOL", "THRESHOLD_LAYER_D"]
+
+SUMMARY_PROTOCOL = PAPER_HOMOGENEOUS
+"""Protocol of the summary's whole-cell cluster statistics (``cluster_*``, ``largest_cluster_n``,
+``jammed_fraction``)."""
+PROFILE_PROTOCOL = PAPER_PROFILE
+"""Protocol of the summary's ``profiles.ell_m`` (threshold per layer, :func:`threshold_layers`)."""
+THRESHOLD_LAYER_D = 1.0
+"""Height of the threshold layers of :data:`PROFILE_PROTOCOL` [d] (that of the profile layers)."""
+
+
+def threshold_layers(snap, d: float) -> np.ndarray:
+    """Edges [m] of the layers in which the profile protocol averages ``|dv|``: equal layers of
+    about :data:`THRESHOLD_LAYER_D` ``d`` spanning the snapshot's cell."""
+    b = snap.box
+    return layer_edges(b.y0, b.y0 + b.ly, THRESHOLD_LAYER_D * d)
+
+
+def protocols_record() -> dict:
+    """``summary["cluster_protocols"]``: each protocol of the summary, its label and its keys."""
+    return {"summary": {"protocol": SUMMARY_PROTOCOL.to_dict(), "label": SUMMARY_PROTOCOL.label,
+                        "keys": ["cluster_n_number_mean", "cluster_n_weighted_mean",
+                                 "cluster_ell_weighted_over_d", "largest_cluster_n",
+                                 "largest_cluster_fraction", "jammed_fraction"]},
+            "profile": {"protocol": PROFILE_PROTOCOL.to_dict(), "label": PROFILE_PROTOCOL.label,
+                        "keys": ["profiles.ell_m"], "threshold_layer_d": THRESHOLD_LAYER_D}}
 
 
 def band_of(snap, lees_edwards: bool) -> tuple[float, float]:
@@ -84,19 +116,19 @@ def _stat(x) -> dict:
 def snapshot_measures(snap, flow) -> dict:
     """What ``analyze`` measures on one snapshot of a run of ``flow``: the band's
     Love-Weber ``mu`` and ``pressure`` [N/m], its ``shear_rate`` [1/s], the flowing
-    grains' mean ``v_x`` [m/s], the jammed ``clusters`` (with ell_m(y) layers of 2 d for
-    Poiseuille) and their ``cluster_stats``."""
+    grains' mean ``v_x`` [m/s], the jammed ``clusters`` by :data:`SUMMARY_PROTOCOL` and their
+    ``cluster_stats``, and the ``profile_clusters`` by :data:`PROFILE_PROTOCOL` (threshold per
+    layer of :func:`threshold_layers`; same triangulation)."""
     le = isinstance(flow, PlaneShear) and flow.lees_edwards
     d = flow.grain.diameter
     band = band_of(snap, le)
     sig = love_weber_stress(snap, band, bin_width=d)
-    edges = layer_edges(snap.box.y0, snap.box.y0 + snap.box.ly, 2 * d) \
-        if isinstance(flow, Poiseuille) else None
-    c = snapshot_clusters(snap, layer_edges=edges)
+    (c, c_prof), = snapshot_cluster_variants(snap, protocols=(SUMMARY_PROTOCOL, PROFILE_PROTOCOL),
+                                             layer_edges=threshold_layers(snap, d))
     return {"mu": abs(sig[0, 1]) / sig[1, 1], "pressure": sig[1, 1],
             "shear_rate": shear_rate_of(snap, band),
             "v_x": float(np.mean(snap.velocities[snap.kind == FLOWING, 0])),
-            "clusters": c, "cluster_stats": cluster_stats(c)}
+            "clusters": c, "cluster_stats": cluster_stats(c), "profile_clusters": c_prof}
 
 
 def steady_start(signal) -> tuple[int, bool]:
@@ -196,14 +228,14 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
     le = isinstance(flow, PlaneShear) and flow.lees_edwards
     poiseuille = isinstance(flow, Poiseuille)
     d, rho = flow.grain.diameter, flow.grain.density
-    snaps, strains, mu, P, gdot, vx, stats, clus = [], [], [], [], [], [], [], []
+    snaps, strains, mu, P, gdot, vx, stats, clus, pclus = [], [], [], [], [], [], [], [], []
     for p in paths:
         snap, strain = load_snapshot(p)
         m = snapshot_measures(snap, flow)
         snaps.append(snap)
         strains.append(strain)
         for lst, key in ((mu, "mu"), (vx, "v_x"), (P, "pressure"), (gdot, "shear_rate"),
-                         (stats, "cluster_stats"), (clus, "clusters")):
+                         (stats, "cluster_stats"), (clus, "clusters"), (pclus, "profile_clusters")):
             lst.append(m[key])
     mu, P, gdot, strains, vx = map(np.asarray, (mu, P, gdot, strains, vx))
     start, detected = steady_start(vx if poiseuille else mu)
@@ -226,10 +258,12 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
         "cluster_n_weighted_mean": _stat(n_w[sel]),
         "cluster_ell_weighted_over_d": _stat(ell_w[sel]),
         "largest_cluster_n": _stat([s.largest_n for s in stats[start:]]),
+        "largest_cluster_fraction": _stat([s.largest_fraction for s in stats[start:]]),
         "jammed_fraction": _stat([s.jammed_fraction for s in stats[start:]]),
+        "cluster_protocols": protocols_record(),
         "units": {"pressure": "N/m", "shear_rate": "1/s", "mu": "-", "inertial_number": "-",
                   "cluster_n_number_mean": "grains", "cluster_n_weighted_mean": "grains",
-                  "cluster_ell_weighted_over_d": "d", "largest_cluster_n": "grains"},
+                  "cluster_ell_weighted_over_d": "d", "largest_cluster_n": "grains", "largest_cluster_fraction": "-"},
     }
     if isinstance(flow, PlaneShear) and not le:
         summary["imposed_inertial_number"] = flow.inertial_number
@@ -244,7 +278,7 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
     edges = layer_edges(y0, y1, d)
     prof = layer_profiles(steady, edges, d=d, rho=rho)
     ell = []
-    for c in clus[start:]:
+    for c in pclus[start:]:
         ell.append(cluster_profile(c, edges).ell_m)
     with warnings.catch_warnings():       # layers without any cluster grain: NaN
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -262,19 +296,22 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
                  + (f"I = {summary['inertial_number']['mean']:.3g}, mu = {summary['mu']['mean']:.3g}"
                     if not poiseuille else f"g = {flow.body_force} m/s^2"))
         band = None if le else band_of(steady[-1], le)
-        plot_profiles(prof, ell_m, dest / "profiles.png", title=label, d=d, band=band)
-        plot_snapshot(snaps[-1], clus[-1], dest / "snapshot.png", title=label)
+        plot_profiles(prof, ell_m, dest / "profiles.png", title=f"{label}\nell_m: {PROFILE_PROTOCOL.label}",
+                      d=d, band=band)
+        plot_snapshot(snaps[-1], clus[-1], dest / "snapshot.png",
+                      title=f"{label}\nclusters: {SUMMARY_PROTOCOL.label}")
         summary["figures"] = ["profiles.png", "snapshot.png"]
     if dest is not None:
-        atomic_write_json(dest / "summary.json", _clean(summary))
-    return _clean(summary)
+        atomic_write_json(dest / "summary.json", jsonable(summary))
+    return jsonable(summary)
 
 
-def _clean(o):
+def jsonable(o):
+    """``o`` with NumPy scalars as Python numbers and non-finite floats as None (JSON null)."""
     if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
+        return {k: jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, np.ndarray)):
+        return [jsonable(v) for v in o]
     if isinstance(o, (float, np.floating)):
         return None if not math.isfinite(float(o)) else float(o)
     if isinstance(o, np.integer):
@@ -303,7 +340,13 @@ def format_summary(s: dict) -> str:
              f"shear rate     {pm('shear_rate')} 1/s",
              f"clusters       n (number mean) {pm('cluster_n_number_mean')}, "
              f"n (grain-weighted) {pm('cluster_n_weighted_mean')} grains, "
-             f"ell_w/d {pm('cluster_ell_weighted_over_d')}, largest {pm('largest_cluster_n', '{:.0f}')}"]
+             f"ell_w/d {pm('cluster_ell_weighted_over_d')}, largest {pm('largest_cluster_n', '{:.0f}')}"
+             + (f" ({pm('largest_cluster_fraction', '{:.3f}')} of the grains)"
+                if "largest_cluster_fraction" in s else "")]
+    cp = s.get("cluster_protocols") or {}
+    if cp:
+        lines.append(f"protocol       statistics: {cp['summary']['label']}; "
+                     f"ell_m(y): {cp['profile']['label']}")
     if "wall_mu" in s:
         lines.append(f"walls          mu_wall {pm('wall_mu')}, F_top/(P lx) {pm('top_wall_force_over_P_lx')}")
     if s.get("figures"):

@@ -53,7 +53,8 @@ from dem_reference.measure import as_array
 from dem_reference.snapshot import FLOWING, Box, Snapshot
 
 __all__ = ["ClusterProtocol", "PAPER_HOMOGENEOUS", "PAPER_PROFILE", "CONNECTIVITIES", "THRESHOLD_SCOPES",
-           "Clusters", "find_clusters", "shuffle_fluctuations", "snapshot_clusters", "ClusterStats",
+           "Clusters", "find_clusters", "find_cluster_variants", "shuffle_fluctuations", "snapshot_clusters",
+           "snapshot_cluster_variants", "ClusterStats",
            "cluster_stats", "stack_stats",
            "ClusterProfile", "cluster_profile", "synthetic_shear"]
 
@@ -465,6 +466,84 @@ def _vertex_clusters(g, n: int):
     return n_c, grain_cluster[g[:, 0]], m_grain, m_cluster
 
 
+@dataclass(frozen=True)
+class _Mesh:
+    """The velocity-independent part of the measurement of one snapshot: inputs checked,
+    centres folded, the periodic Delaunay triangulation and its unique edges."""
+
+    box: Box
+    positions: np.ndarray        # (N, 2) as given (the frame of the velocities)
+    folded: np.ndarray           # (N, 2) folded into the cell
+    k: np.ndarray                # (N,) periods removed along y by the fold
+    included: np.ndarray
+    d: float
+    points: np.ndarray
+    real: np.ndarray
+    kx: np.ndarray
+    ky: np.ndarray
+    triangles: np.ndarray
+    edges: np.ndarray
+    triangle_edges: np.ndarray
+    edge_included: np.ndarray
+    triangle_included: np.ndarray
+
+
+def _mesh(pos, rad, included, box: Box, margin) -> _Mesh:
+    d = float(2 * rad[included].mean())
+    fpos, _, k = _fold(pos, np.zeros_like(pos), box)
+    margin = 4.0 * float(rad.max()) if margin is None else float(margin)
+    pts, real, kx, ky, tri = _periodic_delaunay(fpos, box, margin)
+    edges, tri_edges = _unique_edges(tri, real, kx, ky, len(pos))
+    return _Mesh(box=box, positions=pos, folded=fpos, k=k, included=included, d=d, points=pts,
+                 real=real, kx=kx, ky=ky, triangles=tri, edges=edges, triangle_edges=tri_edges,
+                 edge_included=included[real[edges]].all(axis=1),
+                 triangle_included=included[real[tri]].all(axis=1))
+
+
+def _edge_rates(m: _Mesh, vel, shuffle_seed, rtol: float):
+    """(edge dv [m/s], the round-off floor of |dv|) of one velocity field on the mesh:
+    the measured velocities, or the random floor's with ``shuffle_seed``."""
+    box = m.box
+    if shuffle_seed is not None:
+        vel = shuffle_fluctuations(m.positions, vel, box, seed=shuffle_seed, layer_width=m.d,
+                                   included=m.included)
+    vel = vel.copy()
+    vel[:, 0] -= m.k * box.shear_rate * box.ly
+    dv = _edge_normal_rates(vel, m.points, m.real, m.ky, m.edges, box)
+    floor = rtol * float(np.abs(vel[m.included]).max(initial=0.0)
+                         + abs(box.shear_rate) * box.ly * box.periodic_y)
+    return dv, floor
+
+
+def _classify(m: _Mesh, dv, floor: float, protocol: ClusterProtocol, layer_edges,
+              shuffle_seed) -> Clusters:
+    """Jammed triangles and clusters of one velocity field (edge rates ``dv``) by ``protocol``."""
+    n = len(m.positions)
+    adv = np.abs(dv)
+    thr = protocol.threshold_factor * _thresholds(adv, m.edge_included, m.points, m.edges,
+                                                  m.triangles, layer_edges, m.box)
+    small = adv[m.triangle_edges]
+    jammed = m.triangle_included & ((small < thr[:, None]) | (small <= floor)).all(axis=1)
+    jt = np.flatnonzero(jammed)
+    grains = m.real[m.triangles[jt]]
+    if protocol.connectivity == "edge":
+        n_c, t_label, m_grain, m_cluster = _edge_clusters(m.triangle_edges[jt], grains, n)
+    else:
+        n_c, t_label, m_grain, m_cluster = _vertex_clusters(grains, n)
+    sizes = np.bincount(m_cluster, minlength=n_c)
+    rank = np.empty(n_c, np.int64)                 # clusters by size, largest first
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
+    tri_cluster = np.full(len(m.triangles), -1, np.int64)
+    if len(jt):
+        tri_cluster[jt] = rank[t_label]
+    return Clusters(box=m.box, positions=m.folded, included=m.included, d=m.d,
+                    points=m.points, real_index=m.real, triangles=m.triangles, edges=m.edges,
+                    edge_dv=dv, edge_included=m.edge_included, triangle_edges=m.triangle_edges,
+                    threshold=thr, jammed=jammed, triangle_cluster=tri_cluster,
+                    sizes=np.sort(sizes)[::-1].copy(), member_grain=m_grain,
+                    member_cluster=rank[m_cluster], protocol=protocol, shuffle_seed=shuffle_seed)
+
+
 def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_walls: bool = False,
                   layer_edges=None, shuffle_seed: int | None = None, rtol: float = 1e-9,
                   margin: float | None = None, protocol: ClusterProtocol | None = None) -> Clusters:
@@ -499,41 +578,73 @@ def find_clusters(positions, velocities, radii, box: Box, kind=None, *, include_
     if not isinstance(box, Box):
         raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
     protocol = _resolve_protocol(protocol, layer_edges)
+    _check_seed(shuffle_seed)
     pos, vel, rad, included, layer_edges = _cluster_inputs(positions, velocities, radii, kind,
                                                            include_walls, layer_edges)
-    n = len(pos)
-    d = float(2 * rad[included].mean())
-    if shuffle_seed is not None:
-        vel = shuffle_fluctuations(pos, vel, box, seed=shuffle_seed, layer_width=d, included=included)
-    pos, vel, _ = _fold(pos, vel, box)
-    margin = 4.0 * float(rad.max()) if margin is None else float(margin)
-    pts, real, kx, ky, tri = _periodic_delaunay(pos, box, margin)
-    edges, tri_edges = _unique_edges(tri, real, kx, ky, n)
-    dv = _edge_normal_rates(vel, pts, real, ky, edges, box)
-    adv = np.abs(dv)
-    e_inc = included[real[edges]].all(axis=1)
-    t_inc = included[real[tri]].all(axis=1)
-    thr = protocol.threshold_factor * _thresholds(adv, e_inc, pts, edges, tri, layer_edges, box)
-    floor = rtol * float(np.abs(vel[included]).max(initial=0.0) + abs(box.shear_rate) * box.ly * box.periodic_y)
-    small = adv[tri_edges]
-    jammed = t_inc & ((small < thr[:, None]) | (small <= floor)).all(axis=1)
-    jt = np.flatnonzero(jammed)
-    if protocol.connectivity == "edge":
-        n_c, t_label, m_grain, m_cluster = _edge_clusters(tri_edges[jt], real[tri[jt]], n)
-    else:
-        n_c, t_label, m_grain, m_cluster = _vertex_clusters(real[tri[jt]], n)
-    sizes = np.bincount(m_cluster, minlength=n_c)
-    rank = np.empty(n_c, np.int64)                 # clusters by size, largest first
-    rank[np.argsort(-sizes, kind="stable")] = np.arange(n_c)
-    tri_cluster = np.full(len(tri), -1, np.int64)
-    if len(jt):
-        tri_cluster[jt] = rank[t_label]
-    return Clusters(box=box, positions=pos, included=included, d=d,
-                    points=pts, real_index=real, triangles=tri, edges=edges, edge_dv=dv,
-                    edge_included=e_inc, triangle_edges=tri_edges, threshold=thr, jammed=jammed,
-                    triangle_cluster=tri_cluster, sizes=np.sort(sizes)[::-1].copy(),
-                    member_grain=m_grain, member_cluster=rank[m_cluster], protocol=protocol,
-                    shuffle_seed=shuffle_seed)
+    m = _mesh(pos, rad, included, box, margin)
+    dv, floor = _edge_rates(m, vel, shuffle_seed, rtol)
+    return _classify(m, dv, floor, protocol, layer_edges, shuffle_seed)
+
+
+def _check_seed(seed) -> None:
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ValueError(f"shuffle_seed must be None or an integer >= 0, got {seed!r}")
+
+
+def find_cluster_variants(positions, velocities, radii, box: Box, kind=None, *, protocols,
+                          layer_edges=None, shuffle_seeds=(None,), include_walls: bool = False,
+                          rtol: float = 1e-9, margin: float | None = None) -> list[list[Clusters]]:
+    """:func:`find_clusters` for several protocols and velocity fields of one snapshot.
+
+    The triangulation is made once, the edge rates once per velocity field (the measured
+    one, ``None``, or a random floor's seed); each protocol then only classifies the
+    triangles and joins the clusters. ``out[i][j]`` equals
+    ``find_clusters(..., protocol=protocols[j], shuffle_seed=shuffle_seeds[i],
+    layer_edges=layer_edges if protocols[j].threshold_scope == "layer" else None)``.
+
+    Args:
+        positions, velocities, radii, box, kind, include_walls, rtol, margin: As
+            :func:`find_clusters`.
+        protocols: Non-empty sequence of :class:`ClusterProtocol`.
+        layer_edges: (L + 1,) threshold layers [m] for the protocols of
+            ``threshold_scope = "layer"`` (required if there is one, refused if none).
+        shuffle_seeds: Non-empty sequence of ``None`` (measured velocities) or seeds of
+            the random floor.
+
+    Returns:
+        ``list`` (one per seed) of ``list`` (one per protocol) of :class:`Clusters`.
+    """
+    if not isinstance(box, Box):
+        raise TypeError(f"box must be a dem_reference.snapshot.Box, got {type(box).__name__}")
+    protocols, seeds = list(protocols), list(shuffle_seeds)
+    if not protocols or not seeds:
+        raise ValueError(f"protocols and shuffle_seeds must be non-empty sequences, got "
+                         f"{len(protocols)} protocol(s) and {len(seeds)} seed(s)")
+    bad = [p for p in protocols if not isinstance(p, ClusterProtocol)]
+    if bad:
+        raise TypeError(f"protocols must be ClusterProtocol instances, got {bad!r}")
+    layered = any(p.threshold_scope == "layer" for p in protocols)
+    if layered and layer_edges is None:
+        raise ValueError("a protocol with threshold_scope='layer' needs layer_edges, got None")
+    if not layered and layer_edges is not None:
+        raise ValueError("layer_edges given but no protocol has threshold_scope='layer'")
+    for s in seeds:
+        _check_seed(s)
+    pos, vel, rad, included, layer_edges = _cluster_inputs(positions, velocities, radii, kind,
+                                                           include_walls, layer_edges)
+    m = _mesh(pos, rad, included, box, margin)
+    out = []
+    for s in seeds:
+        dv, floor = _edge_rates(m, vel, s, rtol)
+        out.append([_classify(m, dv, floor, p, layer_edges if p.threshold_scope == "layer" else None, s)
+                    for p in protocols])
+    return out
+
+
+def snapshot_cluster_variants(snap: Snapshot, **kwargs) -> list[list[Clusters]]:
+    """:func:`find_cluster_variants` on a :class:`~dem_reference.snapshot.Snapshot` (same keywords)."""
+    return find_cluster_variants(snap.positions, snap.velocities, snap.radii, snap.box, snap.kind,
+                                 **kwargs)
 
 
 def snapshot_clusters(snap: Snapshot, **kwargs) -> Clusters:

@@ -4,13 +4,16 @@
 whole dataset, or one run, with::
 
     python -m dem_reference.dataset run --out RUNS [--only NAME] [--resume]
-    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME
+    python -m dem_reference.dataset extract RUNS [--only NAME]
+    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--budget-mb 40]
 
 ``run`` runs each table entry through :func:`dem_reference.runs.run` into ``RUNS/NAME``
 (checkpointed; ``--resume`` continues interrupted runs and skips completed ones, so a
 long dataset can be run in the background and restarted), then analyses it
 (:func:`dem_reference.analyze.analyze`) and extracts the calibration arrays
-(:func:`dem_reference.export.extract`). ``pack`` copies, per run, ``metadata.json``,
+(:func:`dem_reference.export.extract`). ``extract`` (:func:`extract_runs`) re-makes the
+derived files ``summary.json`` and ``calibration.json`` of existing runs with the current
+code, skipping runs that are not completed or are being written. ``pack`` copies, per run, ``metadata.json``,
 ``summary.json``, ``calibration.json`` (profiles, cluster statistics, wall positions;
 a few kB) and the last few snapshots (compressed) into a bundle directory with a
 ``dataset.json`` of provenance: the exact command that regenerates each run, seed,
@@ -46,7 +49,8 @@ from pathlib import Path
 
 from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
 
-__all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset", "pack"]
+__all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset",
+           "extract_runs", "pack"]
 
 
 @dataclass(frozen=True)
@@ -234,6 +238,62 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
     return dirs
 
 
+def extract_runs(runs, *, only=None, progress=print) -> dict[str, str]:
+    """Re-make the derived files (``summary.json``, ``calibration.json``) of existing runs.
+
+    Each run directory ``runs/*/metadata.json`` (or only the names in ``only``) that is a
+    completed run at rest (:func:`dem_reference.runs.completion_problem`) is analysed and
+    measured in memory (:func:`dem_reference.analyze.analyze` without figures,
+    :func:`dem_reference.export.measure`), then both files are written, each atomically,
+    after both are computed; other runs are skipped and their files left alone. Figures
+    are not re-made. Snapshots and checkpoints are only read.
+
+    Args:
+        runs: Directory of the run directories.
+        only: A name or names of run directories (default all).
+        progress: Called with one line of text per event.
+
+    Returns:
+        Run name -> ``"extracted"``, ``"skipped: <why>"`` or ``"failed: <error>"``.
+
+    Raises:
+        ValueError: ``runs`` holds no run directory, or a name in ``only`` is not one.
+    """
+    from dem_reference.analyze import analyze
+    from dem_reference.export import CALIBRATION_FILE, measure
+    from dem_reference.runs import atomic_write_json, completion_problem
+
+    runs = Path(runs)
+    dirs = {p.parent.name: p.parent for p in sorted(runs.glob("*/metadata.json"))}
+    if not dirs:
+        raise ValueError(f"{runs!s} holds no run directories (*/metadata.json)")
+    names = list(dirs) if only is None else ([only] if isinstance(only, str) else list(only))
+    bad = [n for n in names if n not in dirs]
+    if bad:
+        raise ValueError(f"--only {bad}: no such run directory in {runs!s}; runs are {sorted(dirs)}")
+    result = {}
+    for name in names:
+        d, t = dirs[name], time.perf_counter()
+        why = completion_problem(d)
+        if why is not None:
+            result[name] = f"skipped: {why}"
+            progress(f"{name}: skipped ({why})")
+            continue
+        try:
+            summary = analyze(d, plots=False, write=False)
+            cal = measure(d, summary, progress=progress)
+        except ValueError as exc:                   # RunError is a ValueError
+            result[name] = f"failed: {exc}"
+            progress(f"{name}: FAILED: {exc}")
+            continue
+        atomic_write_json(d / "summary.json", summary)
+        atomic_write_json(d / CALIBRATION_FILE, cal)
+        result[name] = "extracted"
+        progress(f"{name}: extracted (summary.json, {CALIBRATION_FILE} v{cal['version']}) in "
+                 f"{time.perf_counter() - t:.0f} s")
+    return result
+
+
 def _provenance(d: Path, entry: DatasetRun, table: str, out: Path, wall) -> None:
     from dem_reference.runs import atomic_write_json
     p = d / "provenance.json"
@@ -312,6 +372,9 @@ def main(argv=None) -> int:
     r.add_argument("--table", choices=sorted(TABLES), default="full")
     r.add_argument("--only", action="append", help="run only this name (repeatable)")
     r.add_argument("--resume", action="store_true")
+    x = sub.add_parser("extract", help="re-make summary.json and calibration.json of existing runs")
+    x.add_argument("runs", type=Path, help="directory of the run directories")
+    x.add_argument("--only", action="append", help="only this run directory name (repeatable)")
     k = sub.add_parser("pack", help="bundle analysed runs into a small dataset directory")
     k.add_argument("--runs", type=Path, required=True)
     k.add_argument("--out", type=Path, required=True)
@@ -324,6 +387,10 @@ def main(argv=None) -> int:
         if a.command == "run":
             run_dataset(a.out, table=a.table, only=a.only, resume=a.resume,
                         progress=lambda line: print(line, flush=True))
+        elif a.command == "extract":
+            res = extract_runs(a.runs, only=a.only, progress=lambda line: print(line, flush=True))
+            if any(v.startswith("failed") for v in res.values()):
+                return 1
         elif a.command == "pack":
             print(pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots))
         else:

@@ -74,6 +74,7 @@ from dem_reference.snapshot import Snapshot
 __all__ = ["SCHEMA_VERSION", "RunError", "RunWarning", "RunTerminated", "run", "load_metadata",
            "load_spec", "load_timeseries", "load_checksums", "snapshot_paths", "load_snapshot",
            "verify_snapshot", "atomic_write_json", "atomic_savez", "remove_orphan_temporaries",
+           "completion_problem",
            "versions"]
 
 SCHEMA_VERSION = 1
@@ -237,6 +238,34 @@ def remove_orphan_temporaries(run_dir) -> list[Path]:
                 _remove(p)
                 gone.append(p)
     return gone
+
+
+def completion_problem(run_dir) -> str | None:
+    """Why a run directory is not a completed run at rest, or None if it is.
+
+    A run is at rest and completed when its metadata says ``"completed"``, no checkpoint
+    is newer than that metadata (the runner writes the completed metadata after the last
+    checkpoint; a resumed or extended run writes checkpoints after it) and no live
+    process holds a temporary file (``.tmp-PID-*``) in it.
+    """
+    run_dir = Path(run_dir)
+    try:
+        meta = load_metadata(run_dir)
+    except RunError as exc:
+        return str(exc)
+    if meta.get("status") != "completed":
+        return f"not completed (status {meta.get('status')!r})"
+    t_meta = (run_dir / METADATA).stat().st_mtime
+    for name in (CHECKPOINT, CHECKPOINT_PREV):
+        p = run_dir / name
+        if p.is_file() and p.stat().st_mtime > t_meta:
+            return f"running: {name} is newer than its completed metadata"
+    for d in (run_dir, run_dir / SNAPDIR):
+        for p in (sorted(d.iterdir()) if d.is_dir() else []):
+            m = _TMP_RE.match(p.name)
+            if m and _pid_alive(int(m.group(1))):
+                return f"running: process {m.group(1)} is writing {p.name}"
+    return None
 
 
 # ----------------------------------------------------------------------------- reading
