@@ -5,7 +5,7 @@ whole dataset, or one run, with::
 
     python -m dem_reference.dataset run --out RUNS [--only NAME] [--resume]
     python -m dem_reference.dataset extract RUNS [--only NAME]
-    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--budget-mb 40]
+    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--snapshots 2] [--budget-mb 40]
 
 ``run`` runs each table entry through :func:`dem_reference.runs.run` into ``RUNS/NAME``
 (checkpointed; ``--resume`` continues interrupted runs and skips completed ones, so a
@@ -14,10 +14,11 @@ long dataset can be run in the background and restarted), then analyses it
 (:func:`dem_reference.export.extract`). ``extract`` (:func:`extract_runs`) re-makes the
 derived files ``summary.json`` and ``calibration.json`` of existing runs with the current
 code, skipping runs that are not completed or are being written. ``pack`` copies, per run, ``metadata.json``,
-``summary.json``, ``calibration.json`` (profiles, cluster statistics, wall positions;
-a few kB) and the last few snapshots (compressed) into a bundle directory with a
-``dataset.json`` of provenance: the exact command that regenerates each run, seed,
-package versions and wall time.
+``summary.json``, ``calibration.json`` (version 2: profiles, per-snapshot statistics of
+every cluster variant and their floor, wall positions; tens to hundreds of kB) and the
+last few snapshots (compressed) into a bundle directory with a ``dataset.json`` of
+provenance: the exact command that regenerates each run, seed, package versions, wall
+time and the bundle size; it refuses a bundle above its budget (default 40 MB).
 
 ``TINY`` is a pipeline-check table (a few hundred grains, short strains: minutes on one
 core); its numbers check the code, not the physics.
@@ -41,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import time
@@ -50,7 +52,7 @@ from pathlib import Path
 from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
 
 __all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset",
-           "extract_runs", "pack"]
+           "extract_runs", "pack", "PACK_BUDGET_MB"]
 
 
 @dataclass(frozen=True)
@@ -304,24 +306,13 @@ def _provenance(d: Path, entry: DatasetRun, table: str, out: Path, wall) -> None
                           "strain": entry.spec.flow.strain, "wall_time_s": total})
 
 
-def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
-    """Bundle the run directories in ``runs`` (analysed and extracted) into ``out``.
+PACK_BUDGET_MB = 40.0
+"""Default size budget of a bundle [MB]; :func:`pack` refuses a bundle above it."""
+_PACK_FILES = ("metadata.json", "summary.json", "calibration.json", "provenance.json")
 
-    Per run ``out/NAME/``: ``metadata.json``, ``summary.json``, ``calibration.json``,
-    ``provenance.json`` and the last ``n_snapshots`` snapshots; ``out/dataset.json``:
-    the list of runs with their provenance and the package versions.
 
-    With ``table``, exactly the runs of that table are bundled, and each must be
-    completed.
-
-    Raises:
-        ValueError: ``runs`` holds no extracted run, a run lacks its files, or (with
-            ``table``) a table run is missing or not completed.
-    """
-    from dem_reference.runs import atomic_write_json, snapshot_paths
-    from dem_reference.runs import versions
-
-    runs, out = Path(runs), Path(out)
+def _pack_dirs(runs: Path, table: str | None) -> list[Path]:
+    """The run directories to bundle (checked: with ``table``, exactly its runs, completed)."""
     dirs = sorted(p.parent for p in runs.glob("*/metadata.json"))
     if not dirs:
         raise ValueError(f"{runs!s} holds no run directories (*/metadata.json)")
@@ -337,31 +328,103 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2) -> Path:
                       if json.loads((d / "metadata.json").read_text()).get("status") != "completed"]
         if unfinished:
             raise ValueError(f"runs not completed (resume them first): {unfinished}")
-    out.mkdir(parents=True, exist_ok=True)
-    index = []
     for d in dirs:
         missing = [f for f in ("summary.json", "calibration.json") if not (d / f).is_file()]
         if missing:
             raise ValueError(f"run {d!s} lacks {missing}: run `python -m dem_reference.dataset run` "
-                             f"(or analyze + dem_reference.export.extract) first")
-        dst = out / d.name
-        (dst / "snapshots").mkdir(parents=True, exist_ok=True)
-        for f in ("metadata.json", "summary.json", "calibration.json", "provenance.json"):
-            if (d / f).is_file():
-                shutil.copy2(d / f, dst / f)
-        for s in snapshot_paths(d)[-n_snapshots:]:
-            shutil.copy2(s, dst / "snapshots" / s.name)
-        meta = json.loads((d / "metadata.json").read_text())
-        prov = json.loads((d / "provenance.json").read_text()) if (d / "provenance.json").is_file() else {}
-        index.append({"name": d.name, "flow": meta["parameters"]["flow"]["kind"],
-                      "seed": meta["seed"], "status": meta.get("status"),
-                      "command": prov.get("command"),
-                      "wall_time_s": prov.get("wall_time_s") or
-                      meta.get("performance_last_session", {}).get("wall_time_s"),
-                      "engine": meta.get("engine"), "git_commit": meta.get("git_commit")})
-    atomic_write_json(out / "dataset.json", {"format": "dem-reference dataset bundle",
-                                             "table": table, "runs": index, "versions": versions()})
+                             f"(or `python -m dem_reference.dataset extract`) first")
+        cal = json.loads((d / "calibration.json").read_text())
+        if cal.get("version", 0) < 2 or "cluster_variants" not in cal:
+            raise ValueError(f"run {d!s}: calibration.json is version {cal.get('version')!r} without "
+                             f"per-snapshot cluster variants; re-make it with `python -m "
+                             f"dem_reference.dataset extract {runs!s} --only {d.name}`")
+    return dirs
+
+
+def _pack_plan(dirs, n_snapshots: int) -> list[tuple[Path, str]]:
+    """(source file, path in the bundle) of every file of the bundle."""
+    from dem_reference.runs import SNAPDIR, snapshot_paths
+    plan = []
+    for d in dirs:
+        plan += [(d / f, f"{d.name}/{f}") for f in _PACK_FILES if (d / f).is_file()]
+        plan += [(p, f"{d.name}/{SNAPDIR}/{p.name}") for p in snapshot_paths(d)[-n_snapshots:]]
+    return plan
+
+
+def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
+         budget_mb: float = PACK_BUDGET_MB, progress=print) -> Path:
+    """Bundle the run directories in ``runs`` (analysed and extracted) into ``out``.
+
+    Per run ``out/NAME/``: ``metadata.json``, ``summary.json``, ``calibration.json``
+    (version 2: per-snapshot statistics of every cluster variant and their floor, so that
+    any variant is re-measured from the bundle with error bars), ``provenance.json`` and
+    the last ``n_snapshots`` snapshots (as the runner wrote them: compressed ``.npz``);
+    ``out/dataset.json``: the list of runs with their provenance, the package versions
+    and the bundle size. The bundle is built next to ``out`` and moved into place at the
+    end (an existing ``out`` is replaced only then).
+
+    With ``table``, exactly the runs of that table are bundled, and each must be
+    completed.
+
+    Args:
+        runs: Directory of the run directories.
+        out: The bundle directory.
+        table: Name of a table of :data:`TABLES`, or None (every run directory).
+        n_snapshots: Snapshots kept per run, >= 0.
+        budget_mb: Largest bundle size [MB = 1e6 bytes], > 0.
+        progress: Called with the bundle's size line.
+
+    Raises:
+        ValueError: ``runs`` holds no extracted run, a run lacks its files or has a
+            version-1 ``calibration.json``, (with ``table``) a table run is missing or not
+            completed, a bad ``n_snapshots``/``budget_mb``, or the bundle would exceed
+            ``budget_mb`` (nothing is written then).
+    """
+    from dem_reference.runs import atomic_write_json, versions
+
+    if isinstance(n_snapshots, bool) or not isinstance(n_snapshots, int) or n_snapshots < 0:
+        raise ValueError(f"n_snapshots must be an integer >= 0, got {n_snapshots!r}")
+    if not (isinstance(budget_mb, (int, float)) and budget_mb > 0):
+        raise ValueError(f"budget_mb must be a number > 0 [MB], got {budget_mb!r}")
+    runs, out = Path(runs), Path(out)
+    dirs = _pack_dirs(runs, table)
+    plan = _pack_plan(dirs, n_snapshots)
+    size = sum(src.stat().st_size for src, _ in plan)
+    if size > budget_mb * 1e6:
+        raise ValueError(f"the bundle would be {size / 1e6:.1f} MB, above the budget of {budget_mb:g} MB "
+                         f"({len(dirs)} runs, {n_snapshots} snapshots each): keep fewer snapshots "
+                         f"(--snapshots) or raise --budget-mb")
+    tmp = out.with_name(f".tmp-{os.getpid()}-{out.name}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for src, rel in plan:
+        (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, tmp / rel)
+    index = [_pack_entry(d) for d in dirs]
+    atomic_write_json(tmp / "dataset.json", {"format": "dem-reference dataset bundle", "table": table,
+                                             "runs": index, "versions": versions(),
+                                             "n_snapshots_per_run": n_snapshots, "size_bytes": size})
+    if out.exists():
+        old = out.with_name(f".old-{os.getpid()}-{out.name}")
+        out.rename(old)
+        tmp.rename(out)
+        shutil.rmtree(old)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.rename(out)
+    progress(f"bundle {out!s}: {len(dirs)} runs, {n_snapshots} snapshot(s) each, "
+             f"{size / 1e6:.2f} MB (budget {budget_mb:g} MB)")
     return out
+
+
+def _pack_entry(d: Path) -> dict:
+    meta = json.loads((d / "metadata.json").read_text())
+    prov = json.loads((d / "provenance.json").read_text()) if (d / "provenance.json").is_file() else {}
+    return {"name": d.name, "flow": meta["parameters"]["flow"]["kind"],
+            "seed": meta["seed"], "status": meta.get("status"),
+            "command": prov.get("command"),
+            "wall_time_s": prov.get("wall_time_s") or
+            meta.get("performance_last_session", {}).get("wall_time_s"),
+            "engine": meta.get("engine"), "git_commit": meta.get("git_commit")}
 
 
 def main(argv=None) -> int:
@@ -379,7 +442,9 @@ def main(argv=None) -> int:
     k.add_argument("--runs", type=Path, required=True)
     k.add_argument("--out", type=Path, required=True)
     k.add_argument("--table", choices=sorted(TABLES), default=None)
-    k.add_argument("--snapshots", type=int, default=2)
+    k.add_argument("--snapshots", type=int, default=2, help="snapshots kept per run (default 2)")
+    k.add_argument("--budget-mb", type=float, default=PACK_BUDGET_MB,
+                   help=f"refuse a bundle above this size [MB] (default {PACK_BUDGET_MB:g})")
     ls = sub.add_parser("list", help="print the table")
     ls.add_argument("--table", choices=sorted(TABLES), default="full")
     a = p.parse_args(argv)
@@ -392,7 +457,8 @@ def main(argv=None) -> int:
             if any(v.startswith("failed") for v in res.values()):
                 return 1
         elif a.command == "pack":
-            print(pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots))
+            pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots, budget_mb=a.budget_mb,
+                 progress=lambda line: print(line, flush=True))
         else:
             for e in TABLES[a.table]:
                 f = e.spec.flow

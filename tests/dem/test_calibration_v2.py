@@ -215,3 +215,35 @@ def test_extract_skips_incomplete_and_running_runs(le_run, tmp_path):
     with pytest.raises(ValueError, match=r"--only \['nope'\]: no such run directory"):
         dataset.extract_runs(root, only="nope")
     assert dataset.main(["extract", str(root), "--only", "done"]) == 0
+
+
+def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tmp_path):
+    root = tmp_path / "runs"
+    _copy_run(le_run, root / "ps")
+    _copy_run(pois_run, root / "pois")
+    assert set(dataset.extract_runs(root, progress=lambda line: None).values()) == {"extracted"}
+    lines = []
+    out = dataset.pack(root, tmp_path / "bundle", progress=lines.append)
+    index = json.loads((out / "dataset.json").read_text())
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file() and p.name != "dataset.json")
+    assert index["size_bytes"] == size < dataset.PACK_BUDGET_MB * 1e6
+    assert lines and "MB (budget 40 MB)" in lines[0]
+    for name in ("ps", "pois"):
+        cal = json.loads((out / name / "calibration.json").read_text())
+        assert cal == json.loads((root / name / "calibration.json").read_text())
+        assert set(cal["cluster_variants"]) == {"vertex", "edge"}
+        assert len(cal["cluster_variants"]["edge"]["floor_per_snapshot"]["largest_fraction"]) == cal["n_snapshots"]
+        assert len(list((out / name / "snapshots").glob("*.npz"))) == 2
+        assert (out / name / "summary.json").is_file() and (out / name / "metadata.json").is_file()
+    assert "cluster_profiles" in json.loads((out / "pois" / "calibration.json").read_text())
+    # above the budget: refused, nothing written
+    with pytest.raises(ValueError, match=r"the bundle would be .* MB, above the budget of 0.01 MB"):
+        dataset.pack(root, tmp_path / "small", budget_mb=0.01)
+    assert not (tmp_path / "small").exists() and not list(tmp_path.glob(".tmp-*"))
+    # a version-1 calibration.json is refused, naming the command that re-makes it
+    cal = json.loads((root / "ps" / "calibration.json").read_text())
+    (root / "ps" / "calibration.json").write_text(json.dumps({**cal, "version": 1}))
+    with pytest.raises(ValueError, match="version 1 without per-snapshot cluster variants"):
+        dataset.pack(root, tmp_path / "old")
+    with pytest.raises(ValueError, match="n_snapshots must be an integer >= 0, got -1"):
+        dataset.pack(root, tmp_path / "neg", n_snapshots=-1)
