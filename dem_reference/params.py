@@ -26,36 +26,16 @@ from dataclasses import dataclass, field
 from collections.abc import Mapping
 from typing import Any, Union
 
+from dem_reference.checks import in_range, integer, positive
+from dem_reference.engine_options import (ENGINES, check_engine_options, effective_engine_options,
+                                          option_fields)
+
 __all__ = ["Grain", "PlaneShear", "Poiseuille", "Numerics", "RunSpec", "Flow",
            "REFERENCE_SOLID_FRACTION", "mean_grain_area", "nominal_width",
            "minimum_width", "spec_from_dict"]
 
 REFERENCE_SOLID_FRACTION = 0.80
 """Solid fraction [-] used to size the box before the run (dense 2D flow)."""
-
-
-def positive(name: str, value, unit: str) -> None:
-    """ValueError naming ``name`` unless ``value`` is a finite number > 0 (not a bool)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or not value > 0:
-        raise ValueError(f"{name} must be a finite number > 0 [{unit}], got {value!r}")
-
-
-def in_range(name: str, value, lo: float, hi: float, unit: str = "-", *,
-             lo_open: bool = False, hi_open: bool = False) -> None:
-    """ValueError naming ``name`` unless ``value`` is a finite number in the range."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    if not ok:
-        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-        raise ValueError(f"{name} must be in {lb}{lo}, {hi}{rb} [{unit}], got {value!r}")
-
-
-def integer(name: str, value, lo: int) -> None:
-    """ValueError naming ``name`` unless ``value`` is an integer >= ``lo`` (not a bool)."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -327,7 +307,6 @@ class RunSpec:
         if not isinstance(self.numerics, Numerics):
             raise TypeError(f"RunSpec.numerics must be Numerics, got {type(self.numerics).__name__}")
         integer("RunSpec.seed", self.seed, 0)
-        from dem_reference.engines import ENGINES, check_engine_options
         if self.engine not in ENGINES:
             raise ValueError(f"RunSpec.engine must be one of {sorted(ENGINES)}, got {self.engine!r}")
         try:
@@ -343,7 +322,6 @@ class RunSpec:
     def effective_engine_options(self) -> dict[str, Any]:
         """Every option of the engine with the value this run uses (defaults plus
         :attr:`engine_options`); {} for an engine without options."""
-        from dem_reference.engines import effective_engine_options
         return effective_engine_options(self.engine, self.engine_options)
 
     def to_dict(self) -> dict[str, Any]:
@@ -366,7 +344,6 @@ _UNITS = {
 def units_of(spec: RunSpec) -> dict[str, str]:
     """Unit of every parameter field, by dotted name (``flow.pressure`` -> ``N/m``), and of
     every option of the engine (``engine_options.dt_tc`` -> ``t_c``; none for pymunk)."""
-    from dem_reference.engines import option_fields
     out: dict[str, str] = {}
 
     def walk(prefix, obj):

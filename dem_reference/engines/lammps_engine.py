@@ -84,12 +84,11 @@ import platform
 import sys
 import tempfile
 import time as _time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from dem_reference.flows import System
-from dem_reference.params import in_range, integer
+from dem_reference.engine_options import LammpsOptions
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 __all__ = ["LammpsEngine", "LammpsOptions", "load_lammps", "contact_time", "options_from_state",
@@ -137,50 +136,6 @@ def load_lammps():
                               f"({exc}); {INSTALL_HINT}") from exc
         _lammps_module = lammps
     return _lammps_module
-
-
-@dataclass(frozen=True)
-class LammpsOptions:
-    """Numerical options of the LAMMPS adapter (dimensionless), the one source of their defaults.
-
-    A run sets them through :attr:`dem_reference.params.RunSpec.engine_options` (the CLI:
-    ``--engine-option KEY=VALUE``); the run metadata records all of them, with the unit of
-    each (``field(metadata={"unit": ...})``) in its units table.
-
-    Attributes:
-        kappa: P / k_n, the typical relative overlap (the paper's P/E = 1e-3) [-].
-        tangential_stiffness_ratio: k_t / k_n [-].
-        tangential_damping_ratio: Tangential over normal damping coefficient
-            (``x_gamma_t`` of ``linear_history``) [-].
-        dt_tc: Time step in units of the contact time of the two smallest grains [t_c].
-        skin_d: Neighbour-list skin in units of d [d].
-        barostat_steps: Lees-Edwards: steps between two barostat updates of the box
-            height [steps].
-        barostat_max_step: Largest |change of ln ly| per barostat update, in units of
-            kappa (an affine step changes the vertical overlaps by about that times d,
-            so it must stay below the typical overlap kappa d) [kappa].
-        top_margin: Walls: room above the top wall in units of the initial height [H0].
-    """
-
-    kappa: float = field(default=1.0e-3, metadata={"unit": "-"})
-    tangential_stiffness_ratio: float = field(default=0.5, metadata={"unit": "-"})
-    tangential_damping_ratio: float = field(default=0.5, metadata={"unit": "-"})
-    dt_tc: float = field(default=0.02, metadata={"unit": "t_c"})
-    barostat_steps: int = field(default=20, metadata={"unit": "steps"})
-    barostat_max_step: float = field(default=0.2, metadata={"unit": "kappa"})
-    skin_d: float = field(default=0.2, metadata={"unit": "d"})
-    top_margin: float = field(default=0.5, metadata={"unit": "H0"})
-
-    def __post_init__(self) -> None:
-        in_range("LammpsOptions.kappa", self.kappa, 0.0, 0.1, lo_open=True)
-        in_range("LammpsOptions.tangential_stiffness_ratio", self.tangential_stiffness_ratio,
-                  0.0, 10.0, lo_open=True)
-        in_range("LammpsOptions.tangential_damping_ratio", self.tangential_damping_ratio, 0.0, 10.0)
-        in_range("LammpsOptions.dt_tc", self.dt_tc, 0.0, 0.2, lo_open=True)
-        in_range("LammpsOptions.skin_d", self.skin_d, 0.0, 2.0, lo_open=True)
-        in_range("LammpsOptions.barostat_max_step", self.barostat_max_step, 0.0, 10.0, lo_open=True)
-        integer("LammpsOptions.barostat_steps", self.barostat_steps, 1)
-        in_range("LammpsOptions.top_margin", self.top_margin, 0.0, 10.0, lo_open=True)
 
 
 def contact_time(mass_eff: float, k_n: float, restitution: float) -> float:
