@@ -2,92 +2,26 @@
 
 ``nonlocal_fem.app.case`` reads each TOML table into a dataclass or a builder function
 whose parameters are the table's keys (the Python signatures are the one source of
-defaults). This extension introspects those targets (``case.TABLES``, the ``kind``
-registries ``LAWS``, ``CLOSURES``, ``FLOWS``, ``BCS``, the mesh builders, the solver
-options) and writes ``user-guide/case-reference.md`` before Sphinx reads the sources:
-names, types, defaults and the descriptions of the Google-style ``Attributes:`` /
-``Args:`` sections. A table that the generator does not know yet is still listed (with
-the case module's own description), so a new table cannot go missing silently.
+defaults), and checks the numbers against its ranges. :mod:`nonlocal_fem.app.schema`
+reads those sources into rows (key, type, default, allowed values, meaning: the
+``Attributes:`` / ``Args:`` sections of the docstrings); this extension writes them as
+``user-guide/case-reference.md`` before Sphinx reads the sources. The templates of
+``nonlocal-fem new`` come from the same rows. A table that the generator does not know
+yet is still listed, so a new table cannot go missing silently.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
-import re
 import textwrap
-import typing
 from pathlib import Path
 
 OUT = "user-guide/case-reference.md"
-_MISSING = object()
-
-# Descriptions for parameters whose function has no ``Args:`` section (the mesh
-# builders); a docstring description, where there is one, wins.
-FALLBACK = {
-    "H": "length of the domain along y [m]", "n": "number of cells",
-    "y0": "coordinate of the bottom boundary [m]", "Lx": "length along x [m]",
-    "nx": "cells along x", "ny": "cells along y",
-    "cell": '"triangle" or "quadrilateral"',
-    "diagonal": 'how squares are cut into triangles: "right", "left", "crossed", '
-                '"left/right", "right/left" ("crossed" puts no cell with two edges on '
-                'the boundary at a corner: use it for two no-slip walls meeting)',
-    "path": "mesh file (.msh or .geo for gmsh, .xdmf), relative to the case file",
-    "gdim": "geometric dimension of the mesh (1 or 2)",
-    "size_factor": "gmsh Mesh.MeshSizeFactor: element sizes of a .geo script times this "
-                   "factor (> 1: coarser)",
-    "mesh_name": "name of the mesh in the XDMF file",
-    "facet_name": "name of the facet tags in the XDMF file (none: no tags)",
-    "names": "table {boundary name = tag value} (XDMF stores no names)",
-    "where": "boundary name or tag",
-    "ell": "the cluster size [m], > 0",
-}
-
-
-def _doc_fields(obj) -> dict[str, str]:
-    """{name: description} from the ``Attributes:`` or ``Args:`` section of a docstring."""
-    doc = inspect.getdoc(obj) or ""
-    out: dict[str, str] = {}
-    section = False
-    current = None
-    for line in doc.splitlines():
-        if re.match(r"^(Attributes|Args|Arguments|Parameters):\s*$", line):
-            section, current = True, None
-            continue
-        if section and re.match(r"^\S", line):  # the next section or prose
-            section = False
-        if not section:
-            continue
-        m = re.match(r"^\s{4}(\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
-        if m:
-            current = m.group(1)
-            out[current] = m.group(2).strip()
-        elif current and line.strip():
-            out[current] += " " + line.strip()
-    return out
-
-
-def _summary(obj) -> str:
-    doc = inspect.getdoc(obj) or ""
-    para = doc.split("\n\n")[0]
-    return " ".join(para.split())
-
-
-def _type_text(annotation) -> str:
-    if annotation is inspect.Parameter.empty or annotation is dataclasses.MISSING:
-        return ""
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", None)
-    if text is None or "[" in str(annotation) or "|" in str(annotation):
-        text = str(annotation)
-    text = str(text).replace("typing.", "").replace("collections.abc.", "")
-    text = text.replace("numpy.ndarray", "array").replace("np.ndarray", "array")
-    text = re.sub(r"<class '(\w+)'>", r"\1", text)
-    text = re.sub(r"\b(ndarray|array)\b", "list of numbers", text)  # a TOML array
-    return text.replace("NoneType", "None")
 
 
 def _default_text(value) -> str:
-    if value is _MISSING:
+    from nonlocal_fem.app.schema import REQUIRED
+    if value is REQUIRED:
         return "*required*"
     if isinstance(value, bool):
         return f"`{str(value).lower()}`"
@@ -102,34 +36,14 @@ def _default_text(value) -> str:
     return f"`{value!r}`"
 
 
-def parameters(target, skip=("comm",)) -> list[tuple[str, str, str, str]]:
-    """[(key, type, default, description)] of a dataclass's init fields or a function's
-    parameters."""
-    docs = _doc_fields(target)
-    rows = []
-    if dataclasses.is_dataclass(target):
-        try:
-            hints = typing.get_type_hints(target)
-        except Exception:  # an annotation that cannot be evaluated: keep its text
-            hints = {}
-        for f in dataclasses.fields(target):
-            if not f.init or f.name in skip:
-                continue
-            if f.default is not dataclasses.MISSING:
-                default = f.default
-            elif f.default_factory is not dataclasses.MISSING:
-                default = f.default_factory()
-            else:
-                default = _MISSING
-            rows.append((f.name, _type_text(hints.get(f.name, f.type)), _default_text(default),
-                         docs.get(f.name, "") or FALLBACK.get(f.name, "")))
-    else:
-        for name, p in inspect.signature(target).parameters.items():
-            if name in skip:
-                continue
-            default = _MISSING if p.default is inspect.Parameter.empty else p.default
-            rows.append((name, _type_text(p.annotation), _default_text(default), docs.get(name, "") or FALLBACK.get(name, "")))
-    return rows
+def _rows(keys) -> list[tuple[str, str, str, str, str]]:
+    """(key, type, default, allowed, meaning) of schema Keys."""
+    return [(k.name, k.type, _default_text(k.default), k.allowed, k.meaning) for k in keys]
+
+
+def _summary(obj) -> str:
+    doc = inspect.getdoc(obj) or ""
+    return " ".join(doc.split("\n\n")[0].split())
 
 
 def _cell(text: str) -> str:
@@ -137,11 +51,12 @@ def _cell(text: str) -> str:
 
 
 def table(rows, kind: str | None = None) -> str:
-    lines = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    lines = ["| key | type | default | allowed | meaning |", "|---|---|---|---|---|"]
     if kind is not None:
-        lines.append(f'| `kind` | str | *required* | `"{kind}"` |')
-    for key, typ, default, desc in rows:
-        lines.append(f"| `{key}` | {_cell(typ)} | {_cell(default)} | {_cell(desc)} |")
+        lines.append(f'| `kind` | str | *required* | `"{kind}"` | |')
+    for key, typ, default, allowed, desc in rows:
+        lines.append(f"| `{key}` | {_cell(typ)} | {_cell(default)} | {_cell(allowed)} | "
+                     f"{_cell(desc)} |")
     return "\n".join(lines)
 
 
@@ -149,7 +64,10 @@ def _qualname(obj) -> str:
     return f"{obj.__module__}.{obj.__qualname__}"
 
 
-def _kinds(title: str, table_name: str, registry: dict, skip=("comm",), note: str = "") -> list[str]:
+def _kinds(title: str, table_name: str, registry: dict, note: str = "") -> list[str]:
+    """A table with kinds: each kind's keys as the case module takes them
+    (:func:`nonlocal_fem.app.schema.keys`)."""
+    from nonlocal_fem.app.schema import keys
     out = [f"## `[{table_name}]`: {title}", ""]
     if note:
         out += [note, ""]
@@ -157,7 +75,7 @@ def _kinds(title: str, table_name: str, registry: dict, skip=("comm",), note: st
     for kind, target in registry.items():
         out += [f"### `kind = \"{kind}\"`", "",
                 f"{_summary(target)} ({{py:obj}}`{_qualname(target)}`)", "",
-                table(parameters(target, skip), kind), ""]
+                table(_rows(keys(table_name, kind)), kind), ""]
     return out
 
 
@@ -169,7 +87,6 @@ def _layout(case) -> str:
 def render() -> str:
     from nonlocal_fem.app import case
     from nonlocal_fem import coupled
-    from nonlocal_fem.fem.solve import SolverOptions
     from nonlocal_fem.model.rheology import Grain
 
     lines = [
@@ -195,16 +112,25 @@ def render() -> str:
         "",
     ]
     known = set()
+    from nonlocal_fem.app.schema import keys, kinds
 
-    builders = case._mesh_builders()
-    lines += _kinds("the mesh", "mesh", builders,
+    lines += ["## `[params]`: parameters from a calibration", "",
+              "Optional. `from` names the `params.toml` that `nonlocal-fem calibrate` writes "
+              "(relative to the case file); the case takes its `[material]`, `[law]` and "
+              "`[closure]` (its other tables are ignored). A key set both in the case and in "
+              "that file with different values is an error naming both; the case may add keys "
+              "the file does not set (e.g. `[closure] ell_max`); `--set` overrides both.", "",
+              table(_rows(keys("params"))), ""]
+    known.add("params")
+
+    lines += _kinds("the mesh", "mesh", kinds("mesh"),
                     note="Built by one of the mesh builders of {py:mod}`nonlocal_fem.fem.mesh`; "
                          "a `path` is relative to the case file.")
     known.add("mesh")
 
     lines += ["## `[material]`: the grains", "",
               f"{_summary(Grain)} ({{py:obj}}`{_qualname(Grain)}`)", "",
-              table(parameters(Grain)), ""]
+              table(_rows(keys("material"))), ""]
     known.add("material")
 
     lines += _kinds("the local law mu(I)", "law", case.LAWS,
@@ -213,32 +139,23 @@ def render() -> str:
 
     lines += _kinds("the cluster-size closure", "closure", case.CLOSURES,
                     note="Optional; default `kind = \"cluster\"`. Every kind also takes `c`, "
-                         "the window factor of eq. 4 (default `1/24`, square window; `1/32` for "
-                         "a disc). `kind = \"profile\"` takes `path`, a CSV file with columns "
-                         "`s` and `ell` (in m), instead of the arrays `s` and `ell`.")
+                         "the window factor of eq. 4. `kind = \"profile\"` takes `path`, a CSV "
+                         "file with columns `s` and `ell` (in m), instead of the arrays.")
     known.add("closure")
 
     lines += _kinds("the stress field (decoupled problems)", "flow", case.FLOWS,
                     note="Every decoupled kind also takes `wall_velocity` [m/s], the velocity "
                          "at the first boundary, from which the velocity profile is "
-                         "integrated (default 0). `kind = \"uniform\"` takes numbers for `mu` "
-                         "and `P`.")
+                         "integrated. `kind = \"uniform\"` takes numbers for `mu` and `P`.")
     lines += ["### `kind = \"anti-plane\"` (coupled problems)", "",
               f"{_summary(coupled.AntiPlaneProblem)} "
               f"({{py:obj}}`{_qualname(coupled.AntiPlaneProblem)}`): the stress is not known "
               "beforehand; the momentum balance is solved with eq. 4 on a 2D cross-section.",
-              "",
-              "In the case file, `walls` is a list of boundary names (no slip), "
-              "`wall_velocity` a table `{name = m/s}` of moving walls (added to `walls`), "
-              "`free_surfaces` a list of names, `pressure` a number [Pa] or a table "
-              "`[flow.pressure]` (below), `local` a boolean. The fields of the problem:", "",
-              table(parameters(coupled.AntiPlaneProblem, skip=("domain", "model", "bcs")),
-                    "anti-plane"), ""]
-    pressures = {"uniform": coupled.UniformPressure, "hydrostatic": coupled.HydrostaticPressure}
-    for kind, target in pressures.items():
+              "", table(_rows(keys("flow", "anti-plane")), "anti-plane"), ""]
+    for kind, target in kinds("flow.pressure").items():
         lines += [f"#### `[flow.pressure] kind = \"{kind}\"`", "",
                   f"{_summary(target)} ({{py:obj}}`{_qualname(target)}`)", "",
-                  table(parameters(target), kind), ""]
+                  table(_rows(keys("flow.pressure", kind)), kind), ""]
     known.add("flow")
 
     lines += ["## `[[bc]]`: boundary conditions of eq. 4 (repeatable)", "",
@@ -249,27 +166,19 @@ def render() -> str:
     for kind, target in case.BCS.items():
         lines += [f"### `type = \"{kind}\"`", "",
                   f"{_summary(target)} ({{py:obj}}`{_qualname(target)}`)", "",
-                  table(parameters(target)).replace("| key |", "| key |"), ""]
+                  table(_rows(keys("bc", kind))), ""]
     known.add("bc")
 
     lines += ["## `[solver]`: numerical options", "",
               "Decoupled problems: the fields of {py:obj}`nonlocal_fem.fem.solve.SolverOptions`.", "",
-              table(parameters(SolverOptions)), "",
+              table(_rows(keys("solver"))), "",
               "Coupled (`anti-plane`) problems: the fields of "
-              "{py:obj}`nonlocal_fem.coupled.problem.CoupledOptions`, and `mesh_sequence`, a list of "
-              "decreasing coarsening factors > 1 (e.g. `[4, 2]`): the problem is solved on "
-              "meshes that many times coarser first (a rectangle's cells divided, a gmsh "
-              "`.geo` script's element sizes multiplied; {py:func}`nonlocal_fem.coupled.solver.solve_sequence`).",
-              "", table(parameters(coupled.CoupledOptions)), ""]
+              "{py:obj}`nonlocal_fem.coupled.problem.CoupledOptions`, and `mesh_sequence` "
+              "(mesh sequencing, {py:func}`nonlocal_fem.coupled.solver.solve_sequence`).",
+              "", table(_rows(keys("solver", "anti-plane"))), ""]
     known.add("solver")
 
-    lines += ["## `[output]`: what is written", "",
-              "| key | type | default | meaning |", "|---|---|---|---|"]
-    meaning = {"vtx": "write `fields.bp` (VTX, for ParaView)",
-               "figure": "write a figure (`profile.png` in 1D, a map in 2D)"}
-    for key, default in case.OUTPUT_KEYS.items():
-        lines.append(f"| `{key}` | bool | {_default_text(default)} | {meaning.get(key, '')} |")
-    lines.append("")
+    lines += ["## `[output]`: what is written", "", table(_rows(keys("output"))), ""]
     known.add("output")
 
     for t in case.TABLES:

@@ -78,8 +78,14 @@ CLOSURES = {"cluster": rheology.ClusterLength, "constant": rheology.ConstantLeng
 FLOWS = {"plane-shear": flows.PlaneShear, "poiseuille": flows.Poiseuille,
          "incline": flows.Incline, "annular": flows.Annular, "uniform": flows.StressField}
 BCS = {"shear_rate": forms.ShearRate, "flux": forms.Flux, "robin": forms.Robin}
-TABLES = ("mesh", "material", "law", "closure", "flow", "bc", "solver", "output")
-OUTPUT_KEYS = {"vtx": True, "figure": True}
+TABLES = ("params", "mesh", "material", "law", "closure", "flow", "bc", "solver", "output")
+OUTPUT_KEYS = {"vtx": True, "npz": True, "figure": True}
+OUTPUT_MEANING = {"vtx": "write fields.bp (VTX, for ParaView)",
+                  "npz": "write fields.npz (the fields at the DOFs, for Python: "
+                         "nonlocal_fem.io.read_fields)",
+                  "figure": "write a figure (profile.png in 1D, maps in 2D)"}
+PARAMS_TABLES = ("material", "law", "closure")
+"""The tables ``[params] from`` takes from a calibration's params.toml."""
 
 
 # --- number ranges: every number a case sets is checked against one of these -------
@@ -128,6 +134,8 @@ FRACTION = _open(0.0, 1.0)
 SHEAR_RATE = Range(0.0, 1e6, "1/s")
 VELOCITY = Range(-1e3, 1e3, "m/s")
 GRAIN_SIZE = Range(1e-6, 1.0, "m")
+BODY_FORCE = Range(-1e7, 1e7, "N/m^3")
+WINDOW = Range(1e-3, 1.0)          # the window factor c of eq. 4
 RTOL = Range(1e-15, 1.0, hi_open=True)
 ITERATIONS = Range(1, 10_000, integer=True)
 STEPS = Range(0, 1000, integer=True)
@@ -177,6 +185,19 @@ def _ranges() -> dict:
                                       "surface_pressure": PRESSURE, "level": COORDINATE,
                                       "axis": Range(0, 1, integer=True)},
     }
+
+
+@functools.lru_cache(maxsize=1)
+def mesh_ranges() -> dict:
+    """{mesh builder: {key: Range}}: the bounds of mesh.py's own checks (its lengths,
+    coordinates and cell counts), and of the gmsh reader's options."""
+    from nonlocal_fem.fem import mesh
+    length = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
+    coordinate = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
+    cells = Range(1, mesh.MAX_CELLS, integer=True)
+    return {mesh.interval: {"H": length, "n": cells, "y0": coordinate},
+            mesh.rectangle: {"Lx": length, "H": length, "nx": cells, "ny": cells},
+            mesh.read_gmsh: {"gdim": Range(1, 2, integer=True), "size_factor": _open(0.0, 100.0)}}
 
 
 def _number(table: str, key: str, value, allowed: Range | None = None) -> float:
@@ -343,7 +364,8 @@ def _output(data: dict) -> dict:
     out = dict(OUTPUT_KEYS)
     for k, v in _table(data, "output", {}).items():
         if k not in OUTPUT_KEYS or not isinstance(v, bool):
-            raise CaseError(f"[output]: {k} = {_show(v)}; allowed: vtx, figure (true/false)")
+            raise CaseError(f"[output]: {k} = {_show(v)}; allowed: {', '.join(OUTPUT_KEYS)} "
+                            "(true/false)")
         out[k] = v
     return out
 
@@ -508,6 +530,7 @@ class Case:
     wall_velocity: float = 0.0
     output: dict = field(default_factory=lambda: dict(OUTPUT_KEYS))
     source: str = ""
+    provenance: dict = field(default_factory=dict)
 
     def domain(self):
         """Build the mesh (raises CaseError for a missing or unreadable mesh file)."""
@@ -528,7 +551,7 @@ class Case:
         """Everything the case sets, for summary.json."""
         return {"mesh": {"kind": self.mesh_kind, **self.mesh_args}, "model": self.model,
                 "flow": self.flow, "bcs": list(self.bcs), "solver": self.options,
-                "wall_velocity": self.wall_velocity}
+                "wall_velocity": self.wall_velocity, **self.provenance}
 
 
 def _mesh(data: dict, base: Path) -> tuple[str, dict]:
@@ -551,8 +574,9 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
             raise CaseError(f"[mesh]: path = {_show(args['path'])} must name a mesh file (a string)")
         args["path"] = str((base / args["path"]).resolve())
     if kind == "gmsh":
-        _number("mesh", "gdim", args.get("gdim", 2), Range(1, 2, integer=True))
-        _number("mesh", "size_factor", args.get("size_factor", 1.0), _open(0.0, 100.0))
+        for key, allowed in mesh_ranges()[mesh.read_gmsh].items():
+            if key in args:
+                _number("mesh", key, args[key], allowed)
     return kind, args
 
 
@@ -564,7 +588,7 @@ def _model(data: dict, base: Path) -> rheology.NonlocalModel:
     law = _make("law", law_cls, _check("law", law_t, law_cls))
 
     cl = _table(data, "closure", {"kind": "cluster"})
-    c = _number("closure", "c", cl.pop("c", 1.0 / 24.0), Range(1e-3, 1.0))
+    c = _number("closure", "c", cl.pop("c", 1.0 / 24.0), WINDOW)
     ckind = _kind("closure", cl, CLOSURES)
     cls = CLOSURES[ckind]
     if ckind == "profile" and "path" in cl:
@@ -596,15 +620,36 @@ def _extent(kind: str, args: dict) -> tuple | None:
     return None
 
 
-def parse_case(data: dict, base: Path = Path(".")) -> Case:
-    """Validate a case given as a dict (the parsed TOML)."""
-    from nonlocal_fem.fem.solve import SolverOptions
+def parse_case(data: dict, base: Path = Path("."), overrides=()) -> Case | CoupledCase:
+    """Validate a case given as a dict (the parsed TOML).
 
+    Args:
+        data: The case's tables.
+        base: The folder relative paths start from (the case file's).
+        overrides: ``"table.key=value"`` strings (``--set``), applied after ``[params]``
+            (:func:`apply_overrides`).
+    """
     if not isinstance(data, dict):
         raise CaseError(f"a case is a table of tables, got {_show(data)}")
     unknown = set(data) - set(TABLES)
     if unknown:
         raise CaseError(f"unknown table(s) {sorted(unknown)}; allowed: {', '.join(TABLES)}")
+    first = [o for o in overrides if str(o).strip().startswith("params.")]
+    data, applied = apply_overrides(data, first)      # --set params.from=... first
+    rest = [o for o in overrides if o not in first]
+    data, params_from = _with_params(data, base, {str(o).partition("=")[0].strip() for o in rest})
+    data, rest = apply_overrides(data, rest)
+    applied.update(rest)
+    provenance = {"params_from": params_from} if params_from else {}
+    if applied:
+        provenance["overrides"] = applied
+    case = _parse(data, base)
+    return dataclasses.replace(case, provenance=provenance) if provenance else case
+
+
+def _parse(data: dict, base: Path) -> Case | CoupledCase:
+    from nonlocal_fem.fem.solve import SolverOptions
+
     kind, mesh_args = _mesh(data, base)
     fl = _table(data, "flow")
     model = _model(data, base)
@@ -617,11 +662,7 @@ def parse_case(data: dict, base: Path = Path(".")) -> Case:
         return _parse_anti_plane(data, fl, kind, mesh_args, model)
     wall_velocity = _number("flow", "wall_velocity", fl.pop("wall_velocity", 0.0), VELOCITY)
     fcls = FLOWS[_kind("flow", fl, FLOWS)]
-    fkw = _check("flow", fl, fcls)
-    if fcls is flows.StressField:
-        for k in ("mu", "P"):
-            _number("flow", k, fkw.get(k), _ranges()[flows.StressField][k])
-    flow = _make("flow", fcls, fkw)
+    flow = _make("flow", fcls, _check("flow", fl, fcls))
     if extent is not None:
         given = ", ".join(f"{k} = {mesh_args[k]:g}" for k in ("y0", "H") if k in mesh_args)
         gdim = 1 if kind == "interval" else 2
@@ -650,6 +691,7 @@ class CoupledCase:
     source: str = ""
     kind: str = "anti-plane"
     mesh_sequence: tuple = ()
+    provenance: dict = field(default_factory=dict)
 
     def domain(self, coarsen: float = 1.0):
         """The mesh, or one ``coarsen`` times coarser (cells a side divided for a
@@ -682,7 +724,8 @@ class CoupledCase:
     def parameters(self) -> dict:
         return {"mesh": {"kind": self.mesh_kind, **self.mesh_args}, "model": self.model,
                 "flow": {"kind": "anti-plane", **self.flow}, "bcs": list(self.bcs),
-                "solver": self.options, "mesh_sequence": list(self.mesh_sequence)}
+                "solver": self.options, "mesh_sequence": list(self.mesh_sequence),
+                **self.provenance}
 
 
 def _names(table: str, key: str, value) -> tuple:
@@ -710,8 +753,7 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
         raise CaseError(f"[flow]: wall_velocity = {_show(moving)} must be a table {{name = m/s}}")
     for name, value in moving.items():
         walls[name] = _number("flow", f"wall_velocity.{name}", value, VELOCITY)
-    body_force = _number("flow", "body_force", fl.get("body_force", 0.0),
-                         Range(-1e7, 1e7, "N/m^3"))
+    body_force = _number("flow", "body_force", fl.get("body_force", 0.0), BODY_FORCE)
     if body_force == 0 and not any(v != 0 for v in walls.values()):
         raise CaseError("[flow]: body_force = 0 and no moving wall (wall_velocity): nothing drives "
                         "the flow; set body_force != 0 [N/m^3] or a wall velocity [m/s]")
@@ -761,11 +803,8 @@ def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
     return tuple(float(v) for v in value)
 
 
-def load_case(path) -> Case:
-    """Read and validate a TOML case file (UTF-8). Every problem is a CaseError whose
-    message starts with the file's name."""
-    path = Path(path)
-    where = f"case file {str(path)!r}"
+def _read_toml(path: Path, where: str) -> dict:
+    """A UTF-8 TOML file as a dict; CaseError starting with ``where`` otherwise."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -778,11 +817,152 @@ def load_case(path) -> Case:
         raise CaseError(f"{where} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
                         f"{exc.start}): save it as UTF-8") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{where} is not valid TOML: {exc}") from None
+
+
+def load_case(path, overrides=()) -> Case | CoupledCase:
+    """Read and validate a TOML case file (UTF-8), with ``--set`` ``overrides``
+    (:func:`apply_overrides`). Every problem is a CaseError whose message starts with
+    the file's name."""
+    path = Path(path)
+    where = f"case file {str(path)!r}"
+    data = _read_toml(path, where)
     try:
-        case = parse_case(data, path.parent)
+        case = parse_case(data, path.parent, overrides)
     except CaseError as exc:
         raise CaseError(f"{where}: {exc}") from exc
     return dataclasses.replace(case, source=str(path.resolve()))
+
+
+# --- [params] from = "params.toml" and --set table.key=value ---------------------------
+
+
+def _with_params(data: dict, base: Path, overridden=frozenset()) -> tuple[dict, str | None]:
+    """``[params] from = FILE``: the case with [material], [law] and [closure] of a
+    calibration (the params.toml of ``nonlocal-fem calibrate``; its other tables are
+    ignored), and the file's resolved path. A key set both in the case and in the file
+    (with different values) is an error naming both; the case may add keys the file
+    does not set (e.g. ``[closure] ell_max``); a key ``--set`` overrides (``overridden``,
+    ``"table.key"``) is no conflict."""
+    if "params" not in data:
+        return data, None
+    p = _table(data, "params")
+    for key in p:
+        if key != "from":
+            raise CaseError(f"[params]: unknown key {key!r} = {_show(p[key])}; allowed keys: from")
+    src = p.get("from")
+    if not (isinstance(src, str) and src):
+        raise CaseError(f"[params]: from = {_show(src)} must name a calibration file (the "
+                        "params.toml of `nonlocal-fem calibrate`), relative to the case file")
+    path = (base / src).resolve()
+    calib = _read_toml(path, f"[params]: from = {src!r}: {str(path)!r}")
+    taken = {t: calib[t] for t in PARAMS_TABLES if t in calib}
+    if not taken:
+        raise CaseError(f"[params]: from = {src!r}: {str(path)!r} has none of the tables "
+                        f"{', '.join(f'[{t}]' for t in PARAMS_TABLES)} (a params.toml of "
+                        "`nonlocal-fem calibrate` has them)")
+    merged = {k: v for k, v in data.items() if k != "params"}
+    for t, values in taken.items():
+        if not isinstance(values, dict):
+            raise CaseError(f"[params]: from = {src!r}: [{t}] of {str(path)!r} is not a table")
+        inline = data.get(t, {})
+        if not isinstance(inline, dict):
+            continue                       # _table reports it
+        for key in sorted(set(inline) & set(values)):
+            if inline[key] != values[key] and f"{t}.{key}" not in overridden:
+                raise CaseError(
+                    f"[{t}]: {key} = {_show(inline[key])} in the case, but {key} = "
+                    f"{_show(values[key])} in [params] from = {src!r} ({path}): set it in one "
+                    f"place (delete it from the case to take the calibration's; --set "
+                    f"{t}.{key}=... overrides both)")
+        merged[t] = {**values, **inline}
+    return merged, str(path)
+
+
+def _override_target(data: dict, item: str, parts: list[str]) -> tuple[dict, str, str]:
+    """(the table an override writes into, its key, the table's name for messages)."""
+    table = parts[0]
+    if table not in TABLES:
+        raise CaseError(f"--set {item}: unknown table [{table}]; allowed: {', '.join(TABLES)}")
+    if table == "bc":
+        bcs = data.get("bc", [])
+        n = len(bcs) if isinstance(bcs, list) else 0
+        if len(parts) != 3 or not parts[1].isdigit() or not 1 <= int(parts[1]) <= n:
+            raise CaseError(f"--set {item}: a boundary condition is set as bc.N.key=value, N "
+                            f"the [[bc]] block's number (1 to {n} in this case)")
+        return bcs[int(parts[1]) - 1], parts[2], f"bc #{parts[1]}"
+    where = data.setdefault(table, {})
+    if not isinstance(where, dict):
+        raise CaseError(f"--set {item}: [{table}] is not a table in the case")
+    name = table
+    for sub in parts[1:-1]:
+        anti_plane = where.get("kind") == "anti-plane"
+        if (table, sub) not in ((("flow", "pressure"),) if anti_plane else ()) + (
+                ("solver", "petsc_options"),) or name != table:
+            raise CaseError(f"--set {item}: [{name}] has no sub-table {sub!r} (sub-tables: "
+                            "flow.pressure of an anti-plane flow, solver.petsc_options)")
+        if not isinstance(where.get(sub), dict):
+            where[sub] = {} if sub == "petsc_options" else {"kind": "uniform"}
+        where, name = where[sub], f"{name}.{sub}"
+    return where, parts[-1], name
+
+
+def _allowed_keys(data: dict, name: str, where: dict) -> set | None:
+    """The keys [name] takes for its kind (None: not checked here)."""
+    from nonlocal_fem.app import schema
+    if name == "solver.petsc_options":
+        return None
+    table = "bc" if name.startswith("bc #") else name
+    kind_key = "type" if table == "bc" else "kind"
+    default = {"law": "linear", "closure": "cluster"}.get(table)
+    kind = where.get(kind_key, default)
+    if table == "solver":
+        flow = data.get("flow", {})
+        kind = "anti-plane" if isinstance(flow, dict) and flow.get("kind") == "anti-plane" else None
+    elif table not in ("material", "output", "params") and kind not in schema.kinds(table):
+        return None                        # a bad kind: parse_case names it
+    extra = {kind_key} if table not in ("material", "solver", "output", "params") else set()
+    return {k.name for k in schema.keys(table, kind)} | extra
+
+
+def apply_overrides(data: dict, overrides) -> tuple[dict, dict]:
+    """``--set table.key=value`` overrides applied to a copy of the case's tables.
+
+    The value is a TOML value (``flow.H=0.05``, ``closure.kind="cluster"``,
+    ``solver.mesh_sequence=[4, 2]``); ``bc.N.key`` sets a key of the N-th [[bc]] block,
+    ``flow.pressure.key`` and ``solver.petsc_options.key`` keys of those sub-tables.
+    Overrides win over the case and its ``[params]``. Setting ``kind`` to another kind
+    drops the table's keys that the new kind does not take. Returns the new tables and
+    ``{"table.key": value}`` of what was set; an unknown table or key is a CaseError
+    naming it and the allowed ones.
+    """
+    import copy
+    data = copy.deepcopy(data)
+    applied = {}
+    for item in overrides:
+        path, eq, text = str(item).partition("=")
+        parts = path.strip().split(".")
+        if not eq or len(parts) < 2 or not all(parts):
+            raise CaseError(f"--set {item}: expected table.key=value (e.g. --set flow.H=0.05)")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise CaseError(f"--set {item}: {text.strip()!r} is not a TOML value (a string needs "
+                            f"quotes: --set '{path}=\"{text.strip()}\"')") from None
+        where, key, name = _override_target(data, str(item), parts)
+        if key in ("kind", "type"):
+            before = _allowed_keys(data, name, where)
+            where[key] = value
+            after = _allowed_keys(data, name, where)
+            if before is not None and after is not None and before != after:
+                for k in [k for k in where if k not in after]:
+                    del where[k]
+        allowed = _allowed_keys(data, name, where)
+        if allowed is not None and key not in allowed:
+            raise CaseError(f"--set {item}: unknown key {key!r} in [{name}]; allowed keys: "
+                            f"{', '.join(sorted(allowed))}")
+        where[key] = value
+        applied[path.strip()] = value
+    return data, applied

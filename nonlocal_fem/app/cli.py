@@ -1,5 +1,5 @@
 """Command line: ``nonlocal-fem solve CASE.toml --out DIR``, ``nonlocal-fem check CASE.toml``,
-``nonlocal-fem demo``,
+``nonlocal-fem new KIND --out CASE.toml``, ``nonlocal-fem demo``,
 ``nonlocal-fem calibrate RUN... --out params.toml``, ``nonlocal-fem validate --out DIR``.
 
 Thin: parses, calls the library, reports. Every error ends as one line on stderr,
@@ -31,6 +31,19 @@ CALIBRATE_RUNS = (
     "runs; `--table v2` the reference dataset.")
 
 
+SOLVE_HELP = (
+    "Solve a TOML case file (all values SI) and write its results into --out. The tables: "
+    "[mesh] (kind = interval, rectangle, gmsh or xdmf), [material] (d, rho), [law] (linear "
+    "or jop), [closure] (cluster, constant or profile), [flow] (plane-shear, poiseuille, "
+    "incline, annular, uniform, or anti-plane: the coupled problem), [[bc]] blocks, [solver], "
+    "[output]; [params] from = \"params.toml\" takes [material], [law] and [closure] from a "
+    "calibration. `nonlocal-fem new KIND` writes a commented template; the documentation's "
+    "case-file reference lists every key.")
+SET_HELP = ("override a key of the case: the value is a TOML value (--set flow.H=0.05 "
+            "--set 'closure.kind=\"constant\"' --set bc.1.value=30); repeatable, applied in "
+            "order after the case and its [params], recorded in summary.json")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nonlocal-fem", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true",
@@ -39,13 +52,29 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="on an error, show the traceback (of the failing rank) too")
     sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("solve", help="solve a TOML case", parents=[common])
+    s = sub.add_parser("solve", help="solve a TOML case", parents=[common],
+                       description=SOLVE_HELP)
     s.add_argument("case", type=Path)
     s.add_argument("--out", type=Path, required=True,
                    help="output directory (new, empty, or a previous result: replaced whole)")
+    s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help=SET_HELP)
+    s.add_argument("--quiet", action="store_true",
+                   help="no progress lines (errors are still printed)")
     k = sub.add_parser("check", help="read a TOML case and build its mesh and problem, with "
                                      "every check of solve, without solving", parents=[common])
     k.add_argument("case", type=Path)
+    k.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help=SET_HELP)
+    from nonlocal_fem.app.schema import TEMPLATES
+    n = sub.add_parser("new", help="write a commented case-file template of a kind of case",
+                       parents=[common], description="Write a case file to start from: every "
+                       "key of every table with its meaning, unit, allowed values and default "
+                       "(keys left at their default commented out). It passes `nonlocal-fem "
+                       "check` as written. Kinds: " + "; ".join(
+                           f"{k}: {d}" for k, (_, d) in TEMPLATES.items()) + ".")
+    n.add_argument("kind", choices=list(TEMPLATES), metavar="KIND",
+                   help="one of " + ", ".join(TEMPLATES))
+    n.add_argument("--out", type=Path, default=None,
+                   help="the case file to write (never overwritten); default: standard output")
     d = sub.add_parser("demo", help="the main job: verified solves of the canonical flows, "
                                     "with figures", parents=[common])
     d.add_argument("--out", type=Path, default=Path("results/demo"))
@@ -68,11 +97,14 @@ def _parser() -> argparse.ArgumentParser:
 def _command(args) -> int:
     if args.command == "solve":
         from nonlocal_fem.app.case import load_case
-        case = load_case(args.case)
-        run_case(case, args.out)
-        say(f"results in {args.out}/")
+        case = load_case(args.case, args.set)
+        run_case(case, args.out, progress=(lambda m: None) if args.quiet else say)
+        if not args.quiet:
+            say(f"results in {args.out}/")
     elif args.command == "check":
-        say(_check_case(args.case))
+        say(_check_case(args.case, args.set))
+    elif args.command == "new":
+        _new_case(args.kind, args.out)
     elif args.command == "demo":
         from nonlocal_fem.app.demo import run_demo
         return 0 if run_demo(args.out, progress=say) else 1
@@ -96,11 +128,34 @@ def _command(args) -> int:
     return 0
 
 
-def _check_case(path: Path) -> str:
+def _new_case(kind: str, out: Path | None) -> None:
+    """Write the template of ``kind`` to ``out`` (refused if it exists) or stdout."""
+    from nonlocal_fem.app.schema import template
+    from nonlocal_fem.errors import OutputError
+    from nonlocal_fem.parallel import on_rank0
+    text = template(kind)
+    if out is None:
+        say(text.rstrip("\n"))
+        return
+    if out.exists() or out.is_symlink():
+        raise OutputError(f"{out} exists: `new` never overwrites a file; give another --out "
+                          "or delete it first")
+    if on_rank0():
+        try:
+            with open(out, "x", encoding="utf-8") as f:    # x: fails if it appeared meanwhile
+                f.write(text)
+        except FileExistsError:
+            raise OutputError(f"{out} exists: `new` never overwrites a file") from None
+        except OSError as exc:
+            raise OutputError(f"cannot write {out}: {exc.strerror or exc}") from None
+        say(f"wrote {out} (kind {kind}); check it with `nonlocal-fem check {out}`")
+
+
+def _check_case(path: Path, overrides=()) -> str:
     """Parse a case and build its mesh and problem (the checks of a solve, no solve); the
     one-line description of what would be solved."""
     from nonlocal_fem.app.case import load_case
-    case = load_case(path)
+    case = load_case(path, overrides)
     problem = case.problem()
     mesh = problem.domain.mesh
     cells = mesh.topology.index_map(mesh.topology.dim).size_global
