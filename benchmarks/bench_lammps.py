@@ -17,8 +17,10 @@ mu(I) and the grain-weighted mean cluster size (Lees-Edwards, 1000 grains)::
 
 Each point: compaction and ``--warmup`` strain units, then ``--measure`` strain units
 with a snapshot every 0.1 strain; Love-Weber mu (time-averaged stresses, block-averaged
-error), clusters from :mod:`dem_reference.clusters` (grain-weighted mean n and
-ell = sqrt(n) d).
+error), clusters from :mod:`dem_reference.clusters` by the paper's homogeneous protocol
+(:data:`~dem_reference.clusters.PAPER_HOMOGENEOUS`: vertex connectivity, threshold the
+system mean |dv|; its label is printed with the numbers): grain-weighted mean n,
+ell = sqrt(n) d and the largest cluster's share of the grains.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import time
 
 import numpy as np
 
-from dem_reference.clusters import cluster_stats, snapshot_clusters
+from dem_reference.clusters import PAPER_HOMOGENEOUS, cluster_stats, snapshot_clusters
 from dem_reference.engines.lammps_engine import LammpsEngine, LammpsOptions
 from dem_reference.flows import build_system
 from dem_reference.measure import block_average, love_weber_stress
@@ -111,14 +113,15 @@ def mu(args):
         # compaction needs about ln(0.8/0.55)/(0.2 kappa) barostat updates
         n_compact = int(np.log(0.8 / 0.55) / (0.2 * args.kappa) * eng.options.barostat_steps * 1.2)
         eng.step(n_compact + int(10 * args.warmup) * per)
-        sig, nw, ell = [], [], []
+        sig, nw, ell, big = [], [], [], []
         for _ in range(int(10 * args.measure)):
             eng.step(per)
             sn = eng.snapshot()
             sig.append(love_weber_stress(sn))
-            cs = cluster_stats(snapshot_clusters(sn))
+            cs = cluster_stats(snapshot_clusters(sn, protocol=PAPER_HOMOGENEOUS))
             nw.append(cs.n_weighted)
             ell.append(cs.ell_weighted / flow.grain.diameter)
+            big.append(cs.largest_fraction)
         sig = np.array(sig)
         m = abs(sig[:, 0, 1].mean()) / sig[:, 1, 1].mean()
         bm = block_average(np.abs(sig[:, 0, 1]) / sig[:, 1, 1])
@@ -127,6 +130,7 @@ def mu(args):
         if eng.rank == 0:
             print(f"I={inertial:<6g} mu={m:.3f} +- {bm.stderr:.3f}  P/P0={bp.mean:.3f} +- {bp.stderr:.3f}  "
                   f"n_w={bn.mean:.1f} +- {bn.stderr:.1f}  ell_w/d={np.mean(ell):.2f}  "
+                  f"largest={np.mean(big):.3f} of the grains  [clusters: {PAPER_HOMOGENEOUS.label}]  "
                   f"({time.perf_counter() - w:.0f} s, {len(sig)} snapshots)", flush=True)
         eng.close()
 

@@ -23,6 +23,11 @@
 # paper's jammed clusters (Delaunay triangles whose three relative normal velocities are
 # below the mean).
 #
+# Cluster protocol: the paper's literal reading, `PAPER_HOMOGENEOUS` (vertex
+# connectivity: two jammed triangles sharing a grain are one cluster; threshold the mean
+# relative normal velocity of the whole system). Every number and figure below states it;
+# the profiles use `PAPER_PROFILE` (the same with the mean of each layer).
+#
 # This notebook runs a short bi-periodic Lees-Edwards shear at $I = 0.05$ (about 10 s),
 # checks $\mu$ against the paper's local law $\mu = 0.266 + 1.54\,I$, and shows the
 # clusters as in the paper's Fig. 1a.
@@ -36,7 +41,7 @@ import numpy as np
 
 from dem_reference import runs
 from dem_reference.analyze import analyze
-from dem_reference.clusters import cluster_stats, snapshot_clusters
+from dem_reference.clusters import PAPER_HOMOGENEOUS, ClusterProtocol, cluster_stats, snapshot_clusters
 from dem_reference.params import Numerics, PlaneShear, RunSpec
 from dem_reference.plot import plot_snapshot
 
@@ -84,7 +89,10 @@ plt.show()
 
 # %%
 s = analyze(out, plots=False)
-for key in ("mu", "inertial_number", "pressure", "cluster_n_number_mean", "cluster_n_weighted_mean"):
+print(f"cluster statistics by: {s['cluster_protocols']['summary']['label']}; "
+      f"ell_m(y) by: {s['cluster_protocols']['profile']['label']}")
+for key in ("mu", "inertial_number", "pressure", "cluster_n_number_mean", "cluster_n_weighted_mean",
+            "largest_cluster_fraction"):
     print(f"{key:26s} {s[key]['mean']:.4g} +- {s[key]['stderr']:.2g}")
 mu, I = s["mu"]["mean"], s["inertial_number"]["mean"]
 assert abs(mu - (0.266 + 1.54 * I)) < 0.05, (mu, I)      # the paper's local law
@@ -100,9 +108,24 @@ assert s["cluster_n_weighted_mean"]["mean"] > s["cluster_n_number_mean"]["mean"]
 
 # %%
 snap, strain = runs.load_snapshot(runs.snapshot_paths(out)[-1])
-c = snapshot_clusters(snap)
-fig = plot_snapshot(snap, c, None, title=f"Lees-Edwards shear, I = {I:.3f}, strain {strain:.1f}")
+c = snapshot_clusters(snap, protocol=PAPER_HOMOGENEOUS)
+fig = plot_snapshot(snap, c, None, title=f"Lees-Edwards shear, I = {I:.3f}, strain {strain:.1f}\n"
+                                         f"clusters: {PAPER_HOMOGENEOUS.label}")
 plt.show()
+
+# %% [markdown]
+# ## Vertex or edge connectivity
+#
+# The same snapshot with edge connectivity (jammed triangles must share an edge), a
+# stricter variant the paper does not use: the clusters split where they touch at a
+# single grain, and the grain-weighted size drops.
+
+# %%
+EDGE = ClusterProtocol(connectivity="edge")
+for pr in (PAPER_HOMOGENEOUS, EDGE):
+    st = cluster_stats(snapshot_clusters(snap, protocol=pr))
+    print(f"{pr.label:32s} ell_w/d = {st.ell_weighted / spec.flow.grain.diameter:.2f}, "
+          f"largest cluster {st.largest_n} grains ({st.largest_fraction:.2f} of the system)")
 
 # %% [markdown]
 # ## Cluster-size distribution
@@ -111,7 +134,7 @@ plt.show()
 # grain-weighted mean sees.
 
 # %%
-sizes = np.concatenate([snapshot_clusters(runs.load_snapshot(p)[0]).sizes
+sizes = np.concatenate([snapshot_clusters(runs.load_snapshot(p)[0], protocol=PAPER_HOMOGENEOUS).sizes
                         for p in runs.snapshot_paths(out)[-10:]])
 fig, ax = plt.subplots(figsize=(5, 3.2))
 bins = np.unique(np.round(np.logspace(0, np.log10(sizes.max() + 1), 25)))
@@ -119,7 +142,8 @@ ax.hist(sizes, bins=bins, log=True)
 ax.set_xscale("log")
 ax.set_xlabel("cluster size n [grains]")
 ax.set_ylabel("count (last 10 snapshots)")
-st = cluster_stats(c)
-ax.set_title(f"number mean {st.n_mean:.1f}, grain-weighted mean {st.n_weighted:.1f}", fontsize=9)
+st = cluster_stats(c)                              # the snapshot above, PAPER_HOMOGENEOUS
+ax.set_title(f"number mean {st.n_mean:.1f}, grain-weighted mean {st.n_weighted:.1f}\n"
+             f"({PAPER_HOMOGENEOUS.label})", fontsize=9)
 fig.tight_layout()
 plt.show()
