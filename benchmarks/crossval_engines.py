@@ -109,7 +109,9 @@ def main() -> None:
             s = {k: over_seeds(runs, k) for k in ("mu", "pressure", "inertial_number",
                                                   "cluster_ell_weighted_over_d", "jammed_fraction")}
             rows.append((engine, I, s))
-    print(f"\n{'I':>6} {'mu pymunk':>16} {'mu lammps':>16} {'diff/sigma':>10} {'ell pymunk':>14} "
+    from dem_reference.analyze import SUMMARY_PROTOCOL
+    print(f"\nclusters: {SUMMARY_PROTOCOL.label}")
+    print(f"{'I':>6} {'mu pymunk':>16} {'mu lammps':>16} {'diff/sigma':>10} {'ell pymunk':>14} "
           f"{'ell lammps':>14} {'diff/sigma':>10}")
     for I in args.inertial:
         a, b = (next(s for e, i, s in rows if e == eng and i == I) for eng in ("pymunk", "lammps"))
@@ -134,7 +136,8 @@ def main() -> None:
                        [s["cluster_ell_weighted_over_d"]["stderr"] for s in sel], fmt=mk,
                        label=engine, capsize=3)
     ax[0].set(xlabel="I (measured)", ylabel="mu (Love-Weber)", title=f"{args.grains} grains, Lees-Edwards")
-    ax[1].set(xscale="log", yscale="log", xlabel="I", ylabel="grain-weighted ell / d")
+    ax[1].set(xscale="log", yscale="log", xlabel="I", ylabel="grain-weighted ell / d",
+              title=f"clusters: {SUMMARY_PROTOCOL.label}")
     from matplotlib.ticker import NullFormatter
     ax[1].xaxis.set_minor_formatter(NullFormatter())
     for a in ax:
