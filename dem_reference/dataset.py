@@ -5,6 +5,7 @@ whole dataset, or one run, with::
 
     python -m dem_reference.dataset run --out RUNS [--only NAME] [--resume]
     python -m dem_reference.dataset extract RUNS [--only NAME]
+    python -m dem_reference.dataset variants RUNS [--json]
     python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--snapshots 2] [--budget-mb 40]
 
 ``run`` runs each table entry through :func:`dem_reference.runs.run` into ``RUNS/NAME``
@@ -52,7 +53,7 @@ from pathlib import Path
 from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
 
 __all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset",
-           "extract_runs", "pack", "PACK_BUDGET_MB"]
+           "extract_runs", "variant_table", "format_variant_table", "pack", "PACK_BUDGET_MB"]
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,7 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
                 progress=_every(progress_interval_s, entry.name, progress))
         if not (d / "calibration.json").is_file() or not done:
             analyze(d, plots=True)
-            extract(d)
+            extract(d, progress=progress)
         wall = time.perf_counter() - t
         _provenance(d, entry, table, out, wall if not done else None)
         progress(f"{entry.name}: done in {wall:.1f} s")
@@ -294,6 +295,58 @@ def extract_runs(runs, *, only=None, progress=print) -> dict[str, str]:
         progress(f"{name}: extracted (summary.json, {CALIBRATION_FILE} v{cal['version']}) in "
                  f"{time.perf_counter() - t:.0f} s")
     return result
+
+
+def variant_table(runs) -> list[dict]:
+    """Per run with a version-2 ``calibration.json``: its cluster variants side by side.
+
+    Returns:
+        One dict per run (sorted by name): ``name``, ``kind``, ``n_grains``, ``what``
+        (``"I = ..."``, the measured inertial number, or ``"g = ..."``), and per variant
+        key of ``calibration.json`` ``{"ell_w_d", "floor_d", "largest_fraction"}``, each
+        ``[mean, stderr]`` (sizes in d). Runs without it are left out.
+    """
+    rows = []
+    for cal_path in sorted(Path(runs).glob("*/calibration.json")):
+        d = cal_path.parent
+        cal = json.loads(cal_path.read_text())
+        if cal.get("version", 0) < 2 or not (d / "summary.json").is_file():
+            continue
+        meta = json.loads((d / "metadata.json").read_text())
+        flow = meta["parameters"]["flow"]
+        diam = flow["grain"]["diameter"]
+        s = json.loads((d / "summary.json").read_text())
+        what = (f"I = {s['inertial_number']['mean']:.3g}" if flow["kind"] == "plane-shear"
+                else f"g = {flow['body_force']:g}")
+        row = {"name": d.name, "kind": flow["kind"], "n_grains": flow["n_grains"], "what": what}
+        for key, e in cal["cluster_variants"].items():
+            def scaled(pair, f=1.0):
+                return [None if v is None else v * f for v in pair]
+            row[key] = {"ell_w_d": scaled(e["mean"]["ell_weighted"], 1 / diam),
+                        "floor_d": scaled(e["floor_mean"]["ell_weighted"], 1 / diam),
+                        "largest_fraction": scaled(e["mean"]["largest_fraction"])}
+        rows.append(row)
+    return rows
+
+
+def format_variant_table(rows) -> str:
+    """Text table of :func:`variant_table` (mean +- stderr; sizes in d)."""
+    def pm(pair, fmt):
+        return "n/a" if pair[0] is None else (fmt.format(pair[0]) + " +- "
+                                              + ("n/a" if pair[1] is None else fmt.format(pair[1])))
+    keys = sorted({k for r in rows for k in r if isinstance(r[k], dict)}, key=lambda k: k != "vertex")
+    head = f"{'run':18s} {'N':>6s} {'I or g':>12s}"
+    for k in keys:
+        head += f" | {k + ': ell_w/d':>16s} {'floor/d':>14s} {'largest':>16s}"
+    lines = [head]
+    for r in rows:
+        line = f"{r['name']:18s} {r['n_grains']:>6d} {r['what']:>12s}"
+        for k in keys:
+            v = r[k]
+            line += (f" | {pm(v['ell_w_d'], '{:.2f}'):>16s} {pm(v['floor_d'], '{:.2f}'):>14s} "
+                     f"{pm(v['largest_fraction'], '{:.3f}'):>16s}")
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def _provenance(d: Path, entry: DatasetRun, table: str, out: Path, wall) -> None:
@@ -438,6 +491,9 @@ def main(argv=None) -> int:
     x = sub.add_parser("extract", help="re-make summary.json and calibration.json of existing runs")
     x.add_argument("runs", type=Path, help="directory of the run directories")
     x.add_argument("--only", action="append", help="only this run directory name (repeatable)")
+    t = sub.add_parser("variants", help="print the cluster variants of every run (calibration.json v2)")
+    t.add_argument("runs", type=Path, help="directory of the run directories")
+    t.add_argument("--json", action="store_true", help="print JSON instead of a table")
     k = sub.add_parser("pack", help="bundle analysed runs into a small dataset directory")
     k.add_argument("--runs", type=Path, required=True)
     k.add_argument("--out", type=Path, required=True)
@@ -456,6 +512,9 @@ def main(argv=None) -> int:
             res = extract_runs(a.runs, only=a.only, progress=lambda line: print(line, flush=True))
             if any(v.startswith("failed") for v in res.values()):
                 return 1
+        elif a.command == "variants":
+            rows = variant_table(a.runs)
+            print(json.dumps(rows, indent=1) if a.json else format_variant_table(rows))
         elif a.command == "pack":
             pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots, budget_mb=a.budget_mb,
                  progress=lambda line: print(line, flush=True))

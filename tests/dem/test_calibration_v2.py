@@ -222,6 +222,12 @@ def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tm
     _copy_run(le_run, root / "ps")
     _copy_run(pois_run, root / "pois")
     assert set(dataset.extract_runs(root, progress=lambda line: None).values()) == {"extracted"}
+    rows = {r["name"]: r for r in dataset.variant_table(root)}
+    cal = json.loads((root / "ps" / "calibration.json").read_text())
+    assert rows["ps"]["edge"]["largest_fraction"] == cal["cluster_variants"]["edge"]["mean"]["largest_fraction"]
+    assert rows["ps"]["vertex"]["ell_w_d"][0] == pytest.approx(
+        cal["cluster_variants"]["vertex"]["mean"]["ell_weighted"][0] / 1e-3)
+    assert rows["pois"]["what"] == "g = 40" and "vertex: ell_w/d" in dataset.format_variant_table(rows.values())
     lines = []
     out = dataset.pack(root, tmp_path / "bundle", progress=lines.append)
     index = json.loads((out / "dataset.json").read_text())
