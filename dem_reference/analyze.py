@@ -272,24 +272,7 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
         summary["wall_mu"] = _stat(np.abs(ts["top_fx"][keep]) / ts["top_fy"][keep])
         summary["top_wall_force_over_P_lx"] = _stat(ts["top_fy_mean"][keep] / (flow.pressure * meta["derived"]["lx"]))
     steady = snaps[start:]
-    y0 = float(np.mean([s.box.y0 for s in steady]))
-    # y-periodic: the layers may span at most the smallest period of the snapshots
-    y1 = float((np.min if le else np.mean)([s.box.y0 + s.box.ly for s in steady]))
-    edges = layer_edges(y0, y1, d)
-    prof = layer_profiles(steady, edges, d=d, rho=rho)
-    ell = []
-    for c in pclus[start:]:
-        ell.append(cluster_profile(c, edges).ell_m)
-    with warnings.catch_warnings():       # layers without any cluster grain: NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        ell_m = np.nanmean(np.array(ell), axis=0) if ell else None
-    summary["profiles"] = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
-                           "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
-                           "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),
-                           "ell_m": None if ell_m is None else ell_m.tolist(),
-                           "errors": {k: v.tolist() for k, v in prof.errors.items()},
-                           "errors_definition": "standard errors of the time averages (block "
-                                                "averaging per layer; mu, I: delta method)"}
+    prof, ell_m, summary["profiles"] = _profiles(steady, pclus[start:], d, rho, le)
     if plots:
         from dem_reference.plot import plot_profiles, plot_snapshot
         label = (f"{flow.kind}{' (Lees-Edwards)' if le else ''}, N = {flow.n_grains}, "
@@ -304,6 +287,28 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
     if dest is not None:
         atomic_write_json(dest / "summary.json", jsonable(summary))
     return jsonable(summary)
+
+
+def _profiles(steady, pclus, d: float, rho: float, le: bool):
+    """(layer profiles, ell_m, the summary's ``profiles``) of the steady snapshots and their
+    profile clusters: layers of one d spanning the mean cell (the smallest when y-periodic)."""
+    y0 = float(np.mean([s.box.y0 for s in steady]))
+    # y-periodic: the layers may span at most the smallest period of the snapshots
+    y1 = float((np.min if le else np.mean)([s.box.y0 + s.box.ly for s in steady]))
+    edges = layer_edges(y0, y1, d)
+    prof = layer_profiles(steady, edges, d=d, rho=rho)
+    ell = [cluster_profile(c, edges).ell_m for c in pclus]
+    with warnings.catch_warnings():       # layers without any cluster grain: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ell_m = np.nanmean(np.array(ell), axis=0) if ell else None
+    out = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
+           "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
+           "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),
+           "ell_m": None if ell_m is None else ell_m.tolist(),
+           "errors": {k: v.tolist() for k, v in prof.errors.items()},
+           "errors_definition": "standard errors of the time averages (block "
+                                "averaging per layer; mu, I: delta method)"}
+    return prof, ell_m, out
 
 
 def jsonable(o):

@@ -28,6 +28,11 @@ Pipeline of :func:`find_clusters`, on plain arrays:
    ``n`` is the number of distinct real grains of a cluster (images folded back),
    ``ell = sqrt(n) d`` with ``d`` the mean included diameter.
 
+:func:`find_cluster_variants` measures several protocols and velocity fields (the measured
+one and random floors) of one snapshot on one triangulation: steps 1 and 2 are done once
+(step 2 once per velocity field), steps 3 and 4 per protocol, with the same results as
+separate :func:`find_clusters` calls.
+
 The measurement's free choices are the fields of :class:`ClusterProtocol`; every result
 (:class:`Clusters`, :class:`ClusterStats`, :class:`ClusterProfile`) records the protocol
 it was made with. Wall grains (``kind == WALL``) are excluded by default: triangles
