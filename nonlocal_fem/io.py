@@ -1,8 +1,9 @@
 """Result files and result directories, written all-or-nothing with their metadata.
 
 A solve directory holds ``summary.json`` (schema version, parameters with units,
-diagnostics, package versions), ``profile.csv`` in 1D and ``fields.bp`` (VTX, for
-ParaView) in any dimension, and figures.
+diagnostics, package versions), ``profile.csv`` in 1D, and in any dimension
+``fields.bp`` (VTX, for ParaView) and ``fields.npz`` (the fields at the DOFs, for
+Python: :func:`read_fields`, NumPy only), and figures.
 
 A result directory is written through :class:`ResultDir`: every file goes into a
 temporary sibling ``.NAME.tmp-PID`` and the whole directory is swapped in at the end, so
@@ -29,7 +30,7 @@ import numpy as np
 from nonlocal_fem.errors import OutputError
 
 __all__ = ["SCHEMA_VERSION", "ResultDir", "atomic_write", "write_json", "write_csv", "read_csv",
-           "write_vtx", "versions", "to_jsonable"]
+           "write_vtx", "write_fields", "read_fields", "versions", "to_jsonable"]
 
 SCHEMA_VERSION = 1
 
@@ -134,6 +135,65 @@ def write_vtx(path, functions: list) -> Path:
     with dolfinx.io.VTXWriter(comm, str(path), functions, engine="BP4") as w:
         w.write(0.0)
     return path
+
+
+def write_fields(path, functions) -> Path:
+    """Write scalar Functions at the DOFs of one space as a NumPy ``.npz`` (collective;
+    rank 0 writes; read it with :func:`read_fields`).
+
+    The file holds ``x``, the (n, gdim) DOF coordinates [m] in the global DOF order, and
+    one (n,) array of values per Function, named after it (``functions`` a dict
+    ``{name: Function}`` or a list of named Functions). Every Function is taken on the
+    space of the first, interpolated if it lives on another one; the values are exactly
+    the solution's DOF values, whatever the number of ranks. ``units`` holds the units
+    of the known names (:data:`UNITS`), as a JSON string.
+    """
+    import io as _io
+
+    from nonlocal_fem._dolfinx import dolfinx
+
+    items = dict(functions) if isinstance(functions, dict) else {f.name: f for f in functions}
+    V = next(iter(items.values())).function_space
+    comm, gdim = V.mesh.comm, V.mesh.geometry.dim
+    n = V.dofmap.index_map.size_local
+    values = {}
+    for name, f in items.items():
+        if f.function_space != V:
+            g = dolfinx.fem.Function(V)
+            g.interpolate(f)
+            f = g
+        values[name] = np.array(f.x.array[:n].real)
+    mine = (V.dofmap.index_map.local_range[0], V.tabulate_dof_coordinates()[:n, :gdim], values)
+    parts = comm.gather(mine, root=0)
+    path = Path(path)
+    if comm.rank == 0:
+        parts.sort(key=lambda p: p[0])
+        arrays = {"x": np.vstack([p[1] for p in parts])}
+        for name in values:
+            arrays[name] = np.concatenate([p[2][name] for p in parts])
+        units = {k: UNITS[k] for k in ("y", *values) if k in UNITS}
+        units["x"] = "m"
+        buf = _io.BytesIO()
+        np.savez_compressed(buf, **arrays, units=np.array(json.dumps(units)))
+        atomic_write(path, buf.getvalue())
+    return path
+
+
+def read_fields(path) -> dict[str, np.ndarray]:
+    """Read a ``fields.npz`` written by :func:`write_fields` (or the result directory of
+    a solve that holds one): ``{"x": (n, gdim) DOF coordinates [m], name: (n,) values}``.
+
+    Example::
+
+        from nonlocal_fem.io import read_fields
+        f = read_fields("results/pois")            # or "results/pois/fields.npz"
+        y, gdot = f["x"][:, 0], f["shear_rate"]    # 1D: y [m]; 2D: x, y = f["x"].T
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "fields.npz"
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files if k != "units"}
 
 
 def versions() -> dict[str, str]:
