@@ -18,8 +18,9 @@ Definitions used in the summary:
   connectivity, threshold the mean ``|dv|`` of the whole system); the profile ``ell_m(y)``
   by :data:`PROFILE_PROTOCOL` (the paper's profile reading: the same with the mean
   ``|dv|`` of each horizontal layer, layers of :data:`THRESHOLD_LAYER_D` d spanning the
-  cell, :func:`threshold_layers`); ``summary["cluster_protocols"]`` records both
-  (``ClusterProtocol.to_dict()`` and label) and which summary keys each produced;
+  cell, :func:`threshold_layers`); ``summary["cluster_protocol"]`` records the first and
+  ``summary["profiles"]["ell_m_protocol"]`` the second (``{"protocol":
+  ClusterProtocol.to_dict(), "label", "keys"}``, the keys it produced);
 * the steady state starts where MSER-5 (:func:`~dem_reference.measure.steady_state_start`)
   cuts the per-snapshot series of the quantity that develops: mu in plane shear, the
   mean flowing-grain velocity in Poiseuille flow (whose central mu is ~0 in the plug
@@ -60,7 +61,7 @@ from dem_reference.runs import (CHECKPOINT, SNAPDIR, TIMESERIES, RunError, RunWa
 from dem_reference.snapshot import FLOWING
 
 __all__ = ["analyze", "check_run", "format_summary", "band_of", "shear_rate_of", "snapshot_measures",
-           "steady_start", "threshold_layers", "jsonable", "protocols_record", "SUMMARY_PROTOCOL",
+           "steady_start", "threshold_layers", "jsonable", "protocol_record", "SUMMARY_PROTOCOL",
            "PROFILE_PROTOCOL", "THRESHOLD_LAYER_D"]
 
 SUMMARY_PROTOCOL = PAPER_HOMOGENEOUS
@@ -79,14 +80,15 @@ def threshold_layers(snap, d: float) -> np.ndarray:
     return layer_edges(b.y0, b.y0 + b.ly, THRESHOLD_LAYER_D * d)
 
 
-def protocols_record() -> dict:
-    """``summary["cluster_protocols"]``: each protocol of the summary, its label and its keys."""
-    return {"summary": {"protocol": SUMMARY_PROTOCOL.to_dict(), "label": SUMMARY_PROTOCOL.label,
-                        "keys": ["cluster_n_number_mean", "cluster_n_weighted_mean",
-                                 "cluster_ell_weighted_over_d", "largest_cluster_n",
-                                 "largest_cluster_fraction", "jammed_fraction"]},
-            "profile": {"protocol": PROFILE_PROTOCOL.to_dict(), "label": PROFILE_PROTOCOL.label,
-                        "keys": ["profiles.ell_m"], "threshold_layer_d": THRESHOLD_LAYER_D}}
+def protocol_record(profile: bool = False) -> dict:
+    """``summary["cluster_protocol"]`` (whole-cell statistics) or, with ``profile``,
+    ``summary["profiles"]["ell_m_protocol"]``: the protocol, its label and the keys it made."""
+    if profile:
+        return {"protocol": PROFILE_PROTOCOL.to_dict(), "label": PROFILE_PROTOCOL.label,
+                "keys": ["profiles.ell_m"], "threshold_layer_d": THRESHOLD_LAYER_D}
+    return {"protocol": SUMMARY_PROTOCOL.to_dict(), "label": SUMMARY_PROTOCOL.label,
+            "keys": ["cluster_n_number_mean", "cluster_n_weighted_mean", "cluster_ell_weighted_over_d",
+                     "largest_cluster_n", "largest_cluster_fraction", "jammed_fraction"]}
 
 
 def band_of(snap, lees_edwards: bool) -> tuple[float, float]:
@@ -260,7 +262,7 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
         "largest_cluster_n": _stat([s.largest_n for s in stats[start:]]),
         "largest_cluster_fraction": _stat([s.largest_fraction for s in stats[start:]]),
         "jammed_fraction": _stat([s.jammed_fraction for s in stats[start:]]),
-        "cluster_protocols": protocols_record(),
+        "cluster_protocol": protocol_record(),
         "units": {"pressure": "N/m", "shear_rate": "1/s", "mu": "-", "inertial_number": "-",
                   "cluster_n_number_mean": "grains", "cluster_n_weighted_mean": "grains",
                   "cluster_ell_weighted_over_d": "d", "largest_cluster_n": "grains", "largest_cluster_fraction": "-"},
@@ -304,7 +306,7 @@ def _profiles(steady, pclus, d: float, rho: float, le: bool):
     out = {"y": prof.y.tolist(), "v_x": prof.v_x.tolist(), "shear_rate": prof.shear_rate.tolist(),
            "solid_fraction": prof.solid_fraction.tolist(), "mu": prof.mu.tolist(),
            "pressure": prof.pressure.tolist(), "inertial_number": prof.inertial_number.tolist(),
-           "ell_m": None if ell_m is None else ell_m.tolist(),
+           "ell_m": None if ell_m is None else ell_m.tolist(), "ell_m_protocol": protocol_record(True),
            "errors": {k: v.tolist() for k, v in prof.errors.items()},
            "errors_definition": "standard errors of the time averages (block "
                                 "averaging per layer; mu, I: delta method)"}
@@ -348,10 +350,10 @@ def format_summary(s: dict) -> str:
              f"ell_w/d {pm('cluster_ell_weighted_over_d')}, largest {pm('largest_cluster_n', '{:.0f}')}"
              + (f" ({pm('largest_cluster_fraction', '{:.3f}')} of the grains)"
                 if "largest_cluster_fraction" in s else "")]
-    cp = s.get("cluster_protocols") or {}
+    cp, pp = s.get("cluster_protocol"), (s.get("profiles") or {}).get("ell_m_protocol")
     if cp:
-        lines.append(f"protocol       statistics: {cp['summary']['label']}; "
-                     f"ell_m(y): {cp['profile']['label']}")
+        lines.append(f"protocol       clusters: {cp['label']}"
+                     + (f"; ell_m(y): {pp['label']}" if pp else ""))
     if "wall_mu" in s:
         lines.append(f"walls          mu_wall {pm('wall_mu')}, F_top/(P lx) {pm('top_wall_force_over_P_lx')}")
     if s.get("figures"):

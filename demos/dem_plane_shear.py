@@ -89,8 +89,8 @@ plt.show()
 
 # %%
 s = analyze(out, plots=False)
-print(f"cluster statistics by: {s['cluster_protocols']['summary']['label']}; "
-      f"ell_m(y) by: {s['cluster_protocols']['profile']['label']}")
+print(f"cluster statistics by: {s['cluster_protocol']['label']}; "
+      f"ell_m(y) by: {s['profiles']['ell_m_protocol']['label']}")
 for key in ("mu", "inertial_number", "pressure", "cluster_n_number_mean", "cluster_n_weighted_mean",
             "largest_cluster_fraction"):
     print(f"{key:26s} {s[key]['mean']:.4g} +- {s[key]['stderr']:.2g}")

@@ -162,6 +162,10 @@ def test_version_1_keys_keep_their_value(le_run):
     for key in ("per_snapshot", "floor_per_snapshot"):
         assert all(len(x) == len(steady) for x in v[key].values())
     assert set(v["mean"]) == set(export.VARIANT_FIELDS) and len(v["floor_mean"]["largest_n"]) == 2
+    from dem_reference.analyze import format_summary
+    assert ("protocol       clusters: vertex, 1 x mean |dv| (system); ell_m(y): vertex, 1 x mean "
+            "|dv| (layer)") in format_summary(summary)
+    assert summary["largest_cluster_fraction"]["mean"] == pytest.approx(v["mean"]["largest_fraction"][0])
 
 
 def test_poiseuille_profiles_per_variant(pois_run):
@@ -182,7 +186,9 @@ def test_poiseuille_profiles_per_variant(pois_run):
         b = np.nanmean(np.array(out["cluster_profiles"]["vertex"]["ell_m_per_snapshot"], float), axis=0)
     ok = np.isfinite(a)
     np.testing.assert_allclose(a[ok], b[ok], rtol=1e-9)
-    assert summary["cluster_protocols"]["profile"]["protocol"]["threshold_scope"] == "layer"
+    assert summary["profiles"]["ell_m_protocol"]["protocol"] == export.PROFILE_VARIANTS["vertex"].to_dict()
+    assert summary["cluster_protocol"]["protocol"] == export.VARIANTS["vertex"].to_dict()
+    assert summary["cluster_protocol"]["label"] == "vertex, 1 x mean |dv| (system)"
     assert "cluster_variants" in out and "wall_rates" in out
 
 
