@@ -16,8 +16,7 @@ from nonlocal_fem.parallel import global_min
 from nonlocal_fem.coupled.forms import gradient_floor, velocity_shear_rate, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, Discrete, integral
-from nonlocal_fem.errors import ConvergenceError
-from nonlocal_fem.fem.newton import check_not_jammed, check_shear_rate
+from nonlocal_fem.fem.newton import check_not_jammed, check_shear_rate, rejected
 from nonlocal_fem.model.rheology import JopLaw
 
 __all__ = ["AntiPlaneSolution", "vertex_average", "write_vtx", "section_cut", "cut_figure",
@@ -140,9 +139,8 @@ def _checked_extrema(d: Discrete, gh, mh, attempts: list) -> dict[str, float]:
     check_not_jammed(gmax, d.g_ref, attempts)
     law = d.problem.model.law
     if isinstance(law, JopLaw) and mmax >= law.mu_2:
-        last = attempts[-1] if attempts else {"residuals": [], "reason": 0}
-        raise ConvergenceError(f"the stress ratio reaches {mmax:.4g} >= mu_2 = {law.mu_2}: "
-                               "no steady flow with the Jop law", last["residuals"], last["reason"])
+        raise rejected(f"the stress ratio reaches {mmax:.4g} >= mu_2 = {law.mu_2}: "
+                       "no steady flow with the Jop law", attempts)
     return {"shear_rate_min": gmin, "shear_rate_max": gmax,
             "stress_ratio_min": mmin, "stress_ratio_max": mmax}
 

@@ -45,8 +45,8 @@ from nonlocal_fem.coupled.problem import AntiPlaneProblem, CoupledOptions, Discr
     discretise, petsc_options
 from nonlocal_fem.coupled.start import START_REG, STALL_IT, continue_in, local_flow, \
     newtonian_start, transfer
-from nonlocal_fem.errors import ConvergenceError
-from nonlocal_fem.fem.newton import NewtonRunner, Residual
+from nonlocal_fem.errors import ConvergenceError, Interrupted
+from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual
 
 __all__ = ["solve", "solve_sequence"]
 
@@ -57,7 +57,8 @@ S_STARTS = (1.0 / 4.0, 1.0 / 16.0, 1.0 / 64.0)
 
 
 def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
-          initial: AntiPlaneSolution | None = None) -> AntiPlaneSolution:
+          initial: AntiPlaneSolution | None = None,
+          progress: Callable[[str], None] | None = None) -> AntiPlaneSolution:
     """Solve a coupled anti-plane flow.
 
     Args:
@@ -69,24 +70,46 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
             :func:`solve_sequence`). A non-local initial solved at a larger ``I_reg``
             is continued down to the target from there. If Newton fails from it, the
             solve starts again without it (the attempts record both).
+        progress: Called on rank 0 with one line per Newton iteration (stage, attempt,
+            continuation parameters, iteration, residual norm, elapsed seconds); None:
+            silent.
 
     Raises:
         ValueError: bad data (before any solve).
         ConvergenceError: Newton and the continuations failed, or the field is unphysical.
+        Interrupted: Ctrl-C; its ``state`` is the solution at the last converged step of
+            the non-local stage (``info["stage"]``, ``info["I_reg"]``, ``info["s"]``), or
+            None.
     """
     t_start = time.perf_counter()
     d = discretise(problem, options)
-    newton = NewtonRunner(d.u, d.w_bcs + d.g_bcs, petsc_options(options), options.rtol)
+    newton = NewtonRunner(d.u, d.w_bcs + d.g_bcs, petsc_options(options), options.rtol,
+                          progress=Progress(progress, d.V.mesh.comm),
+                          watch={"I_reg": d.I_reg_c, "s": d.s_c})
+    try:
+        return _solve(d, newton, initial, t_start, progress)
+    except Interrupted:
+        raise
+    except KeyboardInterrupt as exc:
+        raise Interrupted(newton.current, _last_converged(d, newton, t_start)) from exc
+
+
+def _solve(d: Discrete, newton: NewtonRunner, initial, t_start: float,
+           progress) -> AntiPlaneSolution:
+    """The stages of :func:`solve`: the start, the non-local problem, the solution."""
+    problem, options = d.problem, d.options
     _start(d, newton, initial)
     flow_rule = None
     if not problem.local:
+        newton.converged = None  # from here on, a converged attempt is a non-local state
         # the flow rule as a complementarity with mu >= 0 first (coupled.forms), the
         # equality if that fails (a moving wall whose corners carry a velocity jump)
         rules = ("complementarity", "equality") if options.flow_rule == "complementarity" \
             else ("equality",)
         flow_rule = next((r for r in rules if _nonlocal_stage(d, newton, r, initial)), None)
         if flow_rule is None and initial is not None:
-            return _without_initial(problem, options, newton, "Newton failed", t_start)
+            return _without_initial(problem, options, newton, "Newton failed", t_start,
+                                    progress)
         if flow_rule is None:
             newton.fail("non-local problem")
     try:
@@ -95,8 +118,27 @@ def solve(problem: AntiPlaneProblem, options: CoupledOptions = CoupledOptions(),
         if initial is None or problem.local:
             raise
         return _without_initial(problem, options, newton, f"Newton found a rejected root "
-                                f"({str(exc).split(':')[0]})", t_start)
+                                f"({str(exc).split(':')[0]})", t_start, progress)
     sol.info["flow_rule"] = flow_rule  # the form of (K) the non-local solve converged with
+    return sol
+
+
+def _last_converged(d: Discrete, newton: NewtonRunner, t_start: float):
+    """The solution at the last converged non-local attempt, after an interrupt: the field
+    and the regularisation and s it converged at (``info["stage"]``, ``"I_reg"``,
+    ``"s"``); None when there is none or it is a rejected root."""
+    if newton.converged is None or d.problem.local:
+        return None
+    kind, array, values = newton.converged
+    d.u.x.array[:] = array
+    d.u.x.scatter_forward()
+    d.I_reg_c.value, d.s_c.value = values["I_reg"], values["s"]
+    d.options = replace(d.options, I_reg=values["I_reg"])
+    try:
+        sol = finish(d, newton.attempts, t_start)
+    except ConvergenceError:
+        return None
+    sol.info |= {"stage": kind, "s": values["s"], "interrupted": True}
     return sol
 
 
@@ -209,12 +251,13 @@ def _final_step(d: Discrete, newton: NewtonRunner, ok: bool, residual: Residual,
     return ok
 
 
-def _without_initial(problem, options, newton, why: str, t_start) -> AntiPlaneSolution:
+def _without_initial(problem, options, newton, why: str, t_start,
+                     progress) -> AntiPlaneSolution:
     """The solve again from the local-rheology start, after the start from an initial
     solution failed; the failed attempts come first in ``info["attempts"]``."""
     warnings.warn(f"{why} from the initial solution: solving again from the local-rheology "
                   "start", RuntimeWarning, stacklevel=3)
-    sol = solve(problem, options)
+    sol = solve(problem, options, progress=progress)
     sol.info["attempts"][:0] = newton.attempts
     sol.info["newton_iterations"] = sum(a["iterations"] for a in sol.info["attempts"])
     sol.info["solve_seconds"] = time.perf_counter() - t_start
@@ -237,11 +280,16 @@ def solve_sequence(problems, options: CoupledOptions = CoupledOptions(),
             forces, boundary names) should be the same; the coarse solves only give the
             start, so only the last problem's data decide the result.
         options: For every solve (the coarse ones at the soft regularisation).
-        progress: Called with a line after each mesh.
+        progress: Called on rank 0 with the lines of each mesh's :func:`solve`
+            (prefixed ``"mesh i/n: "``) and a line after each mesh; None: silent.
 
     Returns:
         The last mesh's solution; ``info["sequence"]`` lists each mesh's DOFs, Newton
         iterations and seconds (``solve_seconds`` covers them all).
+
+    Raises:
+        Interrupted: Ctrl-C; its ``state`` is the last converged state of the mesh it
+            stopped on, else the solution of the mesh before (None on the first).
     """
     problems = list(problems)
     if not problems:
@@ -251,17 +299,27 @@ def solve_sequence(problems, options: CoupledOptions = CoupledOptions(),
     t = time.perf_counter()
     coarse = replace(options, I_reg=max(options.I_reg, START_REG))
     sol, levels = None, []
+    comm = problems[0].domain.mesh.comm
     for i, p in enumerate(problems):
         last = i == len(problems) - 1
-        sol = solve(p, options if last else coarse, initial=sol)
+        level = f"mesh {i + 1}/{len(problems)}"
+        say = _prefixed(progress, f"{level}: ") if progress is not None and comm.rank == 0 \
+            else None
+        try:
+            sol = solve(p, options if last else coarse, initial=sol, progress=say)
+        except Interrupted as exc:
+            raise Interrupted(f"{level}: {exc.stage}",
+                              exc.state if exc.state is not None else sol) from exc
         levels.append({"ndofs": sol.info["ndofs"], "I_reg": sol.info["I_reg"],
                        "newton_iterations": sol.info["newton_iterations"],
                        "seconds": sol.info["solve_seconds"]})
-        if progress is not None:
-            progress(f"mesh {i + 1}/{len(problems)}: {sol.info['ndofs']} DOFs, "
-                     f"{sol.info['newton_iterations']} Newton iterations, "
-                     f"{sol.info['solve_seconds']:.1f} s")
+        if say is not None:
+            say(f"{sol.info['ndofs']} DOFs, {sol.info['newton_iterations']} Newton "
+                f"iterations, {sol.info['solve_seconds']:.1f} s")
     sol.info["sequence"] = levels
     sol.info["solve_seconds"] = time.perf_counter() - t
     return sol
 
+
+def _prefixed(callback: Callable[[str], None], prefix: str) -> Callable[[str], None]:
+    return lambda line: callback(prefix + line)

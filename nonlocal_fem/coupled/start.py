@@ -51,7 +51,8 @@ def local_flow(d: Discrete, newton: NewtonRunner, I_start: float) -> None:
     # start that is already close, as Picard's, must not make it unreachable
     residual = Residual(ufl.derivative(E, wl, ufl.TestFunction(Vw)))
     newton_w = NewtonRunner(wl, d.w_bcs_collapsed, petsc_options(options, spd=True),
-                            options.rtol, attempts=newton.attempts)  # one history
+                            options.rtol, attempts=newton.attempts,  # one history
+                            progress=newton.progress, watch=newton.watch)
     d.I_reg_c.value = I_start
     ok = newton_w(residual, "local")
     if ok and options.I_reg < I_start:

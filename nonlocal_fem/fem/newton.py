@@ -25,9 +25,9 @@ from nonlocal_fem.errors import ConvergenceError
 from nonlocal_fem.parallel import any_rank
 
 __all__ = ["check_newton_options", "forget_options", "residual_norm", "reference_residual",
-           "snes_attempt", "Residual", "NewtonRunner", "absolute_test", "stall_test",
-           "continuation", "newton_failure", "check_shear_rate", "check_not_jammed",
-           "JAMMED_FRACTION"]
+           "reason_name", "snes_attempt", "Residual", "Progress", "NewtonRunner",
+           "convergence_test", "continuation", "newton_failure", "rejected", "check_shear_rate",
+           "check_not_jammed", "JAMMED_FRACTION"]
 
 # A converged field whose largest shear rate is below this fraction of the rate scale of
 # the data is the jammed root gdot = 0, rejected.
@@ -82,9 +82,16 @@ def reference_residual(F, u, bcs) -> float:
     return max(residual_norm(F, u, bcs), at_rest)
 
 
+def reason_name(reason: int) -> str:
+    """The name of a SNES converged reason (``-6`` -> ``"DIVERGED_LINE_SEARCH"``)."""
+    R = PETSc.SNES.ConvergedReason
+    names = {getattr(R, k): k for k in vars(R) if k.isupper() and k != "ITERATING"}
+    return names.get(int(reason), f"UNKNOWN_{int(reason)}")
+
+
 def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol: float,
                  convergence_test: Callable | None = None, bounds=None, force: bool = False,
-                 max_it: int | None = None) -> tuple[dict, bool]:
+                 max_it: int | None = None, monitor: Callable | None = None) -> tuple[dict, bool]:
     """One Newton attempt on ``F(u) = 0`` from the field in ``u`` (updated in place).
 
     Args:
@@ -98,11 +105,16 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
         bounds: (lower, upper) PETSc Vecs of a variational-inequality Newton.
         force: At least one Newton step, also from a field that meets the tolerance.
         max_it: A lower iteration limit than the options'.
+        monitor: ``monitor(iteration, residual norm)``, called by SNES at every iteration.
 
     Returns:
-        The record ``{"kind", "reason", "iterations", "residuals"}``, and whether the
-        linear solve failed for want of factorisation memory (MUMPS's workspace; read
-        while the problem, which owns the SNES, is alive).
+        The record ``{"kind", "reason", "reason_name", "iterations", "residuals"}``, and
+        whether the linear solve failed for want of factorisation memory (MUMPS's
+        workspace; read while the problem, which owns the SNES, is alive).
+
+    Raises:
+        KeyboardInterrupt: Ctrl-C during the solve (PETSc's error from the callback that
+            received it, turned back into the interrupt).
     """
     prob = dolfinx.fem.petsc.NonlinearProblem(F, u, bcs=bcs, petsc_options_prefix=prefix,
                                               petsc_options=petsc_options)
@@ -117,9 +129,18 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
         snes.setTolerances(max_it=min(max_it, snes.getTolerances()[3]))
     if convergence_test is not None:
         snes.setConvergenceTest(convergence_test(snes))
-    prob.solve()
-    forget_options(prefix, petsc_options)
-    record = {"kind": kind, "reason": int(snes.getConvergedReason()),
+    if monitor is not None:
+        snes.setMonitor(lambda _snes, it, fnorm: monitor(it, fnorm))
+    try:
+        prob.solve()
+    except PETSc.Error as exc:
+        if isinstance(exc.__cause__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
+    finally:
+        forget_options(prefix, petsc_options)
+    reason = int(snes.getConvergedReason())
+    record = {"kind": kind, "reason": reason, "reason_name": reason_name(reason),
               "iterations": int(snes.getIterationNumber()),
               "residuals": [float(r) for r in snes.getConvergenceHistory()[0]]}
     out_of_memory = record["reason"] == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and \
@@ -137,19 +158,57 @@ class Residual:
     reference: float | None = None
 
 
+class Progress:
+    """One line per Newton iteration to a callback, on rank 0 only (``callback`` None:
+    silent): ``"<prefix>stage 3 (nonlocal_s2, s 0.5): Newton 4, |F| 2.1e-09, 12.3 s"``,
+    the stage counting the Newton attempts of the solve, the time from the Progress's
+    creation."""
+
+    def __init__(self, callback: Callable[[str], None] | None, comm, prefix: str = ""):
+        self.callback = callback if comm.rank == 0 else None
+        self.prefix, self.stage = prefix, 0
+        self.start = time.perf_counter()
+
+    def __call__(self, line: str) -> None:
+        if self.callback is not None:
+            self.callback(f"{self.prefix}{line}")
+
+    def monitor(self, label: str) -> Callable | None:
+        """A SNES monitor ``(iteration, |F|)`` for the next attempt (None when silent)."""
+        self.stage += 1
+        if self.callback is None:
+            return None
+        stage = self.stage
+
+        def line(it: int, fnorm: float) -> None:
+            self(f"stage {stage} ({label}): Newton {it}, |F| {fnorm:.2e}, "
+                 f"{time.perf_counter() - self.start:.1f} s")
+        return line
+
+
 class NewtonRunner:
     """Runs Newton attempts on the unknown ``u`` (a :func:`snes_attempt` each) and keeps
     every attempt's record in ``attempts`` (with its ``seconds``).
 
     The tolerance of an attempt is ``rtol`` times its :class:`Residual`'s reference.
     While ``bounds`` is set ((lower, upper) PETSc Vecs), the attempts are a
-    reduced-space variational-inequality Newton.
+    reduced-space variational-inequality Newton. ``floor``: an attempt also converges
+    at the round-off floor of the residual (:func:`convergence_test`). ``progress``
+    (a :class:`Progress`) receives a line per iteration, labelled with the attempt and
+    the values of ``watch`` (``{name: Constant}``). ``converged`` keeps the field and
+    those values after the last converged attempt (``(kind, array, values)``, None
+    before), ``current`` the kind of the attempt running.
     """
 
-    def __init__(self, u, bcs, petsc_options: dict, rtol: float, attempts: list | None = None):
+    def __init__(self, u, bcs, petsc_options: dict, rtol: float, attempts: list | None = None,
+                 *, floor: bool = False, progress: Progress | None = None,
+                 watch: dict | None = None):
         self.u, self.bcs, self.opts, self.rtol = u, bcs, petsc_options, rtol
         self.bounds = None
         self.attempts = [] if attempts is None else attempts
+        self.floor, self.watch = floor, dict(watch or {})
+        self.progress = progress if progress is not None else Progress(None, u.function_space.mesh.comm)
+        self.converged, self.current = None, ""
         self._count = 0
 
     def tolerance(self, residual: Residual, bcs) -> float:
@@ -157,23 +216,29 @@ class NewtonRunner:
             residual.reference = reference_residual(residual.F, self.u, bcs)
         return max(self.rtol * residual.reference, 1e-300)
 
+    def values(self) -> dict:
+        return {k: float(c.value) for k, c in self.watch.items()}
+
     def __call__(self, residual: Residual, kind: str, bcs=None, max_it: int | None = None,
                  stall: int = 0, force: bool = False) -> bool:
         """One Newton attempt from the field in ``u``; ``stall``: give up after that many
-        iterations without halving the residual (:func:`stall_test`; 0: never);
+        iterations without halving the residual (:func:`convergence_test`; 0: never);
         ``force``: at least one Newton step. When MUMPS runs out of its workspace
         (INFOG(1) = -9), the attempt is repeated from the same field with twice, then
         four times that workspace (it is allocated up front, so the default stays small),
         and the later attempts keep the larger workspace."""
         start = self.u.x.array.copy()
+        self.current = kind
         for _ in range(3):
             ok, out_of_memory = self._attempt(residual, kind, bcs, max_it, stall, force)
             if not out_of_memory or "mat_mumps_icntl_14" not in self.opts:
-                return ok
+                break
             extra = self.opts["mat_mumps_icntl_14"]          # % over MUMPS's estimate
             self.opts = self.opts | {"mat_mumps_icntl_14": 2 * (100 + extra) - 100}
             self.attempts[-1]["kind"] += "_out_of_memory"
             self.u.x.array[:] = start
+        if ok:
+            self.converged = (kind, self.u.x.array.copy(), self.values())
         return ok
 
     def _attempt(self, residual, kind, bcs, max_it, stall, force) -> tuple[bool, bool]:
@@ -185,12 +250,14 @@ class NewtonRunner:
             # setFromOptions configures its line search with them
             opts = opts | {"snes_type": "vinewtonrsls"}
         atol = self.tolerance(residual, bcs)
-        test = (lambda snes: stall_test(snes, stall)) if stall else None
+        label = ", ".join([kind] + [f"{k} {v:.3g}" for k, v in self.values().items()])
         t = time.perf_counter()
-        record, out_of_memory = snes_attempt(residual.F, self.u, bcs, kind=kind,
-                                    prefix=f"ap{self._count}_{kind}_", petsc_options=opts,
-                                    atol=atol, convergence_test=test, bounds=self.bounds,
-                                    force=force, max_it=max_it)
+        record, out_of_memory = snes_attempt(
+            residual.F, self.u, bcs, kind=kind, prefix=f"ap{self._count}_{kind}_",
+            petsc_options=opts, atol=atol, bounds=self.bounds, force=force, max_it=max_it,
+            convergence_test=lambda snes: convergence_test(snes, stall=stall, floor=self.floor,
+                                                           force=force),
+            monitor=self.progress.monitor(label))
         record["seconds"] = time.perf_counter() - t
         self.attempts.append(record)
         # decided on all ranks: a NaN on one rank must not send the ranks down different
@@ -204,46 +271,30 @@ class NewtonRunner:
         raise newton_failure(self.attempts, what)
 
 
-def absolute_test(atol: float, max_it: int):
-    """SNES convergence test: converged when ``|F| <= atol`` (CONVERGED_FNORM_ABS), or
-    when ``|F|`` is at its round-off floor ``eps |diag(J)| |x|`` (the rounding of the
-    row sums of the stiffness terms, J the last Jacobian; 600000 cells, wall rate 1e4
-    1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10 of the load 1.8e-5);
-    fails on a NaN/inf residual and after ``max_it`` iterations."""
-    R = PETSc.SNES.ConvergedReason
-    eps = np.finfo(float).eps
-
-    def floor(snes):
-        J = snes.getJacobian()[0]
-        d = J.getDiagonal()
-        d.pointwiseMult(d, snes.getSolution())
-        d.abs()
-        out = eps * d.norm()
-        d.destroy()
-        return out
-
-    def test(snes, it, norms):
-        fnorm = norms[2]
-        if not np.isfinite(fnorm):
-            return R.DIVERGED_FUNCTION_NANORINF
-        if fnorm <= atol:
-            return R.CONVERGED_FNORM_ABS
-        if it > 0 and fnorm <= floor(snes):
-            return R.CONVERGED_FNORM_ABS
-        if it >= max_it:
-            return R.DIVERGED_MAX_IT
-        return R.CONVERGED_ITERATING
-
-    return test
+def _round_off_floor(snes) -> float:
+    """``eps |diag(J) x|``: the rounding of the row sums of the stiffness terms at the
+    solution x (J the last Jacobian), below which no Newton iteration can go (600000
+    cells, wall rate 1e4 1/s: Newton stalls at 2.6e-4, the bound is 9.7e-4, rtol 1e-10
+    of the load 1.8e-5)."""
+    J = snes.getJacobian()[0]
+    d = J.getDiagonal()
+    d.pointwiseMult(d, snes.getSolution())
+    d.abs()
+    out = np.finfo(float).eps * d.norm()
+    d.destroy()
+    return out
 
 
-def stall_test(snes, window: int):
-    """SNES's own test (``atol``, ``rtol``, ``max_it``; no step-size test) plus a stall
-    test: after ``2 window`` iterations, stop (DIVERGED_LOCAL_MIN) once the last
-    ``window`` iterations have not halved the best residual before them. Used for the
-    steps of a continuation: Newton there can be stuck near a minimum of |F| that is not
-    a root, and the continuation then takes a smaller step at once. The convergence
-    criteria are SNES's, unchanged."""
+def convergence_test(snes, *, stall: int = 0, floor: bool = False, force: bool = False):
+    """The SNES convergence test of every attempt, with SNES's tolerances (``atol``,
+    ``rtol`` relative to the first residual, ``max_it``; no step-size test):
+    DIVERGED_FUNCTION_NANORINF on a NaN/inf residual; CONVERGED_FNORM_ABS at ``|F| <=
+    atol``, or (``floor``) at the round-off floor :func:`_round_off_floor`;
+    CONVERGED_FNORM_RELATIVE at ``|F| <= rtol |F_0|``; DIVERGED_MAX_IT after ``max_it``;
+    with ``stall`` > 0, DIVERGED_LOCAL_MIN once, after ``2 stall`` iterations, the last
+    ``stall`` have not halved the best residual before them (Newton stuck near a minimum
+    of |F| that is not a root: a continuation then takes a smaller step at once);
+    ``force``: no convergence before the first Newton step."""
     rtol, atol, _, max_it = snes.getTolerances()
     hist = []
     R = PETSc.SNES.ConvergedReason
@@ -255,13 +306,15 @@ def stall_test(snes, window: int):
         hist.append(fnorm)
         if not np.isfinite(fnorm):
             return R.DIVERGED_FUNCTION_NANORINF
-        if fnorm < atol:
+        if force and it == 0:
+            return R.CONVERGED_ITERATING
+        if fnorm <= atol or (floor and it > 0 and fnorm <= _round_off_floor(snes_)):
             return R.CONVERGED_FNORM_ABS
         if it > 0 and fnorm <= rtol * hist[0]:
             return R.CONVERGED_FNORM_RELATIVE
         if it >= max_it:
             return R.DIVERGED_MAX_IT
-        if it >= 2 * window and min(hist[-window:]) > 0.5 * min(hist[:-window]):
+        if stall and it >= 2 * stall and min(hist[-stall:]) > 0.5 * min(hist[:-stall]):
             return R.DIVERGED_LOCAL_MIN
         return R.CONVERGED_ITERATING
 
@@ -315,17 +368,26 @@ def _last(attempts: Sequence[dict]) -> dict:
     return attempts[-1] if attempts else {"residuals": [], "reason": 0, "iterations": 0}
 
 
+def rejected(message: str, attempts: Sequence[dict]) -> ConvergenceError:
+    """The error of a converged field that is rejected (an unphysical root), with the
+    last attempt's residual history and reason."""
+    last = _last(attempts)
+    return ConvergenceError(message, last["residuals"], last["reason"],
+                            reason_name(last["reason"]))
+
+
 def newton_failure(attempts: Sequence[dict], what: str = "") -> ConvergenceError:
     """The error of a solve whose Newton attempts all failed: the last one's reason,
     iterations and residual history; ``what`` names the stage (a prefix)."""
     last = _last(attempts)
     prefix = f"{what}: " if what else ""
+    name = reason_name(last["reason"])
     return ConvergenceError(
-        f"{prefix}Newton did not converge (SNES reason {last['reason']} after "
+        f"{prefix}Newton did not converge (SNES reason {name} ({last['reason']}) after "
         f"{last['iterations']} iterations; attempts: {[a['kind'] for a in attempts]}); "
         f"residual history of the last attempt: "
         f"{np.array2string(np.array(last['residuals']), precision=3)}",
-        last["residuals"], last["reason"])
+        last["residuals"], last["reason"], name)
 
 
 def check_shear_rate(values, *, scale: float, tol: float, attempts: Sequence[dict],
@@ -334,13 +396,9 @@ def check_shear_rate(values, *, scale: float, tol: float, attempts: Sequence[dic
     ConvergenceError when it is NaN or below ``-tol scale`` (a magnitude: undershoot
     within that of the drive's scale is the discretisation's). Returns the values
     clipped to >= 0 (the caller decides whether to keep them)."""
-    last = _last(attempts)
-
     def negative_root(message: str) -> ConvergenceError:
-        return ConvergenceError(
-            f"Newton converged to a field with negative shear rate, an unphysical root ("
-            f"{message}). Refine the mesh or check the boundary data.",
-            last["residuals"], last["reason"])
+        return rejected(f"Newton converged to a field with negative shear rate, an unphysical "
+                        f"root ({message}). Refine the mesh or check the boundary data.", attempts)
 
     return clip_to_range(values, "the shear rate", lower=0.0, scale=scale, tol=tol,
                          unit=" 1/s", comm=comm, error=negative_root)
@@ -350,7 +408,5 @@ def check_not_jammed(gmax: float, scale: float, attempts: Sequence[dict]) -> Non
     """A ConvergenceError when the converged field is the jammed root: its largest shear
     rate ``gmax`` [1/s] below ``JAMMED_FRACTION`` of the rate scale the data drive."""
     if gmax < JAMMED_FRACTION * scale:
-        last = _last(attempts)
-        raise ConvergenceError(
-            f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s while the "
-            f"data drive flow at {scale:.3e} 1/s)", last["residuals"], last["reason"])
+        raise rejected(f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s "
+                       f"while the data drive flow at {scale:.3e} 1/s)", attempts)

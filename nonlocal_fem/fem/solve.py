@@ -10,7 +10,7 @@ solution ``gdot_b`` lifted by the wall data. If that fails for the non-linear cl
 continuation in s in [0, 1] on ``1/ell^2 = (1 - s)/ell_0^2 + s/ell(gdot)^2``, from the
 linear problem at s = 0 (ell_0 the closure evaluated on the initial guess).
 
-Convergence (:func:`load_norm`, :func:`~nonlocal_fem.fem.newton.absolute_test`): ``|F| <= rtol |L|``, with
+Convergence (:func:`load_norm`, :func:`~nonlocal_fem.fem.newton.convergence_test`): ``|F| <= rtol |L|``, with
 ``|F|`` the Euclidean norm of the assembled residual (Dirichlet rows excluded) and
 ``L`` the load, the assembled source ``(1/(c ell^2)) gdot_b v`` of the local solution
 (of the initial guess where gdot_b = 0 everywhere) plus the boundary data. Both vectors scale alike with the mesh (each row is an
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,8 +37,9 @@ import numpy as np
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
 from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.fem.forms import Flux, Robin, ShearRate, nonlocal_residual
-from nonlocal_fem.fem.newton import absolute_test, check_newton_options, check_not_jammed, \
-    check_shear_rate, continuation, newton_failure, residual_norm, snes_attempt
+from nonlocal_fem.errors import ConvergenceError, Interrupted
+from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual, check_newton_options, \
+    check_not_jammed, check_shear_rate, continuation, newton_failure, residual_norm
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
 from nonlocal_fem.parallel import any_rank, collective, global_min
@@ -179,7 +181,7 @@ class Solution:
 
 
 def _petsc_options(opts: SolverOptions, ndofs: int) -> dict:
-    # snes_rtol (relative to the first residual) off: absolute_test decides convergence
+    # snes_rtol (relative to the first residual) off: convergence relative to the load
     base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": 0.0,
             "snes_max_it": opts.max_it, "snes_stol": 0.0}
     kind = opts.linear_solver
@@ -229,7 +231,12 @@ class _Stage:
     petsc_opts: dict = field(default_factory=dict)
     load: float = 0.0
     atol: float = 0.0
-    attempts: list = field(default_factory=list)
+    newton: NewtonRunner | None = None   # Newton attempts (with the round-off floor)
+    linear: NewtonRunner | None = None   # one linear solve (the closure frozen)
+
+    @property
+    def attempts(self) -> list:
+        return self.newton.attempts
 
     def inv_ell2(self, gg):
         """1/ell^2 of the closure at the shear rate gg (a UFL expression or Function)."""
@@ -238,24 +245,62 @@ class _Stage:
         return self.problem.model.closure.inv_ell2(gg, self.t0_f, self.problem.model.grain)
 
 
-def solve(problem: Problem, options: SolverOptions = SolverOptions()) -> Solution:
+def solve(problem: Problem, options: SolverOptions = SolverOptions(),
+          progress: Callable[[str], None] | None = None) -> Solution:
     """Solve the non-local relation for the shear rate.
+
+    Args:
+        progress: Called on rank 0 with one line per Newton iteration (attempt,
+            iteration, residual norm, elapsed seconds); None: silent.
 
     Raises:
         ValueError: bad or non-driving data (before any solve).
         ConvergenceError: Newton and the continuation failed, or the result is unphysical.
+        Interrupted: Ctrl-C; its ``state`` is the Solution of the last converged attempt
+            (a stage of the closure continuation: ``info["stage"]``), or None.
     """
     t_start = time.perf_counter()
     st = _local_fields(problem, options)
     _boundary_conditions(st)
     _initial_guess(st)
     _load(st)
-    ok = _newton(st, st.inv_ell2(st.g), "nl_direct_")
-    if not ok and problem.model.closure.nonlinear and options.continuation_steps > 0:
-        ok = _closure_continuation(st)
+    _runners(st, Progress(progress, st.V.mesh.comm))
+    try:
+        ok = _newton(st, st.inv_ell2(st.g), "nl_direct")
+        if not ok and problem.model.closure.nonlinear and options.continuation_steps > 0:
+            ok = _closure_continuation(st)
+    except KeyboardInterrupt as exc:
+        raise Interrupted(st.newton.current, _last_converged(st, t_start)) from exc
     if not ok:
         raise newton_failure(st.attempts)
     return _solution(st, t_start)
+
+
+def _runners(st: _Stage, progress: Progress) -> None:
+    """The Newton runner (convergence at ``rtol |L|`` or the round-off floor) and the one
+    of a linear solve (``ksponly``), sharing one list of attempts."""
+    opts = st.petsc_opts
+    st.newton = NewtonRunner(st.g, st.dirichlet, opts, st.options.rtol, floor=True,
+                             progress=progress)
+    linear = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
+    st.linear = NewtonRunner(st.g, st.dirichlet, linear, st.options.rtol, st.newton.attempts,
+                             floor=True, progress=progress)
+
+
+def _last_converged(st: _Stage, t_start: float) -> Solution | None:
+    """The Solution of the last converged attempt, after an interrupt (None if none, or if
+    that field is rejected): ``info["stage"]`` names the attempt, ``info["s"]`` the
+    closure continuation's parameter there (1: the problem itself)."""
+    if st.newton.converged is None:
+        return None
+    kind, array, values = st.newton.converged
+    st.g.x.array[:] = array
+    try:
+        sol = _solution(st, t_start)
+    except ConvergenceError:
+        return None
+    sol.info |= {"stage": kind, "s": values.get("s", 1.0), "interrupted": True}
+    return sol
 
 
 def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
@@ -330,20 +375,12 @@ def _load(st: _Stage) -> None:
     st.load, st.atol = load, max(st.options.rtol * load, 1e-300)
 
 
-def _newton(st: _Stage, inv_ell2, prefix: str, linear: bool = False) -> bool:
+def _newton(st: _Stage, inv_ell2, kind: str, linear: bool = False) -> bool:
     """One Newton attempt on eq. 4 with the closure ``inv_ell2``; ``linear``: one linear
     solve (the closure frozen)."""
     F = nonlocal_residual(st.g, st.v, inv_ell2, st.gb, st.problem.model.c, st.weight,
                           st.boundary_terms)
-    opts = dict(st.petsc_opts)
-    if linear:
-        opts = {k: v for k, v in opts.items() if "linesearch" not in k} | {"snes_type": "ksponly"}
-    test = absolute_test(st.atol, st.options.max_it)
-    record, _ = snes_attempt(F, st.g, st.dirichlet, kind=prefix.rstrip("_"), prefix=prefix,
-                             petsc_options=opts, atol=st.atol,
-                             convergence_test=lambda snes: test)
-    st.attempts.append(record)
-    return record["reason"] > 0
+    return (st.linear if linear else st.newton)(Residual(F, reference=st.load), kind)
 
 
 def _closure_continuation(st: _Stage) -> bool:
@@ -354,10 +391,12 @@ def _closure_continuation(st: _Stage) -> bool:
     frozen = dolfinx.fem.Function(V)
     frozen.interpolate(dolfinx.fem.Expression(st.inv_ell2(st.g), V.element.interpolation_points))
     s = dolfinx.fem.Constant(V.mesh, PETSc.ScalarType(0.0))
+    st.newton.watch = st.linear.watch = {"s": s}
     form_inv = (1 - s) * frozen + s * st.inv_ell2(st.g)
-    if not _newton(st, form_inv, "nl_cont0_", linear=True):  # s = 0: the linear problem
+    if not _newton(st, form_inv, "nl_cont0", linear=True):  # s = 0: the linear problem
         return False
-    return continuation(lambda k: _newton(st, form_inv, f"nl_cont{k}_"), st.g, s, 0.0, 1.0,
+    st.newton.converged = st.linear.converged
+    return continuation(lambda k: _newton(st, form_inv, f"nl_cont{k}"), st.g, s, 0.0, 1.0,
                         st.options.continuation_steps, geometric=False, min_fraction=1 / 64)
 
 

@@ -541,7 +541,10 @@ def test_mesh_sequence_reaches_the_direct_solution():
     assert _relative_gap(seq, direct) < 1e-9
     assert seq.flow_rate() == pytest.approx(direct.flow_rate(), rel=1e-12)
     levels = seq.info["sequence"]
-    assert [lv["I_reg"] for lv in levels] == [0.1, 0.1, 1e-4] and len(lines) == 3
+    # one summary line per mesh among the per-iteration lines
+    assert [lv["I_reg"] for lv in levels] == [0.1, 0.1, 1e-4]
+    assert [line.split(":")[0] for line in lines if "DOFs" in line] == \
+        ["mesh 1/3", "mesh 2/3", "mesh 3/3"]
     kinds = [a["kind"] for a in seq.info["attempts"]]
     assert kinds[0] == "nonlocal_initial" and "local" not in kinds, kinds
     assert levels[-1]["newton_iterations"] < direct.info["newton_iterations"]

@@ -1,0 +1,53 @@
+"""The coupled solver's flow rates against the values of the solver before the work on
+its performance (issue 19): the three anti-plane example cases and the benchmark's square
+duct on two meshes.
+
+The reference values were computed with the code at commit c7b015a (``git archive
+c7b015a``, then ``solve(problem, case.options)`` for each example case file of
+``nonlocal_fem/app/examples`` with ``case.problems()[-1]``, and ``solve(duct(n))`` for
+the duct below, default CoupledOptions, 1 rank). The tolerance is the issue's, 1e-3
+relative: the solver's Newton tolerance (rtol 1e-9) and regularisation are unchanged, so
+any root of the same discrete problem agrees to far better; a different root or a
+different discrete problem would not (the flow rate moves by 5 % from the 16- to the
+29-cell duct).
+"""
+
+from pathlib import Path
+
+import pytest
+
+from nonlocal_fem.coupled import AntiPlaneProblem, Wall, solve
+from nonlocal_fem.fem.forms import ShearRate
+from nonlocal_fem.fem.mesh import rectangle
+from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "nonlocal_fem" / "app" / "examples"
+RTOL = 1e-3  # issue 19: the same flow rates as before to 1e-3
+
+# [m^3/s], at commit c7b015a (module docstring)
+CASE_FLOW_RATES = {"duct": 2.0319522127055096e-05, "chute": 6.45908906748482e-05,
+                   "trapezoid": 3.0214027813801574e-05}
+DUCT_FLOW_RATES = {16: 2.002014630386589e-05, 29: 2.0957112752196305e-05}
+
+MODEL = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
+SIDES = ("left", "right", "bottom", "top")
+
+
+def duct(n):
+    """benchmarks/bench_coupled.py's square duct, n crossed cells a side."""
+    dom = rectangle(20e-3, 20e-3, n, n, diagonal="crossed")
+    return AntiPlaneProblem(dom, MODEL, 70000.0, 1000.0, walls=[Wall(s) for s in SIDES],
+                            bcs=[ShearRate(s, 20.0) for s in SIDES])
+
+
+@pytest.mark.parametrize("name", sorted(CASE_FLOW_RATES))
+def test_example_case_flow_rate(name):
+    from nonlocal_fem.app.case import load_case
+    case = load_case(EXAMPLES / f"{name}.toml")
+    sol = solve(case.problems()[-1], case.options)
+    assert sol.info["flow_rate"] == pytest.approx(CASE_FLOW_RATES[name], rel=RTOL)
+
+
+@pytest.mark.parametrize("n", sorted(DUCT_FLOW_RATES))
+def test_benchmark_duct_flow_rate(n):
+    assert solve(duct(n)).flow_rate() == pytest.approx(DUCT_FLOW_RATES[n], rel=RTOL)
