@@ -241,11 +241,23 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
     return dirs
 
 
+def _postprocessing(d: Path) -> str | None:
+    """Why the dataset runner may still be writing the derived files of a completed run (it
+    writes ``provenance.json`` after them), or None."""
+    prov = d / "provenance.json"
+    if prov.is_file() and prov.stat().st_mtime < (d / "metadata.json").stat().st_mtime:
+        return ("the dataset runner has not finished its analysis (provenance.json is older than "
+                "metadata.json); extract it again when it has")
+    return None
+
+
 def extract_runs(runs, *, only=None, progress=print) -> dict[str, str]:
     """Re-make the derived files (``summary.json``, ``calibration.json``) of existing runs.
 
     Each run directory ``runs/*/metadata.json`` (or only the names in ``only``) that is a
-    completed run at rest (:func:`dem_reference.runs.completion_problem`) is analysed and
+    completed run at rest (:func:`dem_reference.runs.completion_problem`), and whose
+    ``provenance.json``, if any, is not older than its metadata (else the dataset runner
+    is still analysing it), is analysed and
     measured in memory (:func:`dem_reference.analyze.analyze` without figures,
     :func:`dem_reference.export.measure`), then both files are written, each atomically,
     after both are computed; other runs are skipped and their files left alone. Figures
@@ -277,7 +289,7 @@ def extract_runs(runs, *, only=None, progress=print) -> dict[str, str]:
     result = {}
     for name in names:
         d, t = dirs[name], time.perf_counter()
-        why = completion_problem(d)
+        why = completion_problem(d) or _postprocessing(d)
         if why is not None:
             result[name] = f"skipped: {why}"
             progress(f"{name}: skipped ({why})")

@@ -203,19 +203,23 @@ def test_extract_skips_incomplete_and_running_runs(le_run, tmp_path):
     done = _copy_run(le_run, root / "done")
     killed = _copy_run(le_run, root / "killed")
     busy = _copy_run(le_run, root / "busy")
+    post = _copy_run(le_run, root / "post")
     m = json.loads((killed / "metadata.json").read_text())
     m["status"] = "running"
     (killed / "metadata.json").write_text(json.dumps(m))
     t = time.time()
     os.utime(busy / "metadata.json", (t - 100, t - 100))
     os.utime(busy / "checkpoint.npz", (t, t))
-    for d in (killed, busy):
+    (post / "provenance.json").write_text("{}")
+    os.utime(post / "provenance.json", (t - 100, t - 100))
+    for d in (killed, busy, post):
         (d / "calibration.json").write_text("old")
     res = dataset.extract_runs(root, progress=lambda line: None)
     assert res["done"] == "extracted"
     assert res["killed"] == "skipped: not completed (status 'running')"
     assert res["busy"].startswith("skipped: running: checkpoint.npz is newer")
-    for d in (killed, busy):
+    assert res["post"].startswith("skipped: the dataset runner has not finished its analysis")
+    for d in (killed, busy, post):
         assert (d / "calibration.json").read_text() == "old"
     assert json.loads((done / "calibration.json").read_text())["version"] == 2
     with pytest.raises(ValueError, match=r"--only \['nope'\]: no such run directory"):
