@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 from nonlocal_fem._dolfinx import ufl
+from nonlocal_fem.model.rheology import parameter
 
 __all__ = ["ShearRate", "Flux", "Robin", "nonlocal_residual"]
 
@@ -80,6 +81,8 @@ def nonlocal_residual(g, v, inv_ell2, gdot_b, c, weight=1.0, boundary_terms=()):
     """
     F = (ufl.inner(ufl.grad(g), ufl.grad(v)) + (inv_ell2 / c) * (g - gdot_b) * v) * weight * ufl.dx
     for ds, bc in boundary_terms:
-        q = bc.value if isinstance(bc, Flux) else bc.alpha * (bc.value - g)
+        # the data as Constants: one compiled form serves every value
+        q = parameter(g, bc.value) if isinstance(bc, Flux) else \
+            parameter(g, bc.alpha) * (parameter(g, bc.value) - g)
         F = F - q * v * weight * ds
     return F

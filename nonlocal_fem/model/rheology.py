@@ -34,6 +34,18 @@ def _maximum(a, b):
     return np.maximum(a, b)
 
 
+def parameter(like, value: float):
+    """``value`` as it enters an expression like ``like``: the float for NumPy, a DOLFINx
+    ``Constant`` on ``like``'s mesh for UFL, so that one compiled form serves every value
+    (a float would be compiled into the form: a new C compilation per value)."""
+    if not _is_ufl(like):
+        return value
+    import ufl
+
+    from nonlocal_fem._dolfinx import dolfinx
+    return dolfinx.fem.Constant(ufl.domain.extract_unique_domain(like), float(value))
+
+
 def positive(name: str, value: float) -> float:
     """``value`` as a float; ValueError naming ``name`` unless it is a finite number > 0."""
     if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
@@ -262,8 +274,8 @@ class ClusterLength:
 
     def inv_ell2(self, gdot, t0, grain: Grain, x=None):
         # max(gdot, 0): a negative iterate must not make the coefficient negative.
-        val = _maximum(gdot, 0.0) * t0 / (self.A * grain.d) ** 2
-        return val if self.ell_max is None else _maximum(val, 1.0 / self.ell_max**2)
+        val = _maximum(gdot, 0.0) * t0 / parameter(gdot, (self.A * grain.d) ** 2)
+        return val if self.ell_max is None else _maximum(val, parameter(gdot, 1.0 / self.ell_max**2))
 
 
 @dataclass(frozen=True)
