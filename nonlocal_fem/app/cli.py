@@ -164,6 +164,19 @@ def _check_case(path: Path, overrides=()) -> str:
             f"{mesh.geometry.dim}D; grain d = {case.model.grain.d:.4g} m)")
 
 
+def _interrupted(exc: KeyboardInterrupt) -> str:
+    """The one line of a Ctrl-C: where the solve stopped and what was kept (the solver's
+    :class:`~nonlocal_fem.errors.Interrupted` carries the stage, ``run_case`` sets
+    ``written``)."""
+    stage = getattr(exc, "stage", None)
+    if stage is None:
+        return "nonlocal-fem: interrupted"
+    written = getattr(exc, "written", None)
+    kept = (f"last converged state written to {written}" if written is not None
+            else "nothing converged yet (no result written; a previous one is kept)")
+    return f"nonlocal-fem: interrupted at {stage}; {kept}"
+
+
 def _known_errors() -> tuple:
     """Errors that are the user's (bad input, an unusable path, no convergence): reported
     with their message; anything else is an internal error."""
@@ -192,8 +205,9 @@ def main(argv=None) -> int:
         rc = _command(args)
         agree(None)
         return rc
-    except KeyboardInterrupt:        # one rank's interrupt: the mpi4py runner aborts the rest
-        print("nonlocal-fem: interrupted", file=sys.stderr, flush=True)
+    except KeyboardInterrupt as exc:  # Ctrl-C (under MPI every rank gets it from mpiexec)
+        if on_rank0():
+            print(_interrupted(exc), file=sys.stderr, flush=True)
         raise SystemExit(130) from None
     except RemoteError as exc:           # already agreed: another rank failed
         if on_rank0():

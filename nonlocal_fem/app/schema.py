@@ -343,7 +343,7 @@ def template(kind: str) -> str:
     data = _example_data(kind)
     flow = dict(data["flow"])
     coupled = flow["kind"] == "anti-plane"
-    lines = [*_comment(f"A {kind} case: {TEMPLATES[kind][1]}."),
+    lines = [*_comment(f"Case file, kind {kind}: {TEMPLATES[kind][1]}."),
              f"# Written by `nonlocal-fem new {kind}`. All values SI. Each key is described above",
              "# it (meaning [unit]; allowed values; default); a commented-out key takes its default.",
              "# `nonlocal-fem check FILE` checks the case, `nonlocal-fem solve FILE --out DIR` solves",

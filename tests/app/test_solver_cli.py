@@ -99,7 +99,7 @@ def test_a_second_solve_replaces_the_first_result_whole(tmp_path):
     assert (out / "profile.png").exists()
     case = tmp_path / "nofig.toml"
     case.write_text((ROOT / "examples" / "poiseuille.toml").read_text()
-                    + "\n[output]\nfigure = false\nvtx = false\n")
+                    + "\n[output]\nfigure = false\nvtx = false\nnpz = false\n")
     res = cli("solve", case, "--out", out)
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in out.iterdir()) == ["profile.csv", "summary.json"]
