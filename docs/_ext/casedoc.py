@@ -85,9 +85,8 @@ def _layout(case) -> str:
 
 
 def render() -> str:
+    """The page: the overview of the case module, then every table."""
     from nonlocal_fem.app import case
-    from nonlocal_fem import coupled
-    from nonlocal_fem.model.rheology import Grain
 
     lines = [
         "# Case-file reference",
@@ -112,7 +111,23 @@ def render() -> str:
         "",
     ]
     known = set()
+    lines += _model_tables(known)
+    lines += _flow_tables(known)
+    lines += _numerics_tables(known)
+    for t in case.TABLES:
+        if t not in known:
+            lines += [f"## `[{t}]`", "",
+                      "A table that this generator does not describe in detail yet; see "
+                      "the overview above and {py:mod}`nonlocal_fem.app.case`.", ""]
+    return "\n".join(lines)
+
+
+def _model_tables(known: set) -> list[str]:
+    """[params], [mesh], [material], [law], [closure]."""
+    from nonlocal_fem.app import case
     from nonlocal_fem.app.schema import keys, kinds
+    from nonlocal_fem.model.rheology import Grain
+    lines = []
 
     lines += ["## `[params]`: parameters from a calibration", "",
               "Optional. `from` names the `params.toml` that `nonlocal-fem calibrate` writes "
@@ -142,6 +157,15 @@ def render() -> str:
                          "the window factor of eq. 4. `kind = \"profile\"` takes `path`, a CSV "
                          "file with columns `s` and `ell` (in m), instead of the arrays.")
     known.add("closure")
+    return lines
+
+
+def _flow_tables(known: set) -> list[str]:
+    """[flow] (decoupled and anti-plane), [flow.pressure], [[bc]]."""
+    from nonlocal_fem import coupled
+    from nonlocal_fem.app import case
+    from nonlocal_fem.app.schema import keys, kinds
+    lines = []
 
     lines += _kinds("the stress field (decoupled problems)", "flow", case.FLOWS,
                     note="Every decoupled kind also takes `wall_velocity` [m/s], the velocity "
@@ -168,6 +192,13 @@ def render() -> str:
                   f"{_summary(target)} ({{py:obj}}`{_qualname(target)}`)", "",
                   table(_rows(keys("bc", kind))), ""]
     known.add("bc")
+    return lines
+
+
+def _numerics_tables(known: set) -> list[str]:
+    """[solver], [output]."""
+    from nonlocal_fem.app.schema import keys
+    lines = []
 
     lines += ["## `[solver]`: numerical options", "",
               "Decoupled problems: the fields of {py:obj}`nonlocal_fem.fem.solve.SolverOptions`.", "",
@@ -180,13 +211,7 @@ def render() -> str:
 
     lines += ["## `[output]`: what is written", "", table(_rows(keys("output"))), ""]
     known.add("output")
-
-    for t in case.TABLES:
-        if t not in known:
-            lines += [f"## `[{t}]`", "",
-                      "A table that this generator does not describe in detail yet; see "
-                      "the overview above and {py:mod}`nonlocal_fem.app.case`.", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def write(srcdir: Path) -> Path:

@@ -3,7 +3,8 @@
 The site is built in the fast mode (``docs/build.sh --fast``: the demos rendered without
 executing them, which ``tests/app/test_demos.py`` does) into a temporary directory, with
 Sphinx's ``-W --keep-going``: any warning fails the build. The README's case file is
-``examples/poiseuille.toml``, its Python example and its ``solve`` command run."""
+``examples/poiseuille.toml``, its Python example runs, and every shell command in it runs
+as written (the long ones: their make target or their flags checked)."""
 
 import os
 import re
@@ -60,18 +61,69 @@ def test_readme_python_example_runs():
     assert "Newton iterations" in proc.stdout
 
 
-def test_readme_solve_command_runs(tmp_path):
+def _inline_commands() -> list[str]:
+    """Commands quoted inline in the README's prose (`make docs`, `nonlocal-fem --help`)."""
+    spans = re.findall(r"`([^`\n]+)`", re.sub(r"```.*?```", "", README.read_text(), flags=re.S))
+    return [c for c in spans if re.match(r"(\w+=\S+ )*(make |nonlocal-fem |\.venv/bin/\S+ )", c)]
+
+
+def _make_target_exists(command: str) -> None:
+    """`make TARGET` (with VAR=value before it): the target exists (a dry run, `make -n`,
+    runs nothing but fails on an unknown target)."""
+    words = [w for w in command.split() if "=" not in w]
+    assert words[0] == "make", command
+    proc = subprocess.run(["make", "-n", "-C", str(ROOT), *words[1:]], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, f"{command!r}: {proc.stderr[-2000:]}"
+
+
+def _cli_accepts(command: str) -> None:
+    """`nonlocal-fem SUB --flag ...`: the subcommand exists and lists every flag used."""
+    words = command.split()
+    exe = Path(sys.executable).parent / "nonlocal-fem"
+    sub = [w for w in words[1:2] if not w.startswith("-")]
+    proc = subprocess.run([str(exe), *sub, "--help"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, f"{command!r}: {proc.stderr[-2000:]}"
+    for flag in (w for w in words[1:] if w.startswith("--") and w != "--help"):
+        assert flag.split("=")[0] in proc.stdout, f"{command!r}: no {flag} in `{' '.join(sub)} --help`"
+
+
+def test_readme_commands_work_as_written(tmp_path):
+    """Every shell command of the README: the blocks of `make` commands (long: `make demo`
+    runs for minutes, `make test` is this suite) by a dry run of their targets; every other
+    block run as written, in bash, from a fresh directory that has the checkout's
+    examples/ and .venv; the commands quoted in the prose by their make target, or their
+    subcommand and flags (`--help`)."""
     exe = Path(sys.executable).parent / "nonlocal-fem"
     if not exe.exists():
         pytest.skip("nonlocal-fem is not installed next to this Python")
-    cmd = [l.strip() for b in _blocks("") for l in b.splitlines()
-           if l.strip().startswith("nonlocal-fem solve examples/poiseuille.toml")]
-    assert cmd, "the README no longer shows the solve command"
-    args = cmd[0].split()[1:]
-    args[args.index("--out") + 1] = str(tmp_path / "pois")
-    proc = subprocess.run([str(exe), *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (tmp_path / "pois" / "profile.csv").is_file()
+    blocks = _blocks("bash")
+    assert len(blocks) >= 2, "the README shows no commands"
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    (tmp_path / ".venv").symlink_to(Path(sys.executable).parents[1])   # this Python's venv
+    ran = []
+    for block in blocks:
+        lines = [ln.split("#")[0].strip() for ln in block.splitlines()]
+        lines = [ln for ln in lines if ln]
+        if all(ln.startswith("make ") for ln in lines):
+            for ln in lines:
+                _make_target_exists(ln)
+            continue
+        env = dict(os.environ, MPLBACKEND="Agg")
+        proc = subprocess.run(["bash", "-e", "-c", "\n".join(lines)], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, f"README block failed:\n{block}\n{proc.stderr[-3000:]}"
+        ran += lines
+    assert any(ln.startswith("nonlocal-fem solve examples/poiseuille.toml") for ln in ran)
+    assert (tmp_path / "results" / "pois" / "profile.csv").is_file()
+    assert (tmp_path / "my_case.toml").is_file()
+    inline = _inline_commands()
+    assert any(c.startswith("make docs") for c in inline), inline
+    for command in inline:
+        if command.startswith(("make ", "PYTHON=")):
+            _make_target_exists(command)
+        else:
+            _cli_accepts(command.replace(".venv/bin/nonlocal-fem", "nonlocal-fem"))
 
 
 def test_api_page_lists_every_public_module():
@@ -88,3 +140,45 @@ def test_api_page_lists_every_public_module():
                 modules.add(".".join(parts))
     missing, stale = sorted(modules - listed), sorted(listed - modules)
     assert not missing and not stale, (f"docs/api.md: add {missing}, remove {stale}")
+
+
+APP_MODULES = ("nonlocal_fem", "nonlocal_fem.io", "nonlocal_fem.plot", "nonlocal_fem.app",
+               "nonlocal_fem.app.case", "nonlocal_fem.app.schema", "nonlocal_fem.app.run",
+               "nonlocal_fem.app.demo", "nonlocal_fem.app.cli")
+
+
+def _public_docstrings(module):
+    """(name, docstring) of a module, its public functions and classes, their methods."""
+    import inspect
+    yield module.__name__, inspect.getdoc(module)
+    for name in getattr(module, "__all__", ()):
+        obj = getattr(module, name)
+        if getattr(obj, "__module__", None) != module.__name__:
+            continue
+        if inspect.isfunction(obj) or inspect.isclass(obj):
+            yield f"{module.__name__}.{name}", inspect.getdoc(obj)
+        if inspect.isclass(obj):
+            for k, v in vars(obj).items():
+                if not k.startswith("_") and (inspect.isfunction(v) or isinstance(v, property)):
+                    yield f"{module.__name__}.{name}.{k}", inspect.getdoc(v)
+
+
+def test_application_docstrings_are_valid_rest():
+    """The docstrings of the application modules are valid reST after napoleon (the docs
+    extension shows an invalid one verbatim, as a literal block, instead of failing)."""
+    import importlib
+    pytest.importorskip("sphinx.ext.napoleon")
+    from sphinx.ext.napoleon import Config
+    from sphinx.ext.napoleon.docstring import GoogleDocstring
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    try:
+        from docstrings import _problems
+    finally:
+        sys.path.remove(str(ROOT / "docs" / "_ext"))
+    config = Config(napoleon_use_param=True, napoleon_use_rtype=True)
+    bad = {}
+    for m in APP_MODULES:
+        for name, doc in _public_docstrings(importlib.import_module(m)):
+            if doc and (found := _problems(str(GoogleDocstring(doc, config)))):
+                bad[name] = found[0]
+    assert not bad, bad
