@@ -104,9 +104,9 @@ for name, s in (("non-local", nl), ("local", loc)):
 paths = []
 for name, s in (("nonlocal", nl), ("local", loc)):
     paths.append(map_figure(s.velocity, OUT / f"duct_{name}_velocity.png", f"duct, {name}",
-                            "velocity w [m/s]"))
+                            "velocity $w$ [m/s]", d=grain.d))
     paths.append(map_figure(s.shear_rate, OUT / f"duct_{name}_shear_rate.png",
-                            f"duct, {name}", "shear rate [1/s]"))
+                            f"duct, {name}", r"shear rate $\dot\gamma$ [1/s]", d=grain.d))
 show(paths, ["non-local: velocity", "non-local: shear rate", "local: velocity",
              "local: shear rate"], "duct_maps")
 
@@ -120,10 +120,10 @@ for c, lab, st in ((cut_nl, "non-local", "C0"), (cut_loc, "local mu(I)", "k--"))
     ax[1].semilogx(np.maximum(c["shear_rate"] * t0, 1e-7), y, st, lw=2)
     ax[2].plot(c["stress_ratio"], y, st, lw=2)
 ax[1].axvline(1e-3, color="gray", lw=0.8)
-ax[2].axvline(law.mu0, color="gray", lw=0.8, label="mu0")
-ax[0].set(xlabel="velocity [m/s]", ylabel="y / d (cut at x = L/2)")
-ax[1].set(xlabel="inertial number I = gdot t0", xlim=(1e-6, 1))
-ax[2].set(xlabel="stress ratio mu")
+ax[2].axvline(law.mu0, color="gray", lw=0.8, label=r"$\mu_0$")
+ax[0].set(xlabel="velocity $w$ [m/s]", ylabel="$y$ / d (cut at $x = L/2$)")
+ax[1].set(xlabel=r"inertial number $I = \dot\gamma\,t_0$", xlim=(1e-6, 1))
+ax[2].set(xlabel=r"stress ratio $\mu$")
 ax[0].legend(fontsize=8)
 ax[2].legend(fontsize=8)
 fig.tight_layout()
@@ -160,14 +160,14 @@ for sol in (cnl, cloc):  # the wall holds the weight along the slope
     weight = chute["body_force"] * sol.area()
     assert abs(sol.wall_forces()["wall"]["force_per_length"] / weight - 1) < 1e-8
 paths = [map_figure(cnl.velocity, OUT / "chute_nonlocal_velocity.png", "chute, non-local",
-                    "velocity w [m/s]"),
+                    "velocity $w$ [m/s]", d=grain.d),
          map_figure(cnl.shear_rate, OUT / "chute_nonlocal_shear_rate.png", "chute, non-local",
-                    "shear rate [1/s]"),
+                    r"shear rate $\dot\gamma$ [1/s]", d=grain.d),
          map_figure(cnl.local_shear_rate, OUT / "chute_local_shear_rate.png",
-                    "chute, local law at the same stress", "local shear rate [1/s]"),
+                    "chute, local law at the same stress", r"local shear rate $\dot\gamma_b$ [1/s]", d=grain.d),
          map_figure(cloc.shear_rate, OUT / "chute_local_solution_shear_rate.png",
-                    "chute, local law solved", "shear rate [1/s]"),
-         map_figure(cnl.stress_ratio, OUT / "chute_stress_ratio.png", "chute", "stress ratio mu")]
+                    "chute, local law solved", r"shear rate $\dot\gamma$ [1/s]", d=grain.d),
+         map_figure(cnl.stress_ratio, OUT / "chute_stress_ratio.png", "chute", r"stress ratio $\mu$", d=grain.d)]
 show(paths, ["non-local: velocity", "non-local: shear rate", "local law at that stress",
              "local law solved: shear rate", "stress ratio"], "chute_maps")
 

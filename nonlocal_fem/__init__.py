@@ -31,6 +31,7 @@ from nonlocal_fem.fem.mesh import Domain, interval, read_gmsh, read_xdmf, rectan
     write_annulus
 from nonlocal_fem.fem.post import sample, velocity_profile
 from nonlocal_fem.fem.solve import Problem, Solution, SolverOptions, solve
+from nonlocal_fem.io import read_fields, write_fields
 from nonlocal_fem.model.flows import Annular, Incline, PlaneShear, Poiseuille, StressField
 from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, Grain, JopLaw, \
     LinearLaw, NonlocalModel, ProfileLength, local_shear_rate
@@ -57,7 +58,7 @@ __all__ = [
     "load_run", "load_runs", "Calibration", "calibrate", "calibrate_runs", "write_params",
     "validate", "bundled_dataset",
     # application
-    "Case", "CoupledCase", "load_case", "parse_case", "run_case",
+    "Case", "CoupledCase", "load_case", "parse_case", "run_case", "read_fields", "write_fields",
     # errors
     "NonlocalError", "CaseError", "ConvergenceError", "OutputError", "RemoteError",
 ]

@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", help="solve a TOML case", parents=[common],
                        description=SOLVE_HELP)
-    s.add_argument("case", type=Path)
+    s.add_argument("case", type=Path, help="the TOML case file")
     s.add_argument("--out", type=Path, required=True,
                    help="output directory (new, empty, or a previous result: replaced whole)")
     s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help=SET_HELP)
@@ -62,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="no progress lines (errors are still printed)")
     k = sub.add_parser("check", help="read a TOML case and build its mesh and problem, with "
                                      "every check of solve, without solving", parents=[common])
-    k.add_argument("case", type=Path)
+    k.add_argument("case", type=Path, help="the TOML case file")
     k.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help=SET_HELP)
     from nonlocal_fem.app.schema import TEMPLATES
     n = sub.add_parser("new", help="write a commented case-file template of a kind of case",
