@@ -140,7 +140,7 @@ plt.show()
 from nonlocal_fem.calibration.fits import predict_velocity
 from nonlocal_fem.calibration.calibrate import fit_A, model_of, velocity_profiles
 from nonlocal_fem.model.rheology import ClusterLength
-from nonlocal_fem.calibration.validate import local_velocity
+from nonlocal_fem.calibration.heldout import local_velocity
 
 profiles = velocity_profiles(pois)
 A = fit_A(profiles, model_of(runs[0].grain, law_fit), "cluster")

@@ -28,14 +28,15 @@ from pathlib import Path
 
 import numpy as np
 
-from nonlocal_fem.calibration.dem_data import check_run_set, check_same_grains, load_runs, \
-    plane_shear_arrays
-from nonlocal_fem.calibration.fits import (FLOOR_SIGMAS, SATURATION_FRACTION, Fit, VelocityProfile,
-                                           cluster_fit_mask, fit_closure, fit_jop_law,
-                                           fit_linear_law, fit_power_law)
+from nonlocal_fem.calibration.dem_data import check_run_set, check_same_grains, common_variants, \
+    load_runs, plane_shear_arrays
+from nonlocal_fem.calibration.fits import (FLOOR_RATIO, LINEAR_P_VALUE, SATURATION_FRACTION, Fit,
+                                           VelocityProfile, cluster_fit_mask, dense_range,
+                                           fit_closure, fit_jop_law, fit_linear_law, fit_power_law)
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
-           "velocity_profiles", "fit_A", "model_of", "law_of", "nominal_groups", "local_exponents", "write_params"]
+           "velocity_profiles", "fit_A", "closure_of", "CLOSURES", "model_of", "law_of", "nominal_groups",
+           "local_exponents", "write_params", "choose_law", "select_variant"]
 
 
 @dataclass
@@ -53,6 +54,9 @@ class Calibration:
         grain: Grain parameters of the runs (dict).
         runs: Names and paths by kind.
         notes: Human-readable notes (what was not fitted and why).
+        plane, poiseuille: The loaded runs (with the cluster fields of ``variant``).
+        law: The local law of the Poiseuille predictions (``"linear"`` or ``"jop"``).
+        variant: The cluster variant of the cluster law and of ell_m.
     """
 
     linear: Fit
@@ -65,6 +69,7 @@ class Calibration:
     plane: list = field(default_factory=list)
     poiseuille: list = field(default_factory=list)
     law: str = "linear"
+    variant: str = ""
 
     @property
     def local_law(self) -> Fit:
@@ -73,17 +78,31 @@ class Calibration:
 
 
 def fit_local_laws(runs: Sequence) -> tuple[Fit, Fit | None, list]:
-    """mu0, b (and Jop with >= 4 runs) from plane-shear runs; (linear, jop, notes)."""
+    """The local laws from plane-shear runs; (linear, jop, notes).
+
+    The linear law ``mu0 + b I`` over its dense range (:func:`~nonlocal_fem.calibration.fits.dense_range`:
+    the widest range of the lowest-I points it fits), the Jop law over all points (>= 4
+    runs). Each fit's ``info`` gives ``I_range`` and the ``runs`` it used.
+    """
     a = plane_shear_arrays(runs, 3, "the mu(I) fit")
     err = a["mu_err"] if np.all(np.isfinite(a["mu_err"]) & (a["mu_err"] > 0)) else None
+    names = np.array(a["names"])
     try:
-        lin = fit_linear_law(a["I"], a["mu"], err)
+        keep, passed, p = dense_range(a["I"], a["mu"], err)
+        lin = fit_linear_law(a["I"][keep], a["mu"][keep], None if err is None else err[keep])
     except ValueError as exc:
         raise ValueError(f"the mu(I) fit of runs {a['names']} failed: {exc}") from exc
+    lin.info.update(_range_info(a["I"], keep, names),
+                    rule=f"dense range: the most lowest-I points with chi^2 probability >= {LINEAR_P_VALUE:g}",
+                    chi2_probability=p)
     notes, jop = [], None
+    if not passed:
+        notes.append(f"the linear law fits no range of >= 3 plane-shear points (chi^2 probability "
+                     f"< {LINEAR_P_VALUE:g}); fitted on the 3 lowest I")
     if len(runs) >= 4:
         try:
             jop = fit_jop_law(a["I"], a["mu"], err)
+            jop.info.update(_range_info(a["I"], np.ones(len(keep), bool), names), rule="all points")
         except ValueError as exc:
             notes.append(f"Jop law not fitted on runs {a['names']}: {exc}")
     else:
@@ -91,18 +110,27 @@ def fit_local_laws(runs: Sequence) -> tuple[Fit, Fit | None, list]:
     return lin, jop, notes
 
 
+def _range_info(I, keep, names) -> dict:
+    return {"I_range": [float(I[keep].min()), float(I[keep].max())], "runs": names[keep].tolist(),
+            "excluded_runs": names[~keep].tolist()}
+
+
 def fit_cluster_law(runs: Sequence) -> dict:
     """The cluster law on the grain-weighted mean size over the range of
-    :func:`~nonlocal_fem.calibration.fits.cluster_fit_mask` (see the module docstring)."""
+    :func:`~nonlocal_fem.calibration.fits.cluster_fit_mask` (see the module docstring), for
+    the cluster variant the runs carry (``run.variant``)."""
     a = plane_shear_arrays(runs, 3, "the cluster-law fit")
     d = runs[0].d
-    keep, reasons = cluster_fit_mask(a["ell_w"], a["ell_w_err"], a["floor_w"], a["floor_w_err"],
-                                     a["largest_n"], a["n_grains"])
+    keep, reasons = cluster_fit_mask(a["ell_w"], a["floor_w"], a["largest_fraction"])
+    variant = {r.variant for r in runs}
+    label = {r.clusters[r.variant].label for r in runs if r.variant in r.clusters}
     out = {"average": "grain-weighted: ell_w = sum_c n_c sqrt(n_c) d / sum_c n_c",
+           "variant": ", ".join(sorted(variant)), "variant_label": "; ".join(sorted(label)),
            "names": a["names"], "I": a["I"], "ell_w_over_d": a["ell_w"] / d,
            "ell_w_err_over_d": a["ell_w_err"] / d, "ell_n_over_d": a["ell_n"] / d,
            "ell_n_err_over_d": a["ell_n_err"] / d, "floor_over_d": a["floor_w"] / d,
            "floor_err_over_d": a["floor_w_err"] / d, "largest_n": a["largest_n"],
+           "largest_fraction": a["largest_fraction"],
            "n_grains": a["n_grains"], "keep": keep, "reasons": reasons, "fit": None,
            "number_mean_fit": None}
     err = a["ell_w_err"] if np.all(np.isfinite(a["ell_w_err"]) & (a["ell_w_err"] > 0)) else None
@@ -114,8 +142,8 @@ def fit_cluster_law(runs: Sequence) -> dict:
             out["note"] = f"cluster law not fitted on runs {np.array(a['names'])[keep].tolist()}: {exc}"
     else:
         excl = {n: r for n, r, k in zip(a["names"], reasons, keep) if not k}
-        out["note"] = (f"cluster law not determined: {int(keep.sum())} of {len(keep)} points in the "
-                       f"fitted range (needs 3); excluded: {excl}")
+        out["note"] = (f"cluster law ({out['variant']}) not determined: {int(keep.sum())} of {len(keep)} "
+                       f"points in the fitted range (needs 3); excluded: {excl}")
     try:                                     # the number mean over all points, for the record
         out["number_mean_fit"] = fit_power_law(a["I"], a["ell_n"] / d)
     except ValueError:
@@ -176,25 +204,30 @@ def steady_state_detected(run_dir) -> bool:
     return p.is_file() and bool(json.loads(p.read_text()).get("steady_state", {}).get("detected"))
 
 
-def choose_law(linear: Fit, jop: Fit | None, p_value: float = 0.01) -> tuple[str, str]:
-    """The local law the chain uses: the Jop law when it fits the plane-shear points
-    significantly better than the linear law (F-test for one extra parameter, the linear
-    law being the Jop law's limit I0 -> inf at fixed (mu_2 - mu_s)/I0; Jop when the
-    probability of so large an improvement by chance is below ``p_value``), otherwise
-    the linear law (also when the Jop law was not fitted); (name, why)."""
+def choose_law(linear: Fit, jop: Fit | None, poiseuille: Sequence = ()) -> tuple[str, str]:
+    """The local law of the Poiseuille predictions: the one whose fit range covers their
+    range of I. The linear law when the largest measured I of the Poiseuille layers at
+    least one d inside the walls lies within its fitted range (``linear.info["I_range"]``),
+    else the Jop law (fitted over all plane-shear points), else the linear law with a
+    note that it is extrapolated; (name, why)."""
+    I_max = max((_max_interior_I(r) for r in poiseuille), default=float("nan"))
+    hi = linear.info.get("I_range", [0.0, np.inf])[1]
+    if not np.isfinite(I_max) or I_max <= hi:
+        return "linear", (f"the Poiseuille layers reach I = {I_max:.3g}, inside the linear law's "
+                          f"range (I <= {hi:.3g})")
     if jop is None:
-        return "linear", "the Jop law was not fitted"
-    from scipy.stats import f as f_dist
-    dof = jop.n - 3
-    chi_lin, chi_jop = linear.chi2_red * (linear.n - 2), jop.chi2_red * dof
-    if dof < 1 or chi_jop <= 0:
-        return "linear", f"too few points ({jop.n}) to test the Jop law against the linear law"
-    F = (chi_lin - chi_jop) / (chi_jop / dof)
-    p = float(f_dist.sf(F, 1, dof)) if F > 0 else 1.0
-    name = "jop" if p < p_value else "linear"
-    return name, (f"F-test of the Jop law against the linear law on {jop.n} plane-shear points: "
-                  f"chi^2 {chi_lin:.3g} -> {chi_jop:.3g}, p = {p:.2g} "
-                  f"({'<' if p < p_value else '>='} {p_value:g})")
+        return "linear", (f"the Poiseuille layers reach I = {I_max:.3g}, beyond the linear law's range "
+                          f"(I <= {hi:.3g}), and the Jop law was not fitted: extrapolated")
+    return "jop", (f"the Poiseuille layers reach I = {I_max:.3g}, beyond the linear law's range "
+                   f"(I <= {hi:.3g}); the Jop law covers all plane-shear points "
+                   f"(I <= {jop.info['I_range'][1]:.3g})")
+
+
+def _max_interior_I(run) -> float:
+    y, d = np.asarray(run.y, float), run.d
+    inner = (y >= run.y_bottom + d) & (y <= run.y_top - d)
+    I = np.abs(np.asarray(run.I_profile, float)[inner])
+    return float(np.nanmax(I)) if np.isfinite(I).any() else float("nan")
 
 
 def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile]:
@@ -226,43 +259,70 @@ def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile
     return out
 
 
-def fit_A(profiles, model, closure: str = "cluster") -> Fit:
+CLOSURES = ("cluster", "profile", "constant")
+"""Closure kinds :func:`fit_A` fits: A of ``A d/sqrt(I)``, A of ``A ell_m(y)``, a constant ell."""
+
+
+def closure_of(kind: str, value: float, profile):
+    """The closure of kind ``kind`` (:data:`CLOSURES`) with parameter ``value`` for one
+    profile (``"profile"`` scales its measured ``ell_m``)."""
+    from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, ProfileLength
+    if kind == "cluster":
+        return ClusterLength(value)
+    if kind == "profile":
+        return ProfileLength(profile.y, value * profile.ell_m)
+    if kind == "constant":
+        return ConstantLength(value)
+    raise ValueError(f"closure must be one of {CLOSURES}, got {kind!r}")
+
+
+def fit_A(profiles, model, closure: str = "cluster", walls: str = "measured") -> Fit:
     """Fit the closure parameter: ``"cluster"`` (A of A d/sqrt(I)), ``"profile"`` (A of
-    A ell_m(y)) or ``"constant"`` (ell [m]). Errors scaled by sqrt(chi2_red) when > 1.
+    A ell_m(y)) or ``"constant"`` (ell [m]), with the wall condition ``walls``
+    (:func:`~nonlocal_fem.calibration.fits.wall_conditions`). Errors scaled by
+    sqrt(chi2_red) when > 1.
 
     Raises:
         ValueError: no convergence (of the fit or of a solve), naming the runs.
     """
-    from nonlocal_fem.model.rheology import ClusterLength, ConstantLength, ProfileLength
     d = model.grain.d
-    kinds = {"cluster": (lambda A, p: ClusterLength(A), 0.55, "A", (1e-2, 1e2)),
-             "profile": (lambda A, p: ProfileLength(p.y, A * p.ell_m), 0.55, "A", (1e-3, 1e2)),
-             "constant": (lambda e, p: ConstantLength(e), 3 * d, "ell", (1e-2 * d, 1e3 * d))}
+    kinds = {"cluster": (0.55, "A", (1e-2, 1e2)), "profile": (0.55, "A", (1e-3, 1e2)),
+             "constant": (3 * d, "ell", (1e-2 * d, 1e3 * d))}
     if closure not in kinds:
-        raise ValueError(f"closure must be one of {sorted(kinds)}, got {closure!r}")
-    make, x0, name, bounds = kinds[closure]
+        raise ValueError(f"closure must be one of {CLOSURES}, got {closure!r}")
+    x0, name, bounds = kinds[closure]
     names = [p.label for p in profiles]
     try:
-        fit = fit_closure(profiles, model, make, x0=x0, name=name, bounds=bounds)
+        fit = fit_closure(profiles, model, lambda v, p: closure_of(closure, v, p), x0=x0, name=name,
+                          bounds=bounds, walls=walls)
     except (ValueError, RuntimeError) as exc:
-        raise ValueError(f"the fit of {name} ({closure} closure) on runs {names} did not converge: "
-                         f"{exc}") from exc
+        raise ValueError(f"the fit of {name} ({closure} closure, {walls} walls) on runs {names} did "
+                         f"not converge: {exc}") from exc
     scale = float(np.sqrt(max(fit.chi2_red, 1.0))) if fit.info.get("weighted") else 1.0
     info = dict(fit.info, error_scaled_by=scale, closure=closure, runs=names)
     if fit.info.get("at_bound"):
-        info["warning"] = f"{name} hit the bound {bounds} on runs {names}: not determined"
+        info["warning"] = f"{name} hit the bound {bounds} on runs {names} ({walls} walls): not determined"
     return Fit(fit.params, {k: v * scale for k, v in fit.errors.items()}, fit.cov * scale**2,
                fit.chi2_red, fit.rms, fit.n, info)
 
 
-def calibrate_runs(runs: Sequence) -> Calibration:
+def calibrate_runs(runs: Sequence, variant: str | None = None) -> Calibration:
     """The chain on loaded runs (:func:`nonlocal_fem.calibration.dem_data.load_runs`).
+
+    Args:
+        runs: Loaded runs.
+        variant: Cluster variant of the cluster law and of ell_m (``"vertex"``,
+            ``"edge"``, ...); default the first of
+            :func:`~nonlocal_fem.calibration.dem_data.common_variants` (vertex when every
+            run has it).
 
     Raises:
         ValueError: runs that cannot be calibrated together
-            (:func:`~nonlocal_fem.calibration.dem_data.check_run_set`) or too few of a kind.
+            (:func:`~nonlocal_fem.calibration.dem_data.check_run_set`), too few of a kind,
+            or a variant not every run has.
     """
     check_run_set(runs)
+    runs = select_variant(runs, variant)
     plane = [r for r in runs if r.kind == "plane-shear"]
     pois = [r for r in runs if r.kind == "poiseuille"]
     if len(plane) < 3:
@@ -281,7 +341,7 @@ def calibrate_runs(runs: Sequence) -> Calibration:
     cl = fit_cluster_law(plane)
     if cl.get("note"):
         notes.append(cl["note"])
-    law, why = choose_law(lin, jop)
+    law, why = choose_law(lin, jop, pois)
     notes.append(f"local law used for A: {law} ({why})")
     profiles = velocity_profiles(pois)
     A = fit_A(profiles, model_of(plane[0].grain, jop if law == "jop" else lin), "cluster")
@@ -289,14 +349,31 @@ def calibrate_runs(runs: Sequence) -> Calibration:
         notes.append(A.info["warning"])
     return Calibration(lin, jop, cl, A, dict(plane[0].grain),
                        {"plane-shear": {r.name: str(r.path) for r in plane},
-                        "poiseuille": {r.name: str(r.path) for r in pois}}, notes, plane, pois, law)
+                        "poiseuille": {r.name: str(r.path) for r in pois}}, notes, plane, pois, law,
+                       plane[0].variant)
 
 
-def calibrate(paths: Sequence) -> Calibration:
-    """Load run directories and run the chain (module docstring). The run directories
-    are only read (:func:`nonlocal_fem.calibration.dem_data.load_runs`, which also refuses duplicated,
+def select_variant(runs: Sequence, variant: str | None = None) -> list:
+    """The runs with the cluster fields of ``variant`` (default: the first common one).
+
+    Raises:
+        ValueError: a variant not every run has, naming the variants they share.
+    """
+    common = common_variants(runs)
+    if variant is None:
+        variant = common[0] if common else None
+    if variant is None or variant not in common:
+        raise ValueError(f"cluster variant {variant!r} is not measured in every run; the runs share "
+                         f"{common}")
+    return [r.with_variant(variant) for r in runs]
+
+
+def calibrate(paths: Sequence, variant: str | None = None) -> Calibration:
+    """Load run directories and run the chain (module docstring) with the cluster variant
+    ``variant`` (:func:`calibrate_runs`). The run directories are only read
+    (:func:`nonlocal_fem.calibration.dem_data.load_runs`, which also refuses duplicated,
     unfinished and mixed run sets)."""
-    return calibrate_runs(load_runs(paths))
+    return calibrate_runs(load_runs(paths), variant)
 
 
 def _fit_dict(fit: Fit | None):
@@ -312,7 +389,7 @@ def as_dict(cal: Calibration) -> dict:
     cl = {k: v for k, v in cal.cluster.items() if k not in ("fit", "number_mean_fit")}
     cl["fit"] = _fit_dict(cal.cluster.get("fit"))
     cl["number_mean_fit"] = _fit_dict(cal.cluster.get("number_mean_fit"))
-    cl["rule"] = {"saturation_fraction": SATURATION_FRACTION, "floor_sigmas": FLOOR_SIGMAS}
+    cl["rule"] = {"saturation_fraction": SATURATION_FRACTION, "floor_ratio": FLOOR_RATIO}
     meta = {}
     for kind in ("plane-shear", "poiseuille"):
         for name, path in cal.runs[kind].items():

@@ -30,15 +30,50 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from dem_reference.export import CALIBRATION_FILE, measure, summary_of
 
-__all__ = ["PlaneShearData", "PoiseuilleData", "load_run", "load_runs",
-           "plane_shear_arrays", "check_same_grains", "check_run_set", "CALIBRATION_FILE"]
+__all__ = ["ClusterMeasure", "PlaneShearData", "PoiseuilleData", "load_run", "load_runs",
+           "plane_shear_arrays", "check_same_grains", "check_run_set", "common_variants",
+           "CALIBRATION_FILE", "RECORDED"]
+
+RECORDED = "recorded"
+"""Variant key of a run without per-variant statistics (``calibration.json`` version 1):
+the cluster sizes its ``summary.json`` recorded, with the protocol it names (or none)."""
+UNRECORDED_LABEL = ("not recorded (a dataset older than the protocol record: edge "
+                    "connectivity, system threshold)")
+
+
+@dataclass(frozen=True)
+class ClusterMeasure:
+    """One cluster-protocol variant of a plane-shear run (sizes in m, over the steady
+    snapshots; one-sigma errors).
+
+    Attributes:
+        key: Variant key (``"vertex"``, ``"edge"``, or :data:`RECORDED`).
+        label: The protocol in words (``dem_reference.clusters.ClusterProtocol.label``).
+        ell_w, ell_w_err: Grain-weighted mean size.
+        ell_n, ell_n_err: Number-mean size.
+        floor_w, floor_w_err: Grain-weighted size with shuffled velocity fluctuations.
+        largest_n, largest_n_err: Grains in the largest cluster.
+        largest_fraction: Share of the grains in the largest cluster [-].
+    """
+
+    key: str
+    label: str
+    ell_w: float
+    ell_w_err: float
+    ell_n: float
+    ell_n_err: float
+    floor_w: float
+    floor_w_err: float
+    largest_n: float
+    largest_n_err: float
+    largest_fraction: float
 
 
 
@@ -59,6 +94,9 @@ class PlaneShearData:
         ell_n, ell_n_err: Number-mean cluster size [m].
         floor_w, floor_w_err: Grain-weighted size with shuffled velocities [m].
         largest_n, largest_n_err: Grains in the largest cluster.
+        largest_fraction: Share of the grains in the largest cluster [-].
+        variant: Key of the cluster variant of the fields above (:meth:`with_variant`).
+        clusters: Every measured variant, key -> :class:`ClusterMeasure`.
         steady: Whether the analysis detected the steady state (None: not known).
     """
 
@@ -83,8 +121,31 @@ class PlaneShearData:
     floor_w_err: float
     largest_n: float
     largest_n_err: float
+    largest_fraction: float = float("nan")
+    variant: str = RECORDED
+    clusters: dict = field(default_factory=dict)
     steady: bool | None = None
     kind = "plane-shear"
+
+    def __post_init__(self) -> None:
+        # data built by hand (no variants): its fields are the one variant it has
+        if np.isnan(self.largest_fraction) and self.n_grains > 0:
+            object.__setattr__(self, "largest_fraction", float(self.largest_n) / self.n_grains)
+        if not self.clusters:
+            c = ClusterMeasure(self.variant, "given", **{f: getattr(self, f) for f in _MEASURE_FIELDS})
+            object.__setattr__(self, "clusters", {self.variant: c})
+
+    def with_variant(self, key: str) -> "PlaneShearData":
+        """The same run with the cluster fields of variant ``key``.
+
+        Raises:
+            ValueError: a variant the run does not have, naming those it has.
+        """
+        if key not in self.clusters:
+            raise ValueError(f"run {self.name!r} has no cluster variant {key!r}; it has "
+                             f"{sorted(self.clusters)}")
+        c = self.clusters[key]
+        return replace(self, variant=key, **{f: getattr(c, f) for f in _MEASURE_FIELDS})
 
 
 @dataclass(frozen=True)
@@ -104,6 +165,8 @@ class PoiseuilleData:
         phi: Mean solid fraction of the gap [-].
         P: Imposed wall pressure [N/m]; P_measured the interior mean sigma_yy.
         wall_window: Distance from a surface of the grains of the wall fit [m].
+        variant: Key of the cluster variant of ``ell_m``.
+        ell_m_variants: Every measured variant, key -> (label, ell_m (n,) [m]).
         steady: As in :class:`PlaneShearData`.
     """
 
@@ -133,8 +196,21 @@ class PoiseuilleData:
     P_measured: float
     wall_window: float
     extra: dict = field(default_factory=dict)
+    variant: str = RECORDED
+    ell_m_variants: dict = field(default_factory=dict)
     steady: bool | None = None
     kind = "poiseuille"
+
+    def __post_init__(self) -> None:
+        if not self.ell_m_variants:     # data built by hand: its ell_m is the one variant
+            object.__setattr__(self, "ell_m_variants", {self.variant: ("given", self.ell_m)})
+
+    def with_variant(self, key: str) -> "PoiseuilleData":
+        """The same run with the ``ell_m`` profile of variant ``key`` (ValueError if absent)."""
+        if key not in self.ell_m_variants:
+            raise ValueError(f"run {self.name!r} has no cluster variant {key!r}; it has "
+                             f"{sorted(self.ell_m_variants)}")
+        return replace(self, variant=key, ell_m=self.ell_m_variants[key][1])
 
     @property
     def H(self) -> float:
@@ -186,39 +262,116 @@ def load_run(run_dir, *, extract_missing: bool = True):
     d, rho = flow.grain.diameter, flow.grain.density
     common = dict(name=run_dir.name, path=run_dir, grain=grain, n_grains=flow.n_grains, d=d, rho=rho,
                   steady=bool(s.get("steady_state", {}).get("detected")))
-    st = lambda k: (_num(s[k]["mean"]), _num(s[k]["stderr"]))  # noqa: E731
     if flow.kind == "plane-shear":
-        return PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
-                              mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
-                              I_err=st("inertial_number")[1], P=st("pressure")[0],
-                              P_err=st("pressure")[1],
-                              ell_w=st("cluster_ell_weighted_over_d")[0] * d,
-                              ell_w_err=st("cluster_ell_weighted_over_d")[1] * d,
-                              ell_n=_num(c["ell_number_mean"]), ell_n_err=_num(c["ell_number_mean_err"]),
-                              floor_w=_num(c["shuffled_floor_ell_weighted"]),
-                              floor_w_err=_num(c["shuffled_floor_ell_weighted_err"]),
-                              largest_n=st("largest_cluster_n")[0],
-                              largest_n_err=st("largest_cluster_n")[1])
+        st = _summary_stats(s)
+        variants = _plane_variants(s, c, d, flow.n_grains)
+        run = PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
+                             mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
+                             I_err=st("inertial_number")[1], P=st("pressure")[0], P_err=st("pressure")[1],
+                             **{f: getattr(variants[_default_variant(variants)], f) for f in _MEASURE_FIELDS},
+                             variant=_default_variant(variants), clusters=variants)
+        return run
+    return _poiseuille(common, flow, s, c, d)
+
+
+_MEASURE_FIELDS = ("ell_w", "ell_w_err", "ell_n", "ell_n_err", "floor_w", "floor_w_err",
+                   "largest_n", "largest_n_err", "largest_fraction")
+DEFAULT_VARIANT = "vertex"
+"""The variant a run loads with when it has it: the paper's literal reading (clusters of
+grains joined through jammed triplets); else its first (:data:`RECORDED` for version 1)."""
+
+
+def _default_variant(variants: dict) -> str:
+    return DEFAULT_VARIANT if DEFAULT_VARIANT in variants else next(iter(variants))
+
+
+def _summary_stats(s: dict):
+    return lambda k: (_num(s[k]["mean"]), _num(s[k]["stderr"]))
+
+
+def _pair(x) -> tuple[float, float]:
+    """``[mean, stderr]`` (None as NaN) -> two floats."""
+    return _num(x[0]), _num(x[1])
+
+
+def _recorded_label(rec) -> str:
+    """The label of the protocol a summary records (``{"label": ...}``), else
+    :data:`UNRECORDED_LABEL`."""
+    return rec.get("label", UNRECORDED_LABEL) if isinstance(rec, dict) else UNRECORDED_LABEL
+
+
+def _plane_variants(s: dict, c: dict, d: float, n_grains: int) -> dict:
+    """key -> :class:`ClusterMeasure` of a plane-shear run: every variant of a version-2
+    ``calibration.json``, else (version 1), from the summary and the version-1 keys,
+    :data:`RECORDED`."""
+    out = {}
+    for key, e in (c.get("cluster_variants") or {}).items():
+        m, f = e["mean"], e["floor_mean"]
+        out[key] = ClusterMeasure(key, e.get("label", key), *_pair(m["ell_weighted"]), *_pair(m["ell_mean"]),
+                                  *_pair(f["ell_weighted"]), *_pair(m["largest_n"]),
+                                  _pair(m["largest_fraction"])[0])
+    if out:                  # the summary's sizes are one of these variants
+        return out
+    st = _summary_stats(s)
+    label = _recorded_label(s.get("cluster_protocol"))
+    big = st("largest_cluster_n")
+    out[RECORDED] = ClusterMeasure(
+        RECORDED, label, st("cluster_ell_weighted_over_d")[0] * d, st("cluster_ell_weighted_over_d")[1] * d,
+        _num(c["ell_number_mean"]), _num(c["ell_number_mean_err"]),
+        _num(c["shuffled_floor_ell_weighted"]), _num(c["shuffled_floor_ell_weighted_err"]),
+        *big, big[0] / n_grains)
+    return out
+
+
+def _profile_variants(s: dict, c: dict, y: np.ndarray) -> dict:
+    """key -> (label, ell_m at the summary's layers y [m]) of a Poiseuille run: every
+    variant of ``cluster_profiles``, else :data:`RECORDED` (the summary's profile)."""
+    out = {}
+    for key, e in (c.get("cluster_profiles") or {}).items():
+        ye, ell = (np.array([np.nan if v is None else v for v in e[k]], float) for k in ("y", "ell_m"))
+        if ye.shape != y.shape or not np.allclose(ye, y, rtol=0, atol=1e-9 * max(np.ptp(y), 1e-300)):
+            ok = np.isfinite(ell)
+            ell = np.interp(y, ye[ok], ell[ok], left=np.nan, right=np.nan) if ok.sum() >= 2 else np.full_like(y, np.nan)
+        out[key] = (e.get("label", key), ell)
+    if out:
+        return out
+    label = _recorded_label(s["profiles"].get("ell_m_protocol"))
+    ell = s["profiles"].get("ell_m")
+    out[RECORDED] = (label, np.full_like(y, np.nan) if not ell else
+                     np.array([np.nan if v is None else v for v in ell], float))
+    return out
+
+
+def _poiseuille(common: dict, flow, s: dict, c: dict, d: float) -> "PoiseuilleData":
     pr = {k: np.array([np.nan if v is None else v for v in (s["profiles"][k] or [])], float)
-          for k in ("y", "v_x", "mu", "pressure", "solid_fraction", "inertial_number", "ell_m")}
-    if len(pr["ell_m"]) == 0:
-        pr["ell_m"] = np.full_like(pr["y"], np.nan)
+          for k in ("y", "v_x", "mu", "pressure", "solid_fraction", "inertial_number")}
     verr = np.array([np.nan if v is None else v for v in c["v_x_err"]], float)
     yb, yt = float(c["y_bottom"]), float(c["y_top"])
     inside = (pr["y"] >= yb + 0.5 * d) & (pr["y"] <= yt - 0.5 * d) & np.isfinite(pr["v_x"])
     interior = inside & (pr["y"] >= yb + d) & (pr["y"] <= yt - d)
-    return PoiseuilleData(**common, g=float(flow.body_force), y_bottom=yb, y_top=yt,
-                          y=pr["y"][inside], v=pr["v_x"][inside], v_err=verr[inside],
-                          mu=pr["mu"][inside], P_profile=pr["pressure"][inside],
-                          phi_profile=pr["solid_fraction"][inside],
-                          I_profile=pr["inertial_number"][inside], ell_m=pr["ell_m"][inside],
-                          wall_rates=np.array(c["wall_rates"], float),
-                          wall_rates_err=np.array([_num(v) for v in c["wall_rates_err"]]),
-                          slip=np.array(c["slip"], float), slip_err=np.array([_num(v) for v in c["slip_err"]]),
-                          phi=float(c["phi"]), P=float(flow.pressure),
-                          P_measured=float(np.nanmean(pr["pressure"][interior])),
-                          wall_window=float(c["wall_window"]),
-                          extra={"y_bottom_std": c.get("y_bottom_std"), "y_top_std": c.get("y_top_std")})
+    variants = {k: (lab, ell[inside]) for k, (lab, ell) in _profile_variants(s, c, pr["y"]).items()}
+    run = PoiseuilleData(**common, g=float(flow.body_force), y_bottom=yb, y_top=yt,
+                         y=pr["y"][inside], v=pr["v_x"][inside], v_err=verr[inside],
+                         mu=pr["mu"][inside], P_profile=pr["pressure"][inside],
+                         phi_profile=pr["solid_fraction"][inside],
+                         I_profile=pr["inertial_number"][inside], ell_m=variants[_default_variant(variants)][1],
+                         wall_rates=np.array(c["wall_rates"], float),
+                         wall_rates_err=np.array([_num(v) for v in c["wall_rates_err"]]),
+                         slip=np.array(c["slip"], float), slip_err=np.array([_num(v) for v in c["slip_err"]]),
+                         phi=float(c["phi"]), P=float(flow.pressure),
+                         P_measured=float(np.nanmean(pr["pressure"][interior])),
+                         wall_window=float(c["wall_window"]),
+                         extra={"y_bottom_std": c.get("y_bottom_std"), "y_top_std": c.get("y_top_std")},
+                         variant=_default_variant(variants), ell_m_variants=variants)
+    return run
+
+
+def common_variants(runs: Sequence) -> list[str]:
+    """The cluster variants every run has (plane shear: ``clusters``; Poiseuille:
+    ``ell_m_variants``), the default first."""
+    sets = [set(r.clusters if r.kind == "plane-shear" else r.ell_m_variants) for r in runs]
+    keys = set.intersection(*sets) if sets else set()
+    return sorted(keys, key=lambda k: (k != DEFAULT_VARIANT, k == RECORDED, k))
 
 
 def check_same_grains(runs: Sequence) -> None:
@@ -315,7 +468,7 @@ def plane_shear_arrays(runs: Sequence, min_runs: int = 3, purpose: str = "the mu
     check_same_grains(runs)
     runs = sorted(runs, key=lambda r: r.I)
     keys = ("I", "I_err", "mu", "mu_err", "P", "P_err", "ell_w", "ell_w_err", "ell_n", "ell_n_err",
-            "floor_w", "floor_w_err", "largest_n", "largest_n_err", "n_grains")
+            "floor_w", "floor_w_err", "largest_n", "largest_n_err", "largest_fraction", "n_grains")
     out = {k: np.array([getattr(r, k) for r in runs], float) for k in keys}
     out["names"] = [r.name for r in runs]
     return out

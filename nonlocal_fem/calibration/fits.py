@@ -20,16 +20,23 @@ import numpy as np
 from scipy.optimize import curve_fit, least_squares
 
 __all__ = ["Fit", "fit_linear_law", "fit_jop_law", "fit_power_law", "VelocityProfile",
-           "fit_closure", "predict_velocity", "cluster_fit_mask", "SATURATION_FRACTION",
-           "FLOOR_SIGMAS"]
+           "fit_closure", "predict_velocity", "cluster_fit_mask", "dense_range", "wall_conditions",
+           "SATURATION_FRACTION", "FLOOR_RATIO", "LINEAR_P_VALUE", "WALL_CONDITIONS"]
 
 SATURATION_FRACTION = 0.1
 """A plane-shear point is system-size saturated when its mean largest cluster holds more
 than this fraction of the grains (fixed before looking at any data)."""
 
-FLOOR_SIGMAS = 3.0
-"""A point is at the shuffled-velocity floor unless its cluster size exceeds the floor by
-more than this many combined standard errors."""
+FLOOR_RATIO = 1.5
+"""A point is clear of the shuffled-velocity floor when its cluster size exceeds the floor
+by more than this factor (fixed before looking at the v2 data; the issue's example)."""
+
+LINEAR_P_VALUE = 0.01
+"""The linear law's dense range: the widest range of the lowest-I points on which the
+linear law's chi^2 has a probability of at least this (fixed beforehand)."""
+
+WALL_CONDITIONS = ("measured", "zero_flux", "robin")
+"""Wall conditions of eq. 4 in the Poiseuille predictions (:func:`wall_conditions`)."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,35 @@ def fit_jop_law(I, mu, mu_err=None) -> Fit:
                       bounds=([0.0, 0.0, 1e-6], [2.0, 5.0, 100.0]))
 
 
+def dense_range(I, mu, mu_err=None, p_value: float = LINEAR_P_VALUE, min_points: int = 3):
+    """The linear law's fit range: the widest set of the lowest-I points it fits.
+
+    For k = n, n-1, ..., ``min_points``: the linear law fitted (weighted) on the k points of
+    lowest I; the first k whose chi^2 has a probability >= ``p_value`` gives the range.
+    Without error bars there is no chi^2 test: all points. When no k passes, the
+    ``min_points`` lowest (and ``passed`` is False).
+
+    Returns:
+        (keep (n,) bool in the input order, passed: bool, p: the chi^2 probability of the
+        range's fit, or None without error bars).
+    """
+    from scipy.stats import chi2 as chi2_dist
+    I = np.asarray(I, float)
+    order = np.argsort(I)
+    keep = np.ones(len(I), bool)
+    if mu_err is None:
+        return keep, True, None
+    mu, err = np.asarray(mu, float), np.asarray(mu_err, float)
+    for k in range(len(I), min_points - 1, -1):
+        idx = order[:k]
+        fit = fit_linear_law(I[idx], mu[idx], err[idx])
+        p = float(chi2_dist.sf(fit.chi2_red * (k - 2), k - 2))
+        if p >= p_value:
+            keep = np.isin(np.arange(len(I)), idx)
+            return keep, True, p
+    return np.isin(np.arange(len(I)), order[:min_points]), False, p
+
+
 def fit_power_law(I, ell, ell_err=None, I_range: tuple[float, float] | None = None) -> Fit:
     """Fit ``ell = c I^-alpha`` by weighted least squares in log-log.
 
@@ -183,24 +219,58 @@ def _walls(profile: VelocityProfile) -> tuple[float, float]:
     return y0, H
 
 
+def wall_conditions(profile: VelocityProfile, model, walls: str = "measured") -> tuple:
+    """The boundary conditions of eq. 4 at the two walls of a profile.
+
+    * ``"measured"``: the measured wall shear rates (Dirichlet);
+    * ``"zero_flux"``: ``n . grad(gdot) = 0`` (nothing imposed: no boundary condition);
+    * ``"robin"``: the transparent wall, ``n . grad(gdot) = k (gdot_b - gdot)`` with
+      ``gdot_b`` the local law's rate at the wall stress and ``k = 1/(sqrt(c) ell)``, ell
+      the closure's size at ``gdot_b``: the condition eq. 4's decaying solution
+      ``gdot - gdot_b ~ exp(-k s)`` satisfies when the medium continues beyond the wall at
+      the wall's stress (no parameter is fitted; ``k = 0`` where ``gdot_b = 0``).
+
+    Raises:
+        ValueError: ``walls`` not one of :data:`WALL_CONDITIONS`.
+    """
+    from nonlocal_fem.fem.forms import Robin, ShearRate
+    from nonlocal_fem.model.rheology import local_shear_rate
+    if walls not in WALL_CONDITIONS:
+        raise ValueError(f"walls must be one of {WALL_CONDITIONS}, got {walls!r}")
+    if walls == "measured":
+        return (ShearRate("bottom", profile.wall_rates[0]), ShearRate("top", profile.wall_rates[1]))
+    if walls == "zero_flux":
+        return ()
+    y0, H = _walls(profile)
+    pts = np.zeros((3, 2))
+    pts[0] = (y0, y0 + H)
+    mu, P = (np.broadcast_to(np.asarray(a, float), (2,)) for a in profile.flow.stress(pts, 1))
+    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
+    t0 = np.asarray(model.grain.inertial_time(P), float)
+    inv = np.asarray(model.closure.inv_ell2(gb, t0, model.grain, pts[0]), float)
+    k = np.sqrt(np.maximum(inv, 0.0) / model.c)
+    return tuple(Robin(w, float(k[i]), float(max(gb[i], 0.0))) for i, w in enumerate(("bottom", "top")))
+
+
 def predict_velocity(profile: VelocityProfile, model, cells_per_d: float = 4.0,
-                     return_profile: bool = False):
-    """The solver's velocity at the measured positions, with the measured wall rates as
-    Dirichlet data and the measured wall velocity at the lower wall."""
-    from nonlocal_fem.fem.forms import ShearRate
+                     return_profile: bool = False, walls: str = "measured"):
+    """The solver's velocity at the measured positions, with the wall condition
+    ``walls`` (:func:`wall_conditions`; default the measured wall rates as Dirichlet data)
+    and the measured wall velocity at the lower wall."""
     from nonlocal_fem.fem.mesh import interval
     from nonlocal_fem.fem.solve import Problem, solve
 
     y0, H = _walls(profile)
     n = max(200, int(np.ceil(cells_per_d * H / model.grain.d)))
-    bcs = (ShearRate("bottom", profile.wall_rates[0]), ShearRate("top", profile.wall_rates[1]))
+    bcs = wall_conditions(profile, model, walls)
     prof = solve(Problem(interval(H, n, y0=y0), model, profile.flow, bcs, profile.wall_velocity)).profile()
     v = np.interp(profile.y, prof["y"], prof["velocity"])
     return (v, prof) if return_profile else v
 
 
 def fit_closure(profiles: Sequence[VelocityProfile], model, make_closure: Callable,
-                x0: float, name: str = "A", bounds: tuple[float, float] = (1e-3, 1e3)) -> Fit:
+                x0: float, name: str = "A", bounds: tuple[float, float] = (1e-3, 1e3),
+                walls: str = "measured") -> Fit:
     """Fit one positive closure parameter (A, or a constant ell) to velocity profiles.
 
     Least squares over all profiles of ``(v_model - v)/v_err`` (or ``v_model - v``),
@@ -219,7 +289,7 @@ def fit_closure(profiles: Sequence[VelocityProfile], model, make_closure: Callab
         val = float(np.exp(theta[0]))
         out = []
         for p in profiles:
-            v = predict_velocity(p, replace(model, closure=make_closure(val, p)))
+            v = predict_velocity(p, replace(model, closure=make_closure(val, p)), walls=walls)
             out.append((v - p.v) / (1.0 if p.v_err is None else p.v_err))
         return np.concatenate(out)
 
@@ -236,53 +306,52 @@ def fit_closure(profiles: Sequence[VelocityProfile], model, make_closure: Callab
     var_log = (1.0 if weighted else chi2) / JTJ if JTJ > 0 else np.inf
     val = float(np.exp(res.x[0]))
     at_bound = bool(np.isclose(res.x[0], lo) or np.isclose(res.x[0], hi))
-    misfit = {p.label or f"profile {i}": predict_velocity(p, replace(model, closure=make_closure(val, p))) - p.v
+    misfit = {p.label or f"profile {i}": predict_velocity(p, replace(model, closure=make_closure(val, p)),
+                                                          walls=walls) - p.v
               for i, p in enumerate(profiles)}
     rms = {k: float(np.sqrt(np.mean(d**2))) for k, d in misfit.items()}
     all_d = np.concatenate(list(misfit.values()))
     return Fit({name: val}, {name: val * float(np.sqrt(var_log))}, np.array([[val**2 * var_log]]),
                chi2, float(np.sqrt(np.mean(all_d**2))), n,
-               {"rms_by_profile": rms, "at_bound": at_bound, "weighted": weighted})
+               {"rms_by_profile": rms, "at_bound": at_bound, "weighted": weighted, "walls": walls})
 
 
-def cluster_fit_mask(ell, ell_err, floor, floor_err, largest_n, n_grains,
-                     saturation: float = SATURATION_FRACTION, floor_sigmas: float = FLOOR_SIGMAS):
+def cluster_fit_mask(ell, floor, largest_fraction, saturation: float = SATURATION_FRACTION,
+                     floor_ratio: float = FLOOR_RATIO):
     """The fitted range of the cluster law: a data-independent rule.
 
     A point is kept when both hold:
 
-    * not saturated by the system size: ``largest_n <= saturation * n_grains``;
-    * clear of the shuffled-velocity floor:
-      ``ell - floor > floor_sigmas * sqrt(ell_err^2 + floor_err^2)``
-      (a missing floor keeps the point; a missing error counts as 0).
+    * not saturated by the system size: ``largest_fraction <= saturation`` (the share of
+      the grains in the largest cluster);
+    * clearly above the shuffled-velocity floor: ``ell > floor_ratio * floor`` (a
+      missing floor keeps the point).
 
     The thresholds are constants fixed beforehand (:data:`SATURATION_FRACTION`,
-    :data:`FLOOR_SIGMAS`); they never depend on the exponent they lead to.
+    :data:`FLOOR_RATIO`); they never depend on the exponent they lead to.
 
     Args:
-        ell, ell_err: (n,) cluster sizes and errors (any one unit).
-        floor, floor_err: (n,) shuffled-velocity floor and its error (same unit).
-        largest_n: (n,) mean grains in the largest cluster.
-        n_grains: (n,) grains of the run.
+        ell: (n,) cluster sizes (any one unit).
+        floor: (n,) shuffled-velocity floor (same unit).
+        largest_fraction: (n,) mean share of the grains in the largest cluster [-].
 
     Returns:
         (keep (n,) bool, reasons (n,) list of str: "" for kept points).
     """
-    a = [np.asarray(x, float).ravel() for x in (ell, ell_err, floor, floor_err, largest_n, n_grains)]
+    a = [np.asarray(x, float).ravel() for x in (ell, floor, largest_fraction)]
     n = len(a[0])
     if any(x.shape != (n,) for x in a):
         raise ValueError(f"cluster_fit_mask: all arrays must have the shape ({n},), got "
                          f"{[x.shape for x in a]}")
-    ell, ee, fl, fe, big, N = a
-    sig = np.sqrt(np.nan_to_num(ee) ** 2 + np.nan_to_num(fe) ** 2)
-    sat = big > saturation * N
-    at_floor = np.isfinite(fl) & ~(ell - fl > floor_sigmas * sig)
+    ell, fl, big = a
+    sat = big > saturation
+    at_floor = np.isfinite(fl) & ~(ell > floor_ratio * fl)
     reasons = []
     for i in range(n):
         r = []
         if sat[i]:
-            r.append(f"largest cluster {big[i]:.0f} > {saturation:g} N = {saturation * N[i]:.0f}")
+            r.append(f"largest cluster holds {big[i]:.3g} of the grains (> {saturation:g})")
         if at_floor[i]:
-            r.append(f"within {floor_sigmas:g} sigma of the shuffled floor ({ell[i]:.4g} vs {fl[i]:.4g})")
+            r.append(f"within {floor_ratio:g}x the shuffled floor ({ell[i]:.4g} vs {fl[i]:.4g})")
         reasons.append("; ".join(r))
     return ~(sat | at_floor), reasons

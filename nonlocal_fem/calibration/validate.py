@@ -1,22 +1,23 @@
-"""Validation of the solver against DEM (the paper's Fig. 1b and Fig. 3).
+"""Validation of the solver against DEM (the paper's Fig. 1b and Fig. 3), predictive.
 
 :func:`validate` runs the calibration chain (:mod:`nonlocal_fem.calibration.calibrate`) on a
-dataset directory (run directories or a packed bundle, ``*/metadata.json``), then
+dataset directory (run directories or a packed bundle, ``*/metadata.json``) and
 
-* Fig. 1b (``fig1b_cluster_size.png``): the grain-weighted and the number-mean cluster
-  size against I (log-log) with the shuffled-velocity floor, the fitted law over its
-  range and a line of slope -1/2;
-* Fig. 3b-d (``fig3_poiseuille.png``): per width, ell_m(y); v_x(y) from DEM, the
-  non-local model (cluster closure, fitted A, measured wall rates) and the local law
-  (v = slip + Int gdot_b), linear and semi-log; ell_m against the local I(y);
-* the three closures fitted on the same profiles: constant ell, A ell_m(y) (the
-  paper's), A d/sqrt(I) (the product's);
-* eq. 3 (:func:`nonlocal_fem.reference.integral.compare_with_eq4`) against eq. 4 for each width
-  with the fitted model and the measured wall rates;
+* for every cluster variant the runs carry (``vertex``, ``edge``, or the one a v1 dataset
+  recorded): the cluster law over its stated range (Fig. 1b, ``fig1b_cluster_size_<variant>.png``,
+  both averages and the floor), the profile closure ``ell = A ell_m(y)`` fitted on the
+  measured ell_m (``A_profile``), Fig. 3b/3d (``fig3bd_cluster_profiles_<variant>.png``);
+* the product's closure ``ell = A d/sqrt(I)`` held out by width
+  (:func:`nonlocal_fem.calibration.heldout.leave_one_width_out`) with each wall condition of
+  eq. 4 (measured wall rates, zero flux, transparent Robin), against the local law
+  (``heldout_rms.png``, Fig. 3c ``fig3c_velocity.png`` with the measured wall rates);
+* the three closures fitted in sample (constant ell, A ell_m, A d/sqrt(I)) and eq. 3
+  against eq. 4 per width; mu(I) with the fit ranges (``mu_of_I.png``);
 
-and writes ``metrics.json`` (mu0, b, alpha, A with errors; per width the RMS velocity
-error of the non-local model and of the local law, the creep in the plug, the closure
-comparison and the eq. 3 / eq. 4 distances).
+and writes ``metrics.json``: the laws with their ranges and errors, the variants, and per
+width the held-out RMS of the non-local model (``heldout`` true), the local law's and the
+plug creep, for each wall condition (``heldout``; the measured-wall-rate one also under
+``widths``).
 """
 
 from __future__ import annotations
@@ -27,18 +28,22 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["validate", "bundled_dataset", "local_velocity", "DATA_DIR"]
+__all__ = ["validate", "bundled_dataset", "format_validation", "DATA_DIR"]
 
 DATA_DIR = Path(resources.files("dem_reference") / "data")
 """The DEM datasets bundled with ``dem_reference`` (package data)."""
 
+PAPER = {"mu0": 0.266, "b": 1.54, "alpha": 0.5, "A": 0.55}
+"""The paper's values (Kharel & Rognon): references, not targets (A of ``A ell_m``)."""
+
 
 def bundled_dataset() -> Path | None:
-    """The bundled dataset directory (``dem_reference/data/*/dataset.json``), or None."""
+    """The bundled dataset directory (``dem_reference/data/*/dataset.json``, the newest
+    version), or None."""
     import json
     found = sorted(p.parent for p in DATA_DIR.glob("*/dataset.json")
                    if json.loads(p.read_text()).get("table") != "tiny")
-    return found[0] if found else None
+    return found[-1] if found else None
 
 
 def _run_dirs(data: Path) -> list[Path]:
@@ -48,35 +53,16 @@ def _run_dirs(data: Path) -> list[Path]:
     return dirs
 
 
-def local_velocity(profile, model, y) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity [m/s] and shear rate [1/s] of the local law at y: v = slip + Int sign gdot_b."""
-    from nonlocal_fem.reference.bvp import velocity
-    from nonlocal_fem.model.rheology import local_shear_rate
-    flow = profile.flow
-
-    def pts(yy):
-        x = np.zeros((3, len(yy)))
-        x[0] = yy
-        return x
-
-    yf = np.linspace(flow.y0, flow.y0 + flow.H, 2001)
-    mu, P = flow.stress(pts(yf), 1)
-    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
-    vf = velocity(yf, gb, lambda yy: flow.shear_sign(pts(yy), 1), profile.wall_velocity)
-    return np.interp(y, yf, vf), np.interp(y, yf, gb)
-
-
-def _rms(a):
-    return float(np.sqrt(np.mean(np.asarray(a) ** 2)))
-
-
-def validate(out, data=None, progress=print) -> dict:
+def validate(out, data=None, progress=print, walls=None) -> dict:
     """Run the chain on ``data`` and write figures and ``metrics.json`` into ``out``.
 
     Args:
         out: Output directory.
         data: Dataset directory; default the bundled one (:func:`bundled_dataset`).
         progress: Called with lines of text.
+        walls: Wall conditions of the held-out validation (default all of
+            :data:`~nonlocal_fem.calibration.fits.WALL_CONDITIONS`; the measured wall
+            rates are always included).
 
     Returns:
         The metrics (also in ``out/metrics.json``).
@@ -84,51 +70,83 @@ def validate(out, data=None, progress=print) -> dict:
     Raises:
         ValueError: no dataset, or the chain fails (messages name the runs).
     """
-    from nonlocal_fem.calibration.calibrate import calibrate, model_of, velocity_profiles, \
-        write_params
+    from nonlocal_fem.calibration.calibrate import calibrate_runs, model_of, write_params
+    from nonlocal_fem.calibration.dem_data import common_variants, load_runs
+    from nonlocal_fem.calibration.fits import WALL_CONDITIONS
     from nonlocal_fem.io import write_json
     from nonlocal_fem.model.rheology import ClusterLength
 
+    data = _dataset(data)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress(f"calibrating on {data}")
+    runs = load_runs(_run_dirs(data))
+    cal = calibrate_runs(runs)
+    write_params(cal, out / "params.toml")
+    model = model_of(cal.grain, cal.local_law, ClusterLength(cal.A["A"]))
+    variants = {}
+    for key in common_variants(runs):
+        progress(f"cluster variant {key}")
+        variants[key] = _variant(runs, key, model, out)
+    walls = ["measured"] + [w for w in (walls or WALL_CONDITIONS) if w != "measured"]
+    heldout = _heldout(cal, model, walls, progress)
+    progress("closures in sample; eq. 3 vs eq. 4")
+    closures = _closures(cal, model)
+    metrics = _metrics(data, cal, model, variants, heldout, closures)
+    progress("figures")
+    _figures(cal, model, variants, heldout, metrics, out)
+    write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def _dataset(data) -> Path:
     if data is None:
         data = bundled_dataset()
         if data is None:
             raise ValueError(f"no bundled dataset in {DATA_DIR!s} (generate it with "
                              f"`python -m dem_reference.dataset run/pack`) and no --data given")
-    data, out = Path(data), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    progress(f"calibrating on {data}")
-    cal = calibrate(_run_dirs(data))
-    write_params(cal, out / "params.toml")
-    model = model_of(cal.grain, cal.local_law, ClusterLength(cal.A["A"]))
+    return Path(data)
+
+
+def _variant(runs, key: str, model, out: Path) -> dict:
+    """One cluster variant: the cluster law and the profile closure A ell_m(y)."""
+    from nonlocal_fem.calibration.calibrate import fit_A, fit_cluster_law, select_variant, \
+        velocity_profiles
+    runs = select_variant(runs, key)
+    cl = fit_cluster_law([r for r in runs if r.kind == "plane-shear"])
+    pois = [r for r in runs if r.kind == "poiseuille"]
+    try:
+        prof = fit_A(velocity_profiles(pois), model, "profile")
+    except ValueError as exc:
+        prof = exc
+    return {"cluster": cl, "profile_fit": prof, "poiseuille": pois}
+
+
+def _heldout(cal, model, walls, progress) -> dict:
+    """The held-out validation of the product's closure for each wall condition."""
+    from nonlocal_fem.calibration.calibrate import velocity_profiles
+    from nonlocal_fem.calibration.heldout import leave_one_width_out
     profiles = velocity_profiles(cal.poiseuille)
-    progress("comparing the closures")
-    closures = _closures(cal, profiles, model)
-    progress("widths: non-local vs local, eq. 3 vs eq. 4")
-    widths, curves = {}, {}
-    for p, r in zip(profiles, cal.poiseuille):
-        widths[r.name], curves[r.name] = _width(p, r, model, cal.grain["diameter"])
-    metrics = _metrics(data, cal, widths, closures, curves)
-    progress("figures")
-    _fig_mu_I(cal, metrics["poiseuille_local_rheology"], out / "mu_of_I.png")
-    _fig1b(cal.cluster, out / "fig1b_cluster_size.png")
-    _fig3(curves, cal, model, out / "fig3_poiseuille.png")
-    write_json(out / "metrics.json", metrics)
-    return metrics
+    out = {}
+    for w in walls:
+        progress(f"held out by width: {w} walls")
+        out[w] = leave_one_width_out(profiles, cal.poiseuille, model, w, "cluster", progress)
+    return out
 
 
-def _closures(cal, profiles, model) -> dict:
-    """The three closures (constant, profile, cluster) fitted on the same profiles, and
-    the cluster closure with the linear law when another law was chosen; an entry is
+def _closures(cal, model) -> dict:
+    """The three closures fitted in sample on all widths (measured wall rates), and the
+    cluster closure with the linear law when another law was chosen; an entry is
     ``{"error": ...}`` where a fit failed."""
-    from nonlocal_fem.calibration.calibrate import fit_A, model_of
+    from nonlocal_fem.calibration.calibrate import CLOSURES, fit_A, model_of, velocity_profiles
+    profiles = velocity_profiles(cal.poiseuille)
     closures = {}
-    for kind in ("constant", "profile", "cluster"):
+    for kind in CLOSURES:
         try:
             closures[kind] = _closure_entry(cal.A if kind == "cluster" else fit_A(profiles, model, kind))
         except ValueError as exc:
             closures[kind] = {"error": str(exc)}
     if cal.law != "linear":
-        # the paper's chain (linear law) for comparison with the chosen law
         try:
             closures["cluster_linear_law"] = _closure_entry(
                 fit_A(profiles, model_of(cal.grain, cal.linear), "cluster"))
@@ -137,29 +155,9 @@ def _closures(cal, profiles, model) -> dict:
     return closures
 
 
-def _width(p, r, model, d: float) -> tuple[dict, tuple]:
-    """One width's metrics: the run's data, the RMS velocity error of the non-local model
-    and of the local law, the creep in the plug (where the local law predicts no flow)
-    and the eq. 3 / eq. 4 distances; and its curves (profile, run, non-local profile,
-    local velocity) for Fig. 3."""
-    from nonlocal_fem.calibration.fits import predict_velocity
-    v_nl, prof = predict_velocity(p, model, return_profile=True)
-    v_loc, gb = local_velocity(p, model, p.y)
-    plug = gb == 0
-    t0 = model.grain.inertial_time(r.P)
-    gd_nl = np.interp(p.y, prof["y"], prof["shear_rate"])
-    w = {"H_over_d": r.H / d, "g": r.g, "phi": r.phi, "P": r.P, "P_measured": r.P_measured,
-         "mu_wall": p.flow.mu_wall, "wall_rates": r.wall_rates.tolist(),
-         "wall_rates_err": r.wall_rates_err.tolist(), "slip": r.slip.tolist(),
-         "rms_nonlocal": _rms(v_nl - p.v), "rms_local": _rms(v_loc - p.v),
-         "v_max_dem": float(np.max(np.abs(p.v))),
-         "plug_fraction": float(np.mean(plug)),
-         "plug_I_dem": float(np.nanmean(np.abs(r.I_profile[plug]))) if plug.any() else None,
-         "plug_I_nonlocal": float(np.mean(gd_nl[plug] * t0)) if plug.any() else None,
-         "plug_I_local": 0.0 if plug.any() else None}
-    w["rms_ratio_local_over_nonlocal"] = w["rms_local"] / max(w["rms_nonlocal"], 1e-300)
-    w["eq3_vs_eq4"] = _eq3_vs_eq4(p, model)
-    return w, (p, r, prof, v_loc)
+def _closure_entry(f) -> dict:
+    return {"params": f.params, "errors": f.errors, "chi2_red": f.chi2_red, "rms": f.rms,
+            "rms_by_width": f.info["rms_by_profile"], "walls": f.info.get("walls", "measured")}
 
 
 def _eq3_vs_eq4(p, model) -> dict:
@@ -179,58 +177,105 @@ def _eq3_vs_eq4(p, model) -> dict:
 @dataclass(frozen=True)
 class _ClusterPoint:
     """One run's point of Fig. 1b in ``metrics.json``: I, the grain-weighted cluster size
-    and the shuffled-velocity floor [d], the largest cluster [grains], and whether the
-    fit kept it (else why not)."""
+    and the shuffled-velocity floor [d], the largest cluster [grains] and its share of
+    the grains, and whether the fit kept it (else why not)."""
 
     I: float
     ell_w_over_d: float
     floor_over_d: float
     largest_n: float
+    largest_fraction: float
     kept: bool
     excluded_because: str | None
 
 
 def _cluster_points(cl: dict) -> dict[str, dict]:
-    """``{run name: _ClusterPoint as a dict}`` from the calibration's cluster table (one
-    list per quantity, in the order of ``cl["names"]``)."""
-    points = {}
-    for i, name in enumerate(cl["names"]):
-        points[name] = asdict(_ClusterPoint(
-            I=float(cl["I"][i]), ell_w_over_d=float(cl["ell_w_over_d"][i]),
-            floor_over_d=float(cl["floor_over_d"][i]), largest_n=float(cl["largest_n"][i]),
-            kept=bool(cl["keep"][i]), excluded_because=cl["reasons"][i]))
-    return points
+    """``{run name: _ClusterPoint as a dict}`` from the calibration's cluster table."""
+    return {name: asdict(_ClusterPoint(
+        I=float(cl["I"][i]), ell_w_over_d=float(cl["ell_w_over_d"][i]),
+        floor_over_d=float(cl["floor_over_d"][i]), largest_n=float(cl["largest_n"][i]),
+        largest_fraction=float(cl["largest_fraction"][i]), kept=bool(cl["keep"][i]),
+        excluded_because=cl["reasons"][i])) for i, name in enumerate(cl["names"])}
 
 
-def _metrics(data: Path, cal, widths: dict, closures: dict, curves: dict) -> dict:
+def _variant_metrics(v: dict) -> dict:
+    cl, f, pf = v["cluster"], v["cluster"].get("fit"), v["profile_fit"]
+    ok = not isinstance(pf, Exception)
+    return {"label": cl["variant_label"], "alpha": None if f is None else f["alpha"],
+            "alpha_err": None if f is None else f.errors["alpha"], "c": None if f is None else f["c"],
+            "alpha_fit_range_I": None if f is None else f.info["I_range"],
+            "alpha_note": cl.get("note"), "local_exponents": cl["local_exponents"],
+            "points": _cluster_points(cl),
+            "A_profile": pf["A"] if ok else None, "A_profile_err": pf.errors["A"] if ok else None,
+            "A_profile_rms_by_width": pf.info["rms_by_profile"] if ok else None,
+            "A_profile_error": None if ok else str(pf)}
+
+
+def _width_entries(cal, model, heldout: dict) -> dict:
+    """Per width (measured wall rates): run data, held-out and in-sample RMS, plug creep,
+    eq. 3 vs eq. 4."""
+    from nonlocal_fem.calibration.calibrate import velocity_profiles
+    out = {}
+    for p, r in zip(velocity_profiles(cal.poiseuille), cal.poiseuille):
+        h = {k: v for k, v in heldout["measured"]["widths"][p.label].items() if not k.startswith("_")}
+        w = {"H_over_d": r.H / r.d, "g": r.g, "phi": r.phi, "P": r.P, "P_measured": r.P_measured,
+             "mu_wall": p.flow.mu_wall, "wall_rates": r.wall_rates.tolist(),
+             "wall_rates_err": r.wall_rates_err.tolist(), "slip": r.slip.tolist(),
+             "v_max_dem": float(np.max(np.abs(p.v))), "walls": "measured", **h}
+        w["rms_ratio_local_over_nonlocal"] = w["rms_local"] / max(w["rms_nonlocal"], 1e-300)
+        w["eq3_vs_eq4"] = _eq3_vs_eq4(p, model)
+        out[r.name] = w
+    return out
+
+
+def _heldout_metrics(heldout: dict) -> dict:
+    out = {}
+    for wall, h in heldout.items():
+        widths = {n: {k: v for k, v in w.items() if not k.startswith("_")} for n, w in h["widths"].items()}
+        out[wall] = {"closure": h["closure"], "in_sample": h["in_sample"], "widths": widths,
+                     "mean_rms_nonlocal": float(np.mean([w["rms_nonlocal"] for w in widths.values()])),
+                     "mean_rms_local": float(np.mean([w["rms_local"] for w in widths.values()])),
+                     "widths_where_nonlocal_is_better": sorted(n for n, w in widths.items()
+                                                               if w["rms_nonlocal"] < w["rms_local"])}
+    return out
+
+
+def _metrics(data: Path, cal, model, variants: dict, heldout: dict, closures: dict) -> dict:
     """The content of ``metrics.json``."""
     from nonlocal_fem.io import versions
-    cl = cal.cluster
-    f = cl.get("fit")
+    vm = {k: _variant_metrics(v) for k, v in variants.items()}
+    main = vm[cal.variant]
     ok = {k: v for k, v in closures.items() if "rms" in v and k != "cluster_linear_law"}
-    best = min(ok, key=lambda k: ok[k]["rms"]) if ok else None
+    lin = cal.linear
     return {
-        "data": str(data), "mu0": cal.linear["mu0"], "mu0_err": cal.linear.errors["mu0"],
-        "b": cal.linear["b"], "b_err": cal.linear.errors["b"],
-        "alpha": None if f is None else f["alpha"], "alpha_err": None if f is None else f.errors["alpha"],
-        "c": None if f is None else f["c"], "cluster_fit_range_I": None if f is None else f.info["I_range"],
-        "cluster_average": cl["average"], "cluster_local_exponents": cl["local_exponents"],
-        "cluster_points": _cluster_points(cl),
-        "A": cal.A["A"], "A_err": cal.A.errors["A"], "A_chi2_red": cal.A.chi2_red,
+        "data": str(data), "mu0": lin["mu0"], "mu0_err": lin.errors["mu0"], "b": lin["b"],
+        "b_err": lin.errors["b"], "linear_fit_range_I": lin.info["I_range"],
+        "linear_runs": lin.info["runs"], "linear_rule": lin.info["rule"], "linear_chi2_red": lin.chi2_red,
         "jop": None if cal.jop is None else {"params": cal.jop.params, "errors": cal.jop.errors,
-                                             "chi2_red": cal.jop.chi2_red},
-        "linear_chi2_red": cal.linear.chi2_red, "local_law": cal.law,
-        "widths": widths, "closures": closures, "best_closure": best,
-        "paper": {"mu0": 0.266, "b": 1.54, "alpha": 0.5, "A": 0.55},
-        "notes": cal.notes, "versions": versions(),
-        "figures": ["fig1b_cluster_size.png", "fig3_poiseuille.png", "mu_of_I.png"],
-        "poiseuille_local_rheology": {name: _layers_mu_I(p, r) for name, (p, r, _, _) in curves.items()},
+                                             "chi2_red": cal.jop.chi2_red, "fit_range_I": cal.jop.info["I_range"]},
+        "local_law": cal.law, "cluster_variant": cal.variant, "cluster_variant_label": main["label"],
+        "alpha": main["alpha"], "alpha_err": main["alpha_err"], "c": main["c"],
+        "alpha_fit_range_I": main["alpha_fit_range_I"], "cluster_fit_range_I": main["alpha_fit_range_I"],
+        "cluster_rule": {"floor_ratio": _rule()[0], "saturation_fraction": _rule()[1]},
+        "cluster_points": main["points"], "cluster_local_exponents": main["local_exponents"],
+        "A_profile": main["A_profile"], "A_profile_err": main["A_profile_err"],
+        "A": cal.A["A"], "A_err": cal.A.errors["A"], "A_chi2_red": cal.A.chi2_red,
+        "variants": vm, "widths": _width_entries(cal, model, heldout),
+        "heldout": _heldout_metrics(heldout), "closures": closures,
+        "best_closure": min(ok, key=lambda k: ok[k]["rms"]) if ok else None,
+        "paper": PAPER, "notes": cal.notes, "versions": versions(),
+        "poiseuille_local_rheology": {r.name: _layers_mu_I(p, r) for p, r in _profiles_runs(cal)},
     }
 
 
-def _closure_entry(f) -> dict:
-    return {"params": f.params, "errors": f.errors, "chi2_red": f.chi2_red, "rms": f.rms,
-            "rms_by_width": f.info["rms_by_profile"]}
+def _rule() -> tuple[float, float]:
+    from nonlocal_fem.calibration.fits import FLOOR_RATIO, SATURATION_FRACTION
+    return FLOOR_RATIO, SATURATION_FRACTION
+
+
+def _profiles_runs(cal):
+    from nonlocal_fem.calibration.calibrate import velocity_profiles
+    return list(zip(velocity_profiles(cal.poiseuille), cal.poiseuille))
 
 
 def _layers_mu_I(p, r) -> dict:
@@ -246,105 +291,43 @@ def _layers_mu_I(p, r) -> dict:
     return {"wall_distance_over_d": wall[ok].tolist(), "mu": mu[ok].tolist(), "I": I[ok].tolist()}
 
 
-def _fig_mu_I(cal, layers, path):
-    from nonlocal_fem.plot import pyplot, save_figure
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.5, 4.6))
-    a = cal.plane
-    I = np.array([r.I for r in a])
-    mu = np.array([r.mu for r in a])
-    err = np.array([r.mu_err for r in a])
-    Ig = np.geomspace(min(1e-3, I.min()), 0.5, 100)
-    for name, L in layers.items():
-        sc = ax.scatter(L["I"], L["mu"], c=L["wall_distance_over_d"], s=12, cmap="viridis",
-                        vmin=0, vmax=15, marker="s", alpha=0.8)
-    ax.errorbar(I, mu, np.nan_to_num(err), fmt="o", color="C3", ms=6, label="plane shear (Lees-Edwards)")
-    from nonlocal_fem.calibration.calibrate import law_of
-    ax.plot(Ig, law_of(cal.linear).mu(Ig), "k--", lw=1, label=f"linear law (chi2_red {cal.linear.chi2_red:.2g})")
-    if cal.jop is not None:
-        ax.plot(Ig, law_of(cal.jop).mu(Ig), "k-", lw=1, label=f"Jop law (chi2_red {cal.jop.chi2_red:.2g})")
-    if layers:
-        fig.colorbar(sc, ax=ax, label="Poiseuille layers: distance to the wall / d")
-    ax.set_xscale("log")
-    ax.set_xlim(1e-3, 0.6)
-    ax.set_ylim(0.0, 0.7)
-    ax.set_xlabel("I")
-    ax.set_ylabel(r"$\mu$")
-    ax.set_title(r"local rheology: plane shear vs Poiseuille layers ($\mu$ from the momentum balance)",
-                 fontsize=9)
-    ax.legend(fontsize=7, loc="upper left")
-    save_figure(fig, ax, path)
+def _figures(cal, model, variants: dict, heldout: dict, metrics: dict, out: Path) -> None:
+    from nonlocal_fem.calibration import figures as F
+    labels = {n: F.run_label(w["H_over_d"], w["mu_wall"]) for n, w in metrics["widths"].items()}
+    files = ["mu_of_I.png", "fig3c_velocity.png", "heldout_rms.png"]
+    F.fig_mu_of_I(cal, metrics["poiseuille_local_rheology"], out / files[0])
+    curves = [{"run": r, "label": labels[r.name], "curves": heldout["measured"]["widths"][r.name]["_curves"]}
+              for r in cal.poiseuille]
+    F.fig_velocity(curves, heldout["measured"]["in_sample"], out / files[1])
+    F.fig_heldout(heldout, labels, out / files[2])
+    for key, v in variants.items():
+        files += [f"fig1b_cluster_size_{key}.png", f"fig3bd_cluster_profiles_{key}.png"]
+        F.fig_cluster_size(v["cluster"], out / files[-2])
+        F.fig_cluster_profiles([{"run": r, "label": labels[r.name]} for r in v["poiseuille"]],
+                               v["cluster"], cal.grain["diameter"], out / files[-1])
+    metrics["figures"] = files
 
 
-def _fig1b(cl, path):
-    from nonlocal_fem.plot import pyplot
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    I, keep = np.asarray(cl["I"]), np.asarray(cl["keep"])
-    e, ee = np.asarray(cl["ell_w_over_d"]), np.nan_to_num(cl["ell_w_err_over_d"])
-    ax.errorbar(I[keep], e[keep], ee[keep], fmt="o", color="C0", label="grain-weighted (fitted)")
-    ax.errorbar(I[~keep], e[~keep], ee[~keep], fmt="o", mfc="none", color="C0",
-                label="grain-weighted (excluded)")
-    ax.errorbar(I, cl["ell_n_over_d"], np.nan_to_num(cl["ell_n_err_over_d"]), fmt="s", ms=4,
-                color="C2", label="number mean")
-    ax.plot(I, cl["floor_over_d"], "x--", color="grey", label="shuffled velocities (floor)")
-    Ig = np.geomspace(I.min() / 1.5, I.max() * 1.5, 50)
-    f = cl.get("fit")
-    ref = (e[keep] if keep.any() else e)
-    Iref = (I[keep] if keep.any() else I)
-    c_half = np.exp(np.mean(np.log(ref) + 0.5 * np.log(Iref)))
-    ax.plot(Ig, c_half * Ig**-0.5, "k:", label=r"slope $-1/2$")
-    if f is not None:
-        lo, hi = f.info["I_range"]
-        Ir = np.geomspace(lo, hi, 20)
-        ax.plot(Ir, f["c"] * Ir ** -f["alpha"], "C1-",
-                label=fr"fit: $\alpha$ = {f['alpha']:.2f} $\pm$ {f.errors['alpha']:.2f}")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("I")
-    ax.set_ylabel(r"mean cluster size $\ell/d$")
-    ax.set_title("Fig. 1b: cluster size vs I (plane shear)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+def format_validation(m: dict) -> str:
+    """The validation in a few lines (the CLI and the demo print it): each value beside
+    the paper's, the variant, the ranges, the held-out RMS per width and wall condition."""
+    paper = m["paper"]
 
-
-def _fig3(curves, cal, model, path):
-    from nonlocal_fem.plot import pyplot
-    plt = pyplot()
-    d = cal.grain["diameter"]
-    fig, ax = plt.subplots(1, 4, figsize=(17, 4.2))
-    for i, (name, (p, r, prof, v_loc)) in enumerate(curves.items()):
-        col = f"C{i}"
-        yh = (p.y - p.flow.y0) / p.flow.H
-        ax[0].plot(yh, r.ell_m / d, "o-", ms=3, color=col, label=f"{name} (H = {r.H / d:.0f} d)")
-        ys = (prof["y"] - p.flow.y0) / p.flow.H
-        for a in (ax[1], ax[2]):
-            a.errorbar(yh, p.v, None if p.v_err is None else p.v_err, fmt="o", ms=3, color=col,
-                       label=f"DEM {name}")
-            a.plot(ys, prof["velocity"], "-", color=col, label="non-local" if i == 0 else None)
-            a.plot(yh, v_loc, "--", color=col, label="local law" if i == 0 else None)
-        ax[3].loglog(np.abs(r.I_profile), r.ell_m / d, "o", ms=3, color=col, label=name)
-    ax[0].set_xlabel("y/H")
-    ax[0].set_ylabel(r"$\ell_m/d$")
-    ax[0].set_title("Fig. 3b: cluster size profiles")
-    for a in (ax[1], ax[2]):
-        a.set_xlabel("y/H")
-        a.set_ylabel(r"$v_x$ [m/s]")
-    ax[1].set_title(f"Fig. 3c: velocity (A = {cal.A['A']:.3g})")
-    ax[2].set_yscale("log")
-    ax[2].set_title("velocity, semi-log")
-    f = cal.cluster.get("fit")
-    Ig = np.geomspace(1e-4, 1.0, 30)
-    if f is not None:
-        ax[3].loglog(Ig, f["c"] * Ig ** -f["alpha"], "k-", label="plane-shear law")
-    ax[3].loglog(Ig, Ig**-0.5, "k:", label=r"$I^{-1/2}$")
-    ax[3].set_xlabel("local I(y)")
-    ax[3].set_ylabel(r"$\ell_m/d$")
-    ax[3].set_title("Fig. 3d: cluster size vs local I")
-    for a in ax:
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    def pm(k):
+        return "not determined" if m[k] is None else f"{m[k]:.3f} +- {m[k + '_err']:.3f}"
+    rows = [f"mu0 = {pm('mu0')}, b = {pm('b')} over I in [{m['linear_fit_range_I'][0]:.3g}, "
+            f"{m['linear_fit_range_I'][1]:.3g}] (paper {paper['mu0']}, {paper['b']}); local law of the "
+            f"predictions: {m['local_law']}",
+            f"cluster variant: {m['cluster_variant_label']}",
+            f"alpha = {pm('alpha')}" + ("" if m["alpha_fit_range_I"] is None else
+                                       f" over I in [{m['alpha_fit_range_I'][0]:.3g}, {m['alpha_fit_range_I'][1]:.3g}]")
+            + f" (paper {paper['alpha']})",
+            f"A_profile (ell = A ell_m) = {pm('A_profile')} (paper {paper['A']}); "
+            f"A (ell = A d/sqrt(I)) = {pm('A')} in sample"]
+    for wall, h in m["heldout"].items():
+        rows.append(f"held out by width, {wall} walls: mean velocity RMS non-local "
+                    f"{h['mean_rms_nonlocal']:.3g}, local {h['mean_rms_local']:.3g} m/s")
+        for name, w in h["widths"].items():
+            rows.append(f"  {name}: H = {w['H_over_d']:.0f} d, A = {w['fitted']['value']:.3g} from the "
+                        f"other widths: RMS non-local {w['rms_nonlocal']:.3g}, local {w['rms_local']:.3g} m/s")
+    return "\n".join(rows)

@@ -37,24 +37,47 @@ def test_jop_law_recovered():
         assert within(fit, k, v), (k, fit.params, fit.errors)
 
 
-def test_the_chain_picks_the_law_the_plane_shear_points_support():
+def test_dense_range_keeps_the_points_the_linear_law_fits():
+    """Linear up to I = 0.04, then curving (a Jop law): the rule keeps the linear part."""
+    from nonlocal_fem.calibration.fits import dense_range
+    I = np.geomspace(0.002, 0.3, 10)
+    law = JopLaw(0.263, 0.81, 0.33)
+    err = np.full_like(I, 0.002)
+    hits = []
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        mu = np.where(I <= 0.04, 0.263 + 1.6 * I, law.mu(I) + (0.263 + 1.6 * 0.04 - law.mu(0.04)))
+        keep, passed, p = dense_range(I, mu + rng.normal(0, 0.002, I.size), err)
+        assert passed and p >= 0.01
+        hits.append(I[keep].max())
+    # the break lies between I = 0.036 and 0.063 (grid points); a curving point is dropped
+    assert np.median(hits) < 0.07 and min(hits) >= 0.017, hits
+    straight = 0.266 + 1.54 * I + rng.normal(0, 0.002, I.size)
+    assert dense_range(I, straight, err)[0].all()          # a straight law keeps every point
+    assert dense_range(I, straight)[0].all()               # no error bars: no test, all points
+
+
+def test_the_law_of_the_predictions_covers_their_range_of_I():
+    from types import SimpleNamespace
     from nonlocal_fem.calibration.calibrate import choose_law, model_of
     I = np.geomspace(0.002, 0.3, 9)
     err = np.full_like(I, 0.003)
-    picks = {"curved": [], "straight": []}
-    rng = np.random.default_rng(2024)
-    for _ in range(20):           # 20 noise draws: the F-test at p < 0.01 errs in ~1 % of them
-        noise = rng.normal(0, 0.003, I.size)
-        for name, mu in (("curved", JopLaw(0.27, 0.78, 0.33).mu(I) + noise),  # our LE data
-                         ("straight", 0.266 + 1.0 * I + noise)):
-            lin, jop = fit_linear_law(I, mu, err), fit_jop_law(I, mu, err)
-            picks[name].append(choose_law(lin, jop)[0])
-    assert picks["curved"].count("jop") == 20, picks
-    assert picks["straight"].count("linear") >= 19, picks
-    assert choose_law(lin, None)[0] == "linear"
-    # the model of a Jop fit is a Jop law with the fitted parameters
-    curved = JopLaw(0.27, 0.78, 0.33).mu(I) + noise
-    m = model_of({"diameter": 1e-3, "density": 2500.0}, fit_jop_law(I, curved, err))
+    mu = JopLaw(0.27, 0.78, 0.33).mu(I)
+    lin = fit_linear_law(I[:5], mu[:5], err[:5])
+    lin.info["I_range"] = [float(I[0]), float(I[4])]
+    jop = fit_jop_law(I, mu, err)
+    jop.info["I_range"] = [float(I[0]), float(I[-1])]
+    y = np.linspace(0, 40e-3, 41)
+
+    def run(I_max):      # a Poiseuille run whose interior layers reach I_max
+        return SimpleNamespace(y=y, d=1e-3, y_bottom=0.0, y_top=40e-3,
+                               I_profile=I_max * np.abs(np.linspace(-1, 1, y.size)))
+    # the layers >= 1 d inside the walls reach 0.95 I_max: 0.5 I[4] is inside the linear range
+    assert choose_law(lin, jop, [run(0.5 * I[4] / 0.95)])[0] == "linear"
+    assert choose_law(lin, jop, [run(3 * I[4])])[0] == "jop"
+    assert choose_law(lin, None, [run(3 * I[4])])[0] == "linear"
+    assert "extrapolated" in choose_law(lin, None, [run(3 * I[4])])[1]
+    m = model_of({"diameter": 1e-3, "density": 2500.0}, jop)
     assert isinstance(m.law, JopLaw) and abs(m.law.mu_s - 0.27) < 0.02
 
 
@@ -166,12 +189,11 @@ def test_dem_chain_recovers_known_parameters():
 
 def test_cluster_fit_mask_rule():
     from nonlocal_fem.calibration.fits import cluster_fit_mask
-    keep, why = cluster_fit_mask([10, 5, 3.05, 4], [0.5, 0.2, 0.05, 0.1], [3, 3, 3, np.nan],
-                                 [0.05] * 4, [900, 50, 20, 20], [1000] * 4)
-    assert keep.tolist() == [False, True, False, True]
-    assert "largest cluster 900 > 0.1 N" in why[0] and "shuffled floor" in why[2] and why[1] == ""
+    keep, why = cluster_fit_mask([10, 5, 4.4, 4], [3, 3, 3, np.nan], [0.9, 0.05, 0.02, 0.02])
+    assert keep.tolist() == [False, True, False, True]     # saturated; kept; 4.4 < 1.5 x 3; no floor
+    assert "largest cluster holds 0.9" in why[0] and "1.5x the shuffled floor" in why[2] and why[1] == ""
     with pytest.raises(ValueError, match="all arrays must have the shape"):
-        cluster_fit_mask([1, 2], [1], [1, 2], [1, 2], [1, 2], [1, 2])
+        cluster_fit_mask([1, 2], [1], [1, 2])
 
 
 def test_local_exponents_follow_a_running_power_law():

@@ -98,7 +98,7 @@ def test_bad_input_names_the_runs(dem_runs, tmp_path, monkeypatch):
     def no_convergence(*a, **k):
         raise ValueError("the fit of A did not converge: max evaluations")
     monkeypatch.setattr(dc, "fit_closure", no_convergence)
-    with pytest.raises(ValueError, match=r"\(cluster closure\) on runs \['pois'\] did not converge"):
+    with pytest.raises(ValueError, match=r"\(cluster closure, measured walls\) on runs \[.pois.\] did not converge"):
         dc.calibrate_runs(runs)
 
 
@@ -121,13 +121,19 @@ def test_cli_calibrate_and_validate_end_to_end(dem_runs, tmp_path):
     vdir = tmp_path / "val"
     assert main(["validate", "--out", str(vdir), "--data", str(dem_runs)]) == 0
     m = json.loads((vdir / "metrics.json").read_text())
-    for k in ("mu0", "b", "alpha", "A", "widths", "closures", "best_closure"):
+    for k in ("mu0", "b", "linear_fit_range_I", "alpha", "alpha_err", "alpha_fit_range_I", "A_profile",
+              "A", "cluster_variant", "widths", "heldout", "closures", "best_closure"):
         assert k in m
+    assert m["cluster_variant"] == "vertex" and set(m["variants"]) == {"vertex", "edge"}
     w = m["widths"]["pois"]
     assert w["rms_nonlocal"] > 0 and w["rms_local"] > 0 and "rel_l2_velocity" in w["eq3_vs_eq4"]
+    assert not w["heldout"] and w["walls"] == "measured"     # one width: nothing to hold out
+    assert set(m["heldout"]) == {"measured", "zero_flux", "robin"}
     assert m["best_closure"] in ("constant", "profile", "cluster")
-    assert (vdir / "fig1b_cluster_size.png").stat().st_size > 1000
-    assert (vdir / "fig3_poiseuille.png").stat().st_size > 1000
+    for f in m["figures"]:
+        assert (vdir / f).stat().st_size > 1000, f
+    assert {"fig1b_cluster_size_vertex.png", "fig1b_cluster_size_edge.png", "fig3c_velocity.png",
+            "heldout_rms.png"} <= set(m["figures"])
     assert main(["calibrate", str(dem_runs / "pois"), "--out", str(tmp_path / "x.toml")]) == 2
 
 

@@ -17,7 +17,9 @@ pytestmark = pytest.mark.skipif(
 @pytest.fixture(scope="module")
 def metrics(tmp_path_factory):
     from nonlocal_fem.calibration.validate import validate
-    return validate(tmp_path_factory.mktemp("validation"), DATA, progress=lambda s: None)
+    # the Robin walls behave as the zero-flux ones (``nonlocal-fem validate`` runs all three)
+    return validate(tmp_path_factory.mktemp("validation"), DATA, progress=lambda s: None,
+                    walls=("measured", "zero_flux"))
 
 
 def test_every_bundled_run_reached_its_steady_state():
@@ -30,6 +32,29 @@ def test_every_bundled_run_reached_its_steady_state():
 
 def test_mu0_close_to_the_paper(metrics):
     assert abs(metrics["mu0"] - 0.266) < 0.03, metrics["mu0"]
+
+
+MEASURED = {
+    # what the bundled data gave (nonlocal-fem validate), with the stated rules: the linear
+    # law over its dense range (chi^2 probability >= 0.01), the cluster law where the size
+    # is > 1.5x the floor and the largest cluster < 10 % of the grains
+    "v1": {"mu0": (0.263, 0.0016), "b": (1.635, 0.091), "linear_I_max": 0.035, "alpha": None},
+}
+"""Per bundled dataset: (value, one-sigma error) of each fit, pinned to within 3 sigma."""
+
+
+def test_the_laws_are_what_the_bundled_data_give(metrics):
+    exp = MEASURED[DATA.name]
+    for k in ("mu0", "b"):
+        v, e = exp[k]
+        assert abs(metrics[k] - v) < 3 * e and metrics[f"{k}_err"] < 2 * e, (k, metrics[k], metrics[f"{k}_err"])
+    assert metrics["linear_fit_range_I"][1] == pytest.approx(exp["linear_I_max"], rel=0.1)
+    assert metrics["local_law"] == "jop"     # the Poiseuille layers reach beyond the dense range
+    if exp["alpha"] is None:
+        assert metrics["alpha"] is None and sum(p["kept"] for p in metrics["cluster_points"].values()) < 3
+    else:
+        v, e = exp["alpha"]
+        assert abs(metrics["alpha"] - v) < 3 * e, (metrics["alpha"], metrics["alpha_err"])
 
 
 FAR_FROM_FLOOR = 1.5
@@ -46,19 +71,27 @@ def test_cluster_size_falls_with_I_where_it_is_well_above_the_floor(metrics):
     assert len(groups) >= 3 and all(a > b for a, b in zip(ell, ell[1:])), groups
 
 
-def test_cluster_exponent_is_what_the_bundled_data_give(metrics):
-    # the exponent is a measured result, not a target: the pre-registered fit range
-    # (not saturated, > 3 sigma above the floor) on the bundled data gave ALPHA +- ALPHA_ERR
-    assert metrics["alpha"] is not None and metrics["alpha_err"] > 0
-    assert abs(metrics["alpha"] - 0.125) < 3 * 0.008, (metrics["alpha"], metrics["alpha_err"])
-    # excluded by the pre-registered rules: the saturated low-I runs (largest cluster > 10 %)
-    sat = {n for n, p in metrics["cluster_points"].items() if p["largest_n"] > 0.1 * int(n.split("_N")[1])}
-    assert sat == {n for n, p in metrics["cluster_points"].items() if not p["kept"]}, metrics["cluster_points"]
+def test_cluster_points_are_excluded_by_the_stated_rules_only(metrics):
+    for n, p in metrics["cluster_points"].items():
+        saturated = p["largest_fraction"] > metrics["cluster_rule"]["saturation_fraction"]
+        at_floor = not p["ell_w_over_d"] > metrics["cluster_rule"]["floor_ratio"] * p["floor_over_d"]
+        assert p["kept"] == (not (saturated or at_floor)), (n, p)
 
 
-def test_nonlocal_beats_local_on_every_width(metrics):
+def test_nonlocal_predicts_held_out_widths_better_than_the_local_law(metrics):
+    """A fitted on the other widths, the measured wall rates as eq. 4's wall data."""
     for name, w in metrics["widths"].items():
+        assert w["heldout"] and w["walls"] == "measured" and name not in w["trained_on"]
         assert w["rms_nonlocal"] < w["rms_local"], (name, w["rms_local"], w["rms_nonlocal"])
+
+
+def test_without_the_measured_wall_rates_eq4_does_not_beat_the_local_law(metrics):
+    """The finding: with zero-flux walls the held-out fit of A gives no better velocity
+    than the local law (within 20 % on every width; at the widest A runs to its bound,
+    i.e. the local law). The advantage comes from the measured wall rates."""
+    h = metrics["heldout"]["zero_flux"]
+    for name, w in h["widths"].items():
+        assert w["rms_nonlocal"] > 0.8 * w["rms_local"], (name, w)
 
 
 @pytest.mark.xfail(strict=True, reason=(
