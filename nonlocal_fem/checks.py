@@ -75,12 +75,12 @@ def clip_to_range(values, name: str, *, lower: float | None = None, upper: float
     vmin = float(np.min(v, initial=np.inf, where=~np.isnan(v)))
     vmax = float(np.max(v, initial=-np.inf, where=~np.isnan(v)))
     local_scale = float(np.max(np.abs(finite), initial=0.0))
-    if comm is not None:
+    many = comm is not None and comm.size > 1
+    if many:  # one reduction: the largest of (NaN count, -min, max, scale) over the ranks
         from nonlocal_fem._dolfinx import MPI
-        n_nan = comm.allreduce(n_nan, op=MPI.SUM)
-        vmin = comm.allreduce(vmin, op=MPI.MIN)
-        vmax = comm.allreduce(vmax, op=MPI.MAX)
-        local_scale = comm.allreduce(local_scale, op=MPI.MAX)
+        out = np.empty(4)
+        comm.Allreduce(np.array([n_nan, -vmin, vmax, local_scale]), out, op=MPI.MAX)
+        n_nan, vmin, vmax, local_scale = int(out[0]), -out[1], out[2], out[3]
     bounds = [abs(b) for b in (lower, upper) if b is not None]
     if scale is None:
         scale = max([local_scale, *bounds])
@@ -96,7 +96,8 @@ def clip_to_range(values, name: str, *, lower: float | None = None, upper: float
     beyond = (f"; allowed beyond the bound: {tol:.3g} x scale {scale:.4g}{unit} = "
               f"{slack:.3g}{unit} (clipped onto the bound)")
     if n_nan:
-        raise error(f"{name} must {rule}, got {n_nan} NaN value(s)")
+        count = f"NaN value(s) ({n_nan} on one rank)" if many else f"{n_nan} NaN value(s)"
+        raise error(f"{name} must {rule}, got {count}")
     if lower is not None and vmin < lower - slack:
         raise error(f"{name} must {rule}, got {vmin:.6g}{unit} (the minimum){beyond}")
     if upper is not None and vmax > upper + slack:

@@ -29,8 +29,8 @@ import time
 
 from nonlocal_fem.errors import RemoteError
 
-__all__ = ["world", "prepare", "any_rank", "agree", "collective", "abort",
-           "exit_agreed", "one_line", "on_rank0"]
+__all__ = ["world", "prepare", "any_rank", "global_min", "global_extrema", "agree",
+           "collective", "abort", "exit_agreed", "one_line", "on_rank0"]
 
 _PRIVATE = {}
 
@@ -60,6 +60,19 @@ def global_min(a, comm=None) -> float:
 
     from nonlocal_fem._dolfinx import MPI
     return (comm or world()).allreduce(float(np.min(a, initial=np.inf)), op=MPI.MIN)
+
+
+def global_extrema(*arrays, comm=None) -> list[tuple[float, float]]:
+    """``(min, max)`` of each array over all ranks, in one reduction (``(inf, -inf)``
+    where all are empty)."""
+    import numpy as np
+
+    from nonlocal_fem._dolfinx import MPI
+    local = np.array([x for a in arrays for x in (-np.min(a, initial=np.inf),
+                                                  np.max(a, initial=-np.inf))], dtype=float)
+    out = np.empty_like(local)
+    (comm or world()).Allreduce(local, out, op=MPI.MAX)
+    return [(-float(out[2 * i]), float(out[2 * i + 1])) for i in range(len(arrays))]
 
 
 def one_line(exc: BaseException) -> str:

@@ -34,8 +34,8 @@ lines and points only (the corner bisector, mu = f |x - y|/P near a corner; the 
 of a duct), so the complementarity changes nothing but the discrete problem; the solver
 keeps Newton's iterates in mu >= 0 by bounds (SNES VI, :mod:`nonlocal_fem.coupled.solver`).
 
-(N) is eq. 4 divided by ``c ell^2`` as in :mod:`nonlocal_fem.fem.forms` (regular where
-ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
+(N) is eq. 4 divided by ``c ell^2``, the residual of :mod:`nonlocal_fem.fem.forms`
+(``nonlocal_residual``; regular where ell diverges). The local problem (the viscoplastic mu(I) flow) replaces (N) by
 ``Int (g - I_e(m)/t0) s dx = 0`` (the start of the non-local solve). Solved on its own,
 the local problem eliminates m: ``m = mu_r(t0 |grad w|_d)`` with ``mu_r`` the inverse of
 ``I_e`` (:func:`regularised_stress_ratio`), one convex energy in w
@@ -67,13 +67,13 @@ Regularisation (one parameter ``I_reg`` [-], an inertial number):
 from __future__ import annotations
 
 from nonlocal_fem._dolfinx import ufl
-from nonlocal_fem.fem.forms import Flux, Robin
+from nonlocal_fem.fem.forms import nonlocal_residual
 from nonlocal_fem.model.rheology import JopLaw, LinearLaw
 
 __all__ = ["smooth_max", "regularised_inertial_number", "regularised_stress_ratio",
            "gradient_floor", "velocity_shear_rate", "local_flow_potential", "local_flow_energy",
            "momentum_residual", "yield_slope",
-           "kinematic_residual", "flow_rule_complementarity", "nonlocal_rate_residual",
+           "kinematic_residual", "flow_rule_complementarity",
            "anti_plane_residual"]
 
 
@@ -167,15 +167,6 @@ def flow_rule_complementarity(w, g, m, q, d, rate_scale, smoothing, dx=ufl.dx):
     return (a + b - ufl.sqrt(a * a + b * b + delta2)) * q * dx
 
 
-def nonlocal_rate_residual(g, gdot_b, s, inv_ell2, c, boundary_terms=(), dx=ufl.dx):
-    """(N): eq. 4 divided by ``c ell^2``, with Flux/Robin terms ``(ds, bc)``."""
-    F = (ufl.inner(ufl.grad(g), ufl.grad(s)) + (inv_ell2 / c) * (g - gdot_b) * s) * dx
-    for ds, bc in boundary_terms:
-        qn = bc.value if isinstance(bc, Flux) else bc.alpha * (bc.value - g)
-        F = F - qn * s * ds
-    return F
-
-
 def local_flow_potential(law, I, I_reg, mod=ufl):
     """``Phi(I) = Int_0^I mu_r(s) ds`` [-] (``mu_r`` = :func:`regularised_stress_ratio`,
     UFL): with ``J = s + I_e0`` and the excess ``x`` of that function,
@@ -244,5 +235,5 @@ def anti_plane_residual(u, tests, *, law, closure_inv_ell2, c, P, t0, f, I_reg, 
     if local:
         FN = (g - gdot_b) * s * dx
     else:
-        FN = nonlocal_rate_residual(g, gdot_b, s, closure_inv_ell2(g), c, boundary_terms, dx)
+        FN = nonlocal_residual(g, s, closure_inv_ell2(g), gdot_b, c, 1.0, boundary_terms, dx)
     return scales[0] * FM + scales[1] * FK + scales[2] * FN

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, PETSc, dolfinx, ufl
-from nonlocal_fem.parallel import global_min
+from nonlocal_fem.parallel import global_extrema
 from nonlocal_fem.coupled.forms import gradient_floor, velocity_shear_rate, \
     regularised_inertial_number, regularised_stress_ratio
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, Discrete, integral
@@ -129,10 +129,7 @@ def _checked_extrema(d: Discrete, gh, mh, attempts: list) -> dict[str, float]:
     """Min and max of the shear rate and the stress ratio over all ranks; ConvergenceError
     for a negative or jammed shear rate and, with the Jop law, mu >= mu_2."""
     comm = d.V.mesh.comm
-    gmin = global_min(gh.x.array, comm)
-    gmax = comm.allreduce(float(np.max(gh.x.array, initial=-np.inf)), op=MPI.MAX)
-    mmin = global_min(mh.x.array, comm)
-    mmax = comm.allreduce(float(np.max(mh.x.array, initial=-np.inf)), op=MPI.MAX)
+    (gmin, gmax), (mmin, mmax) = global_extrema(gh.x.array, mh.x.array, comm=comm)
     # checked, not clipped: the fields stay those Newton converged to
     check_shear_rate(gh.x.array, scale=d.g_ref, tol=d.options.negative_tol, attempts=attempts,
                      comm=comm)
@@ -220,11 +217,8 @@ def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarr
     top at the mid x), the cut a 1D profile would be compared with."""
     x = solution.velocity.function_space.mesh.geometry.x
     comm = solution.velocity.function_space.mesh.comm
-    lo, hi = np.empty(2), np.empty(2)   # buffer reductions (element-wise over ranks)
-    comm.Allreduce(np.ascontiguousarray(x[:, :2].min(axis=0) if len(x) else np.full(2, np.inf)),
-                   lo, op=MPI.MIN)
-    comm.Allreduce(np.ascontiguousarray(x[:, :2].max(axis=0) if len(x) else np.full(2, -np.inf)),
-                   hi, op=MPI.MAX)
+    (x_lo, x_hi), (y_lo, y_hi) = global_extrema(x[:, 0], x[:, 1], comm=comm)
+    lo, hi = np.array([x_lo, y_lo]), np.array([x_hi, y_hi])
     xm = 0.5 * (lo[0] + hi[0])
     eps = 1e-9 * (hi[1] - lo[1])
     c = solution.cut((xm, lo[1] + eps), (xm, hi[1] - eps), n)

@@ -67,8 +67,9 @@ class Robin:
                              f"got alpha={self.alpha!r}, value={self.value!r}")
 
 
-def nonlocal_residual(g, v, inv_ell2, gdot_b, c, weight=1.0, boundary_terms=()):
-    """Residual form of the non-local relation.
+def nonlocal_residual(g, v, inv_ell2, gdot_b, c, weight=1.0, boundary_terms=(), dx=ufl.dx):
+    """Residual form of the non-local relation (eq. 4 divided by ``c ell^2``), for both
+    solvers (the coupled one's (N), :mod:`nonlocal_fem.coupled.forms`).
 
     Args:
         g: Shear-rate trial function (the unknown) [1/s].
@@ -78,8 +79,9 @@ def nonlocal_residual(g, v, inv_ell2, gdot_b, c, weight=1.0, boundary_terms=()):
         c: Window factor (1/24 square window, 1/32 disc).
         weight: Measure weight (r for the axisymmetric operator).
         boundary_terms: Pairs (ds_marked, bc) with bc a Flux or Robin condition.
+        dx: The cell measure (a quadrature degree given in its metadata).
     """
-    F = (ufl.inner(ufl.grad(g), ufl.grad(v)) + (inv_ell2 / c) * (g - gdot_b) * v) * weight * ufl.dx
+    F = (ufl.inner(ufl.grad(g), ufl.grad(v)) + (inv_ell2 / c) * (g - gdot_b) * v) * weight * dx
     for ds, bc in boundary_terms:
         # the data as Constants: one compiled form serves every value
         q = parameter(g, bc.value) if isinstance(bc, Flux) else \

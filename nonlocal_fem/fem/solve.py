@@ -42,7 +42,7 @@ from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual, check_newt
     check_not_jammed, check_shear_rate, continuation, newton_failure, residual_norm
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
-from nonlocal_fem.parallel import any_rank, collective, global_min
+from nonlocal_fem.parallel import any_rank, collective, global_extrema, global_min
 from nonlocal_fem.model.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
 __all__ = ["Problem", "SolverOptions", "Solution", "ResolutionWarning",
@@ -405,8 +405,7 @@ def _solution(st: _Stage, t_start: float) -> Solution:
     resolution check and the diagnostics."""
     g, V, comm = st.g, st.V, st.V.mesh.comm
     model = st.problem.model
-    gmin = global_min(g.x.array, comm)
-    gmax = comm.allreduce(float(np.max(g.x.array, initial=-np.inf)), op=MPI.MAX)
+    (gmin, gmax), = global_extrema(g.x.array, comm=comm)
     g.x.array[:] = check_shear_rate(g.x.array, scale=st.scale, tol=st.options.negative_tol,
                                     attempts=st.attempts, comm=comm)
     check_not_jammed(gmax, st.scale, st.attempts)

@@ -3,7 +3,8 @@
 behind) and save every owned velocity DOF's coordinates and value, the flow rate and the
 wall forces (gathered on rank 0) to an .npz file; also the largest difference (relative,
 over all ranks) between that field and the one mesh sequencing reaches from a mesh of half
-the cells (interpolated across the ranks' partitions)."""
+the cells (interpolated across the ranks' partitions); and how many progress lines each
+rank's callback received."""
 
 import sys
 
@@ -24,7 +25,9 @@ def main(out):
                                 walls=walls, bcs=[ShearRate("bottom", 15.0), ShearRate("left", 5.0)])
 
     fine = problem(14, 12)
-    sol = solve(fine, CoupledOptions(rtol=1e-12))
+    lines = []  # progress: rank 0's callback only is called
+    sol = solve(fine, CoupledOptions(rtol=1e-12), progress=lines.append)
+    counts = MPI.COMM_WORLD.gather(len(lines), root=0)
     seq = solve_sequence([problem(7, 6), fine], CoupledOptions(rtol=1e-12))
     seq_gap = max(MPI.COMM_WORLD.allreduce(float(np.abs(a.x.array - b.x.array).max()), op=MPI.MAX)
                   / MPI.COMM_WORLD.allreduce(float(np.abs(b.x.array).max()), op=MPI.MAX)
@@ -45,7 +48,7 @@ def main(out):
             order = np.lexsort((np.round(xs[:, 1], 12), np.round(xs[:, 0], 12)))
             arrays[name + "_x"], arrays[name] = xs[order], vs[order]
         forces = [v["force_per_length"] for v in sol.wall_forces().values()]
-        np.savez(out, Q=Q, forces=forces, seq_gap=seq_gap, **arrays)
+        np.savez(out, Q=Q, forces=forces, seq_gap=seq_gap, progress_lines=counts, **arrays)
 
 
 if __name__ == "__main__":

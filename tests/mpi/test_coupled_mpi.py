@@ -1,6 +1,6 @@
 """The coupled solver on 1 and 2 MPI ranks gives the same fields to 1e-10 (relative to
 their maxima), the same flow rate and wall forces, and mesh sequencing reaches that
-field. Launched as ``mpiexec -n N python -m mpi4py``, as tests/mpi/test_mpi.py does."""
+field, with progress lines on rank 0 only. Launched as ``mpiexec -n N python -m mpi4py``, as tests/mpi/test_mpi.py does."""
 
 import os
 import subprocess
@@ -36,3 +36,6 @@ def test_coupled_one_and_two_ranks_agree(tmp_path):
     # mesh sequencing (its coarse mesh split differently between the ranks) ends on the
     # same root on 1 and 2 ranks
     assert float(a["seq_gap"]) < 1e-9 and float(b["seq_gap"]) < 1e-9, (a["seq_gap"], b["seq_gap"])
+    # progress lines on rank 0 only
+    counts = list(b["progress_lines"])
+    assert counts[0] > 0 and counts[1:] == [0] and int(a["progress_lines"][0]) > 0
