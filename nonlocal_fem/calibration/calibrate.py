@@ -36,7 +36,8 @@ from nonlocal_fem.calibration.fits import (FLOOR_RATIO, LINEAR_P_VALUE, SATURATI
 
 __all__ = ["Calibration", "calibrate", "calibrate_runs", "fit_local_laws", "fit_cluster_law",
            "velocity_profiles", "fit_A", "closure_of", "CLOSURES", "model_of", "law_of", "nominal_groups",
-           "local_exponents", "write_params", "choose_law", "select_variant"]
+           "local_exponents", "write_params", "write_cases", "cases_dir", "run_case_text", "choose_law",
+           "select_variant"]
 
 
 @dataclass
@@ -412,7 +413,8 @@ def _pm(fit, k, fmt="{:.4g}"):
 
 
 def write_params(cal: Calibration, out) -> tuple[Path, Path]:
-    """Write ``out`` (TOML: [material], [law], [closure]) and ``out`` with ``.json``."""
+    """Write ``out`` (TOML: [material], [law], [closure]), ``out`` with ``.json``, and one
+    case per Poiseuille run in :func:`cases_dir` (:func:`write_cases`)."""
     from nonlocal_fem.io import atomic_write, write_json
     out = Path(out)
     side = out.with_suffix(".json")
@@ -439,7 +441,51 @@ def write_params(cal: Calibration, out) -> tuple[Path, Path]:
               "", "[closure]", 'kind = "cluster"', f"A = {A['A']!r}", ""]
     atomic_write(out, "\n".join(lines))
     write_json(side, as_dict(cal))
+    write_cases(cal, out)
     return out, side
+
+
+def cases_dir(params_path) -> Path:
+    """Where :func:`write_params` puts the cases of the Poiseuille runs: ``<stem>_cases/``
+    beside ``params.toml``."""
+    params_path = Path(params_path)
+    return params_path.with_name(params_path.stem + "_cases")
+
+
+def write_cases(cal: Calibration, params_path) -> list[Path]:
+    """One case file per Poiseuille run (:func:`run_case_text`) in :func:`cases_dir`."""
+    from nonlocal_fem.io import atomic_write
+    d = cases_dir(params_path)
+    d.mkdir(parents=True, exist_ok=True)
+    out = []
+    for r in cal.poiseuille:
+        out.append(d / f"{r.name}.toml")
+        atomic_write(out[-1], run_case_text(cal, r, f"../{Path(params_path).name}"))
+    return out
+
+
+def run_case_text(cal: Calibration, run, params_from: str) -> str:
+    """A case file that predicts a Poiseuille run: the calibration (``[params] from``), the
+    run's domain between its wall surfaces, its pressure, body force and solid fraction,
+    its measured wall shear rates as ``[[bc]]`` and its measured bottom slip."""
+    from nonlocal_fem.calibration.fits import _cells
+    from nonlocal_fem.model.rheology import ClusterLength
+    prof = velocity_profiles([run])[0]
+    n = _cells(prof, model_of(cal.grain, cal.local_law, ClusterLength(cal.A["A"])), 4.0)
+    e = run.wall_rates_err
+    return "\n".join([
+        f"# Predicts the DEM run {run.name} ({run.path}) with the calibration {params_from}:",
+        f"# H = {run.H / run.d:.1f} d between the wall surfaces, mu_w = {prof.flow.mu_wall:.3f};",
+        "# the wall shear rates and the bottom slip are the run's measured ones (calibration.json).",
+        "[params]", f'from = "{params_from}"', "",
+        "[mesh]", 'kind = "interval"', f"H = {run.H!r}", f"y0 = {run.y_bottom!r}", f"n = {n}", "",
+        "[flow]", 'kind = "poiseuille"', f"H = {run.H!r}", f"y0 = {run.y_bottom!r}",
+        f"P = {run.P!r}", f"g = {run.g!r}", f"rho = {run.rho!r}", f"phi = {run.phi!r}",
+        f"wall_velocity = {float(run.slip[0])!r}       # measured slip at the bottom wall [m/s]", "",
+        *[line for i, w in enumerate(("bottom", "top")) for line in (
+            "[[bc]]", f'where = "{w}"', 'type = "shear_rate"',
+            f"value = {max(float(run.wall_rates[i]), 0.0)!r}   # measured, +- {float(e[i]):.3g} 1/s", "")],
+    ])
 
 
 def format_calibration(cal: Calibration) -> str:

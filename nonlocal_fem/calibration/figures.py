@@ -28,9 +28,10 @@ def fig_mu_of_I(cal, layers: dict, path):
     mu = np.array([r.mu for r in cal.plane])
     err = np.nan_to_num(np.array([r.mu_err for r in cal.plane]))
     sc = None
-    for L in layers.values():
+    for k, L in enumerate(layers.values()):
         sc = ax.scatter(L["I"], L["mu"], c=L["wall_distance_over_d"], s=10, cmap="viridis",
-                        vmin=0, vmax=15, marker="s", alpha=0.7)
+                        vmin=0, vmax=15, marker="s", alpha=0.7,
+                        label=r"Poiseuille layers ($\mu$ from the momentum balance)" if k == 0 else None)
     ax.errorbar(I, mu, err, fmt="o", color="C3", ms=6, label="plane shear (Lees-Edwards)", zorder=3)
     lo, hi = cal.linear.info["I_range"]
     Ig = np.geomspace(min(1e-3, I.min()), 0.6, 100)
@@ -45,7 +46,7 @@ def fig_mu_of_I(cal, layers: dict, path):
     ax.set(xscale="log", xlim=(1e-3, 0.6), ylim=(0.0, 0.75), xlabel=r"inertial number $I$",
            ylabel=r"stress ratio $\mu$")
     ax.legend(fontsize=7, loc="upper left")
-    save_figure(fig, ax, path, r"local rheology: plane shear and Poiseuille layers ($\mu$ from the momentum balance)")
+    save_figure(fig, ax, path, r"local rheology $\mu(I)$: plane shear and Poiseuille layers")
 
 
 def fig_cluster_size(cl: dict, path):

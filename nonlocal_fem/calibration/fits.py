@@ -252,6 +252,27 @@ def wall_conditions(profile: VelocityProfile, model, walls: str = "measured") ->
     return tuple(Robin(w, float(k[i]), float(max(gb[i], 0.0))) for i, w in enumerate(("bottom", "top")))
 
 
+MAX_CELLS = 20000
+"""Cap of the 1D meshes of :func:`predict_velocity` (a closure near its lower bound)."""
+
+
+def _cells(profile: VelocityProfile, model, cells_per_d: float) -> int:
+    """Cells of the 1D mesh: ``cells_per_d`` per grain and 4 per smallest cluster size the
+    closure gives at the local law's rates (an upper bound of the actual rates near the
+    walls), at least 200, at most :data:`MAX_CELLS`."""
+    from nonlocal_fem.model.rheology import local_shear_rate
+    y0, H = _walls(profile)
+    x = np.zeros((3, 101))
+    x[0] = np.linspace(y0, y0 + H, 101)
+    mu, P = (np.broadcast_to(np.asarray(a, float), (101,)) for a in profile.flow.stress(x, 1))
+    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
+    with np.errstate(all="ignore"):
+        ell = np.asarray(model.ell(gb, np.asarray(model.grain.inertial_time(P), float), x), float)
+    ell_min = np.nanmin(np.where(ell > 0, ell, np.nan)) if np.any(ell > 0) else np.inf
+    n = max(200, cells_per_d * H / model.grain.d, 4 * H / ell_min if np.isfinite(ell_min) else 0)
+    return int(min(np.ceil(n), MAX_CELLS))
+
+
 def predict_velocity(profile: VelocityProfile, model, cells_per_d: float = 4.0,
                      return_profile: bool = False, walls: str = "measured"):
     """The solver's velocity at the measured positions, with the wall condition
@@ -261,7 +282,7 @@ def predict_velocity(profile: VelocityProfile, model, cells_per_d: float = 4.0,
     from nonlocal_fem.fem.solve import Problem, solve
 
     y0, H = _walls(profile)
-    n = max(200, int(np.ceil(cells_per_d * H / model.grain.d)))
+    n = _cells(profile, model, cells_per_d)
     bcs = wall_conditions(profile, model, walls)
     prof = solve(Problem(interval(H, n, y0=y0), model, profile.flow, bcs, profile.wall_velocity)).profile()
     v = np.interp(profile.y, prof["y"], prof["velocity"])

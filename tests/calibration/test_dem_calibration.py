@@ -118,6 +118,15 @@ def test_cli_calibrate_and_validate_end_to_end(dem_runs, tmp_path):
                        "bc": [{"where": "bottom", "type": "shear_rate", "value": 50.0},
                               {"where": "top", "type": "shear_rate", "value": 50.0}]})
     assert case.model.law.mu0 == params["law"]["mu0"] and case.model.closure.A == params["closure"]["A"]
+    # calibrate also writes a case per Poiseuille run: the calibration, its measured wall rates
+    from nonlocal_fem.calibration.calibrate import cases_dir
+    pois_case = cases_dir(out) / "pois.toml"
+    data = tomllib.loads(pois_case.read_text())
+    assert data["params"]["from"] == "../params.toml"
+    rates = json.loads((dem_runs / "pois" / "calibration.json").read_text())["wall_rates"]
+    assert [b["value"] for b in data["bc"]] == pytest.approx([max(r, 0.0) for r in rates], rel=1e-12)
+    pc = parse_case(data, base=pois_case.parent)
+    assert pc.model.closure.A == params["closure"]["A"] and pc.model.law.mu0 == params["law"]["mu0"]
     vdir = tmp_path / "val"
     assert main(["validate", "--out", str(vdir), "--data", str(dem_runs)]) == 0
     m = json.loads((vdir / "metrics.json").read_text())
