@@ -62,7 +62,7 @@ from nonlocal_fem.fem import forms
 from nonlocal_fem.model import rheology
 from nonlocal_fem.errors import CaseError
 
-__all__ = ["Case", "CoupledCase", "load_case", "parse_case"]
+__all__ = ["Case", "CoupledCase", "apply_overrides", "load_case", "parse_case"]
 
 
 def _mesh_builders():
