@@ -1,197 +1,234 @@
-"""Coupled anti-plane solver benchmark: prints figures (not a test).
+"""Coupled anti-plane solver benchmark (issue 19): prints figures and the issue's targets,
+each marked met or not (not a test).
 
-Square duct (no-slip walls with a small wall shear rate, non-local closure; crossed
-triangles, so that no cell has two wall edges), P2 x P1 x P1
-mixed unknowns: solve time against DOFs on 1 and 2 MPI ranks, time per DOF, and the
-ratio to a decoupled solve (``nonlocal_fem.fem.solve``, stress given: the duct's Newtonian
-stress field) on the same mesh, measured in the same run. Two coupled solves: ``direct``
-(``coupled.solve`` on the mesh alone) and ``sequence`` (``coupled.solve_sequence`` on
-meshes of n/2^k cells a side down to 12 or more, then n; the time covers all of them).
-The ratio and the time per DOF are those of the sequence. The mixed Jacobian is solved
-with MUMPS (the saddle-point structure defeats CG + GAMG). Then the local problem
-(``local=True``, mu eliminated, one P2 field) on the same mesh, and what bounds the ratio
-from below: the numeric factorisations of the sequence's last mesh (PETSc's log: how
-many, and one in decoupled solves), and one linear solve of a P2 Poisson problem on the
-same mesh with CG + GAMG (rtol 1e-8), in decoupled solves: the cheapest linear solve a
-Newton step of the coupled problem could contain (its momentum block alone).
+Three sections, each on meshes of about the DOF counts asked for, on 1 and 2 MPI ranks:
 
-    .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e6] [--ranks 1 2]
-        [--methods direct sequence]
+- ``duct``: a square duct 20 mm a side, no-slip walls with a wall shear rate of 20 1/s,
+  linear law, cluster closure (crossed triangles: no cell has two wall edges);
+- ``chute``: the example half-pipe chute (``nonlocal_fem/app/examples/chute.toml``: free
+  surface, hydrostatic pressure, linear law);
+- ``vchute``: a user-style section, the issue's: a V-shaped chute 40 mm wide and 15 mm
+  deep (two walls, free surface, hydrostatic pressure, Jop law), meshed by gmsh.
+
+Two coupled solves per mesh: ``direct`` (``coupled.solve`` on the mesh alone) and
+``sequence`` (``coupled.solve_sequence`` on meshes 4x and 2x coarser, down to ~2.5k DOFs,
+then the mesh; its time covers all of them, its Newton count is the last mesh's). Per
+row: DOFs (the mixed P2 x P1 x P1 unknown), Newton iterations (all attempts: starts and
+continuation steps), times, the local mu(I) solve's (``local=True`` on the same mesh: mu
+eliminated, one P2 field), the ratio of the faster coupled solve to it, and the flow rates.
+The targets: 1e5 DOFs in <= 30 s and 1e6 DOFs in <= 5 min on 2 ranks (the faster
+method); Newton iterations on the last mesh within 1.5x from the smallest to the largest
+mesh (>= 1e4 DOFs); the coupled solve within 1.5x of the local one. A target with no row
+to judge it by is "not measured". Timings on a loaded machine are noisy: compare ratios
+from one run.
+
+    .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e5] [--min-dofs 1e4]
+        [--points 3] [--ranks 1 2] [--cases duct chute vchute] [--methods direct sequence]
 """
 
 from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from _mpi import parser, run_worker, worker_mode
 
 ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "nonlocal_fem" / "app" / "examples"
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
 SIDE = 20e-3
+CASES = ("duct", "chute", "vchute")
+# the V-shaped chute: walls from the apex (0, 0) to the rim (+-20 mm, 15 mm), cell size h
+V_GEO = """h = {h};
+Point(1) = {{0, 0, 0, h}}; Point(2) = {{0.02, 0.015, 0, h}}; Point(3) = {{-0.02, 0.015, 0, h}};
+Line(1) = {{1, 2}}; Line(2) = {{2, 3}}; Line(3) = {{3, 1}};
+Curve Loop(1) = {{1, 2, 3}}; Plane Surface(1) = {{1}};
+Physical Curve("walls", 1) = {{1, 3}}; Physical Curve("surface", 2) = {{2}};
+Physical Surface("granular", 1) = {{1}};
+"""
 
 
-def worker(dofs_list: list[int], methods: list[str]) -> list[dict]:
-    from nonlocal_fem._dolfinx import MPI, PETSc
-    from nonlocal_fem.coupled import AntiPlaneProblem, CoupledOptions, Wall, solve, solve_sequence
-    from nonlocal_fem.model.flows import StressField
+def duct(n: int):
+    """The square duct on n x n crossed squares (about 12.3 n^2 mixed DOFs)."""
+    from nonlocal_fem.coupled import AntiPlaneProblem, Wall
     from nonlocal_fem.fem.forms import ShearRate
     from nonlocal_fem.fem.mesh import rectangle
     from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
-    from nonlocal_fem.fem.solve import Problem, SolverOptions
-    from nonlocal_fem.fem.solve import solve as solve_decoupled
-
-    comm = MPI.COMM_WORLD
-    PETSc.Log.begin()
-    lu = PETSc.Log.Event("MatLUFactorNum")
     model = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
     sides = ("left", "right", "bottom", "top")
+    dom = rectangle(SIDE, SIDE, n, n, diagonal="crossed")
+    return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
+                            bcs=[ShearRate(s, 20.0) for s in sides])
 
-    def coupled(n, local=False):
-        dom = rectangle(SIDE, SIDE, n, n, diagonal="crossed")  # no corner-locked cells
-        return AntiPlaneProblem(dom, model, 70000.0, 1000.0, walls=[Wall(s) for s in sides],
-                                bcs=[] if local else [ShearRate(s, 20.0) for s in sides],
-                                local=local), dom
 
-    def decoupled(dom):
-        # the statically admissible stress of the duct's first stage, given to solve.py
-        mu = lambda x: 0.27 + 0.2 * np.abs(x[0] - SIDE / 2) / SIDE + 0.2 * np.abs(x[1] - SIDE / 2) / SIDE  # noqa: E731
-        return Problem(dom, model, StressField(mu=mu, P=1000.0),
-                       [ShearRate(s, 20.0) for s in sides])
+def vchute(h: float):
+    """The V-shaped chute with cells of size h [m]: the law, slope (24 degrees) and
+    pressure of the example trapezoidal channel (``trapezoid.toml``, Jop law)."""
+    import tempfile
 
-    prob, dom = coupled(24)
-    solve(prob)  # JIT (a mesh that resolves the wall layers)
-    solve(coupled(24, local=True)[0])
-    solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu"))
+    from nonlocal_fem.coupled import AntiPlaneProblem, HydrostaticPressure, Wall
+    from nonlocal_fem.fem.forms import Flux
+    from nonlocal_fem.fem.mesh import read_gmsh
+    from nonlocal_fem.model.rheology import ClusterLength, Grain, JopLaw, NonlocalModel
+    model = NonlocalModel(Grain(1e-3, 2500.0), JopLaw(mu_s=0.266, mu_2=0.9, I0=0.4),
+                          ClusterLength(0.55))
+    with tempfile.TemporaryDirectory() as tmp:  # one per rank; gmsh meshes rank 0's
+        path = Path(tmp) / "v.geo"
+        path.write_text(V_GEO.format(h=h))
+        dom = read_gmsh(path)
+    rho_phi_g = 14715.0  # [N/m^3]
+    return AntiPlaneProblem(dom, model, rho_phi_g * np.sin(np.radians(24.0)),
+                            HydrostaticPressure(rho_phi_g * np.cos(np.radians(24.0)), 5.0),
+                            walls=[Wall("walls")], free_surfaces=["surface"],
+                            bcs=[Flux("surface", 0.0)])
+
+
+def problem_of(case: str, dofs: float):
+    """The case's problem on a mesh of about ``dofs`` mixed DOFs, and its options."""
+    from nonlocal_fem.coupled import CoupledOptions
+    if case == "duct":
+        return duct(max(4, int(round(np.sqrt(dofs / 12.3))))), CoupledOptions()
+    if case == "vchute":
+        # P2 + 2 P1 on triangles: about 3 DOFs per cell (2 of P2, 1/2 of each P1); about
+        # 2.3 area / h^2 cells (area 3e-4 m^2)
+        return vchute(float(np.sqrt(3.0 * 2.3 * 3e-4 / dofs))), CoupledOptions()
+    from nonlocal_fem.app.case import load_case
+    c = load_case(EXAMPLES / "chute.toml")
+    base = c.problem().domain.mesh.topology.index_map(2).size_global  # cells at size 1
+    # gmsh's cell count goes as 1/size^2
+    factor = float(np.sqrt(3.0 * base / dofs))
+    return c.problem(c.domain(factor)), c.options
+
+
+def sequence_of(case: str, dofs: float) -> list:
+    """The problems of the mesh sequence: 4x and 2x coarser meshes (in DOFs: 1/16, 1/4)
+    while they have >= 2.5k DOFs, then the mesh."""
+    coarse = [dofs / 4**k for k in (2, 1) if dofs / 4**k >= 2.5e3]
+    return [problem_of(case, n)[0] for n in coarse] + [problem_of(case, dofs)[0]]
+
+
+def timed(comm, fn):
+    from nonlocal_fem._dolfinx import MPI
+    comm.Barrier()
+    t = time.perf_counter()
+    out = fn()
+    return out, comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
+
+
+def worker(dofs_list: list[int], cases: list[str], methods: list[str]) -> list[dict]:
+    from nonlocal_fem._dolfinx import MPI
+    from nonlocal_fem.coupled import solve, solve_sequence
+    comm = MPI.COMM_WORLD
     rows = []
-    for target in dofs_list:
-        # P2 + 2 P1 on n x n crossed squares (4 triangles each): about 12.3 n^2 DOFs
-        n = max(4, int(round(np.sqrt(target / 12.3))))
-        prob, dom = coupled(n)
-        row = {"n": n}
-        if "direct" in methods:
-            comm.Barrier()
-            t = time.perf_counter()
-            sol = solve(prob, CoupledOptions())
-            row |= {"direct_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
-                    "direct_newton": sol.info["newton_iterations"],
-                    "direct_attempts": [a["kind"] for a in sol.info["attempts"]],
-                    "direct_Q": sol.flow_rate()}
-        if "sequence" in methods:
-            sizes = [n]
-            while sizes[0] // 2 >= 12:
-                sizes.insert(0, sizes[0] // 2)
-            meshes = [coupled(m)[0] for m in sizes[:-1]] + [prob]
-            mark = {}
-
-            def at_last_mesh(line, k=len(sizes) - 1):
-                if line.startswith(f"mesh {k}/") or k == 0:  # the last mesh starts now
-                    mark.setdefault("lu", dict(lu.getPerfInfo()))
-            at_last_mesh("")
-            comm.Barrier()
-            t = time.perf_counter()
-            sol = solve_sequence(meshes, CoupledOptions(), progress=at_last_mesh)
-            after = lu.getPerfInfo()
-            n_lu = after["count"] - mark["lu"]["count"]
-            row |= {"sequence_lu": n_lu, "sequence_lu_s": comm.allreduce(
-                        (after["time"] - mark["lu"]["time"]) / max(n_lu, 1), op=MPI.MAX),
-                    "sequence_s": comm.allreduce(time.perf_counter() - t, op=MPI.MAX),
-                    "sequence_newton": sol.info["sequence"][-1]["newton_iterations"],
-                    "sequence_sizes": sizes, "sequence_Q": sol.flow_rate(),
-                    "sequence_attempts": [a["kind"] for a in sol.info["attempts"]]}
-        comm.Barrier()
-        t = time.perf_counter()
-        loc = solve(coupled(n, local=True)[0], CoupledOptions())
-        tl = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-        comm.Barrier()
-        t = time.perf_counter()
-        ref = solve_decoupled(decoupled(dom), SolverOptions(linear_solver="lu", lu_max_dofs=10**9))
-        td = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-        rows.append(row | {"poisson_s": _poisson_p2(dom, comm),
-                           "dofs": sol.info["ndofs"], "ranks": comm.size,
-                           "local_s": tl, "local_newton": loc.info["newton_iterations"],
-                           "decoupled_s": td, "decoupled_dofs": ref.info["ndofs"],
-                           "decoupled_newton": ref.info["newton_iterations"]})
+    for case in cases:
+        p, opts = problem_of(case, 3000)
+        solve(p, opts)  # JIT of the forms of this case
+        solve(replace(p, local=True, bcs=()), opts)
+        for target in dofs_list:
+            p, opts = problem_of(case, target)
+            row = {"case": case, "ranks": comm.size}
+            if "direct" in methods:
+                sol, seconds = timed(comm, lambda: solve(p, opts))
+                row |= {"direct_newton": sol.info["newton_iterations"], "direct_s": seconds,
+                        "direct_Q": sol.info["flow_rate"]}
+            if "sequence" in methods:
+                problems = sequence_of(case, target)
+                sol, seconds = timed(comm, lambda: solve_sequence(problems, opts))
+                row |= {"sequence_newton": sol.info["sequence"][-1]["newton_iterations"],
+                        "sequence_s": seconds, "sequence_Q": sol.info["flow_rate"],
+                        "sequence_dofs": [lv["ndofs"] for lv in sol.info["sequence"]]}
+            loc, local_s = timed(comm, lambda: solve(replace(p, local=True, bcs=()), opts))
+            rows.append(row | {"dofs": sol.info["ndofs"], "local_s": local_s,
+                               "local_newton": loc.info["newton_iterations"]})
     return rows
 
 
-def _poisson_p2(dom, comm) -> float:
-    """Seconds of one P2 Poisson solve (CG + GAMG, rtol 1e-8; the second of two, the
-    first compiles) on the domain's mesh, no-slip walls: the momentum block alone."""
-    import dolfinx.fem.petsc
-    from nonlocal_fem._dolfinx import MPI, dolfinx, ufl
-    from nonlocal_fem.fem.newton import forget_options
-    mesh = dom.mesh
-    V = dolfinx.fem.functionspace(mesh, ("Lagrange", 2))
-    mesh.topology.create_connectivity(1, 2)
-    walls = dolfinx.fem.locate_dofs_topological(V, 1, dolfinx.mesh.exterior_facet_indices(
-        mesh.topology))
-    w, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    opts = {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-8}
-    lp = dolfinx.fem.petsc.LinearProblem(
-        ufl.inner(ufl.grad(w), ufl.grad(v)) * ufl.dx, v * ufl.dx,
-        bcs=[dolfinx.fem.dirichletbc(0.0, walls, V)], petsc_options_prefix="bench_p2_",
-        petsc_options=opts)
-    lp.solve()
-    comm.Barrier()
-    t = time.perf_counter()
-    lp.solve()
-    seconds = comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
-    forget_options("bench_p2_", opts)  # as the solvers do (nonlocal_fem.fem.newton)
-    return seconds
+def best(r: dict) -> tuple[str, int, float]:
+    """The faster coupled method of a row: (name, Newton iterations, seconds)."""
+    got = [(m, r[f"{m}_newton"], r[f"{m}_s"]) for m in ("direct", "sequence") if f"{m}_s" in r]
+    return min(got, key=lambda x: x[2])
 
 
-def q_gap(r: dict) -> str:
-    """The two coupled solves' flow rates, relative difference (they converge to one root)."""
-    if "direct_Q" in r and "sequence_Q" in r:
-        return f"  (flow rates differ by {abs(r['sequence_Q'] / r['direct_Q'] - 1):.1e})"
-    return ""
+def verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("met" if ok else "NOT MET")
 
 
-def run(ranks: int, dofs_list: list[int]) -> list[dict]:
-    return run_worker(__file__, ranks, dofs_list)
+def targets(rows: list[dict]) -> list[str]:
+    """The issue's targets judged on the rows (module docstring)."""
+    out = []
+    two = [r for r in rows if r["ranks"] == 2]
+    for dofs, limit in ((1e5, 30.0), (1e6, 300.0)):
+        near = [r for r in two if 0.8 * dofs <= r["dofs"] <= 1.5 * dofs]
+        ok = all(best(r)[2] <= limit for r in near) if near else None
+        what = ", ".join(f"{r['case']} {best(r)[2]:.0f} s ({best(r)[0]})" for r in near) \
+            or "no row"
+        out.append(f"{dofs:.0e} DOFs in <= {limit:.0f} s on 2 ranks: {verdict(ok)} ({what})")
+    for case in dict.fromkeys(r["case"] for r in rows):
+        for ranks in (1, 2):
+            rs = [r for r in rows if r["case"] == case and r["ranks"] == ranks
+                  and r["dofs"] >= 0.8e4]
+            if len(rs) >= 2:
+                its = [best(r)[1] for r in rs]
+                out.append(f"{case}, {ranks} rank(s): Newton (faster method) {min(its)} .. "
+                           f"{max(its)} from "
+                           f"{rs[0]['dofs']} to {rs[-1]['dofs']} DOFs, ratio "
+                           f"{max(its) / min(its):.2f} (<= 1.5): "
+                           f"{verdict(max(its) <= 1.5 * min(its))}")
+    ratios = [best(r)[2] / r["local_s"] for r in rows]
+    if ratios:
+        out.append(f"coupled / local mu(I) <= 1.5 on every mesh: {verdict(max(ratios) <= 1.5)} "
+                   f"(ratios {min(ratios):.2f} .. {max(ratios):.2f})")
+    return out
 
 
 def main() -> None:
     p = parser(__doc__)
+    p.set_defaults(max_dofs=1e5)
     p.add_argument("--min-dofs", type=float, default=1e4)
-    p.add_argument("--points", type=int, default=5)
+    p.add_argument("--points", type=int, default=3)
+    p.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
     p.add_argument("--methods", nargs="+", choices=("direct", "sequence"),
                    default=["direct", "sequence"])
     args = p.parse_args()
-    if worker_mode(args, lambda dofs: worker(dofs, os.environ["BENCH_COUPLED_METHODS"].split())):
+    if worker_mode(args, lambda dofs: worker(dofs, os.environ["BENCH_COUPLED_CASES"].split(),
+                                             os.environ["BENCH_COUPLED_METHODS"].split())):
         return
-    os.environ["BENCH_COUPLED_METHODS"] = " ".join(args.methods)  # for the workers
+    os.environ["BENCH_COUPLED_CASES"] = " ".join(args.cases)  # for the workers
+    os.environ["BENCH_COUPLED_METHODS"] = " ".join(args.methods)
     dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
-    print("Square duct, non-local closure, P2 x P1 x P1 (coupled, MUMPS) vs the decoupled "
-          "solve (P1, MUMPS) on the same mesh; Newton: iterations on the finest mesh")
-    print(f"{'ranks':>5} {'DOFs':>9} {'direct: Newton':>14} {'[s]':>7} {'sequence: Newton':>16} "
-          f"{'[s]':>7} {'us/DOF':>7} {'decoupled [s]':>13} {'ratio':>6} {'local: Newton':>13} "
-          f"{'[s]':>7} {'LUs':>4} {'1 LU/dec.':>9} {'P2 CG/dec.':>10}")
+    print(f"{'case':>7} {'ranks':>5} {'DOFs':>8} {'direct: Newton':>14} {'[s]':>7} "
+          f"{'sequence: Newton':>16} {'[s]':>7} {'local: Newton':>13} {'[s]':>7} "
+          f"{'best/local':>10} {'flow rate [m^3/s]':>18}")
+    rows = []
     for ranks in args.ranks:
-        per = []
         for d in dofs:  # one mpiexec per size: a failure costs one row
             try:
-                r = run(ranks, [d])[0]
+                got = run_worker(__file__, ranks, [d])
             except RuntimeError as exc:
-                print(f"{ranks:>5} {d:>9}  failed: {str(exc).strip().splitlines()[-2][:100]}",
-                      flush=True)
+                print(f"{'':>7} {ranks:>5} {d:>8}  failed: "
+                      f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
                 continue
-            best = r.get("sequence_s", r.get("direct_s"))
-            us = 1e6 * best / r["dofs"]
-            per.append(us)
-            print(f"{ranks:>5} {r['dofs']:>9} {r.get('direct_newton', '-'):>14} "
-                  f"{r.get('direct_s', float('nan')):>7.2f} {r.get('sequence_newton', '-'):>16} "
-                  f"{r.get('sequence_s', float('nan')):>7.2f} {us:>7.2f} "
-                  f"{r['decoupled_s']:>13.3f} {best / r['decoupled_s']:>6.1f} "
-                  f"{r['local_newton']:>13} {r['local_s']:>7.2f} {r.get('sequence_lu', '-'):>4} "
-                  f"{r.get('sequence_lu_s', float('nan')) / r['decoupled_s']:>9.2f} "
-                  f"{r['poisson_s'] / r['decoupled_s']:>10.2f}{q_gap(r)}", flush=True)
-        if per:
-            print(f"      time per DOF max/min over the range: {max(per) / min(per):.2f} "
-                  "(target <= 1.5)")
+            for r in got:
+                rows.append(r)
+                print(row_line(r), flush=True)
+    rows.sort(key=lambda r: (r["case"], r["ranks"], r["dofs"]))
+    print("\nTargets of issue 19:")
+    for line in targets(rows):
+        print(f"  {line}")
+
+
+def row_line(r: dict) -> str:
+    nan = float("nan")
+    q = r.get("sequence_Q", r.get("direct_Q"))
+    gap = f" (methods differ by {abs(r['sequence_Q'] / r['direct_Q'] - 1):.1e})" \
+        if "direct_Q" in r and "sequence_Q" in r else ""
+    return (f"{r['case']:>7} {r['ranks']:>5} {r['dofs']:>8} {r.get('direct_newton', '-'):>14} "
+            f"{r.get('direct_s', nan):>7.2f} {r.get('sequence_newton', '-'):>16} "
+            f"{r.get('sequence_s', nan):>7.2f} {r['local_newton']:>13} {r['local_s']:>7.2f} "
+            f"{best(r)[2] / r['local_s']:>10.2f} {q:>18.6e}{gap}")
 
 
 if __name__ == "__main__":

@@ -17,9 +17,10 @@ together with the non-local relation; the residuals and the regularisation are i
    ``I_reg``, a step that took more than 10 iterations not being enlarged;
 3. the non-local problem from the mixed local solution at ``I_reg = 0.1`` (the
    "local-rheology start"), by Newton at the target ``I_reg``; when that stalls, from the local
-   start again by continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s,
-   i.e. the cluster size by sqrt(s)) from s = 1/4 (1/16, 1/64 if Newton fails there) at
-   ``I_reg = 0.1``, then by continuation down in ``I_reg`` to the target. Each
+   start again by Newton at ``I_reg = 0.1`` on the full problem, or if that fails by
+   continuation in ``s = (A_s/A)^2`` (the non-local term scaled by s, i.e. the cluster
+   size by sqrt(s)) from s = 1/4 (1/16, 1/64 if Newton fails there) at ``I_reg = 0.1``;
+   then by continuation down in ``I_reg`` to the target. Each
    continuation is adaptive (the step doubles on success, halves on failure, the last
    step too), and a step whose Newton stalls (3 iterations without halving the residual)
    is given up at once. One more Newton step follows from the converged field.
@@ -52,7 +53,8 @@ __all__ = ["solve", "solve_sequence"]
 
 DIRECT_MAX_IT = 15  # Newton iterations of a direct attempt before a continuation
 # first values of the continuation in the non-local term, tried in turn (the largest first:
-# the least stiff first step)
+# the least stiff first step); from the local start at its soft regularisation, s = 1 (the
+# full non-local term, no continuation in s) is tried before them
 S_STARTS = (1.0 / 4.0, 1.0 / 16.0, 1.0 / 64.0)
 
 
@@ -212,12 +214,14 @@ def _continue_from_start(d: Discrete, newton: NewtonRunner, residual: Residual, 
                          saved: np.ndarray, fresh: bool) -> bool:
     """From the start ``saved`` again, at the start's regularisation (``fresh``: the
     local start's, else the target), by continuation in s (the non-local term x s, the
-    cluster size x sqrt(s)) from the first of S_STARTS Newton converges at; then
-    continuation down in I_reg to the target."""
+    cluster size x sqrt(s)) from the first of the starting values Newton converges at
+    (s = 1 first when the regularisation is softer than the direct attempt's, then
+    S_STARTS); then continuation down in I_reg to the target."""
     options = d.options
     I_now = d.I_reg_c.value = max(options.I_reg, START_REG) if fresh else options.I_reg
     ok = False
-    for s0 in S_STARTS:  # from the start again at a smaller s if Newton fails
+    starts = ((1.0,) if I_now > options.I_reg else ()) + S_STARTS
+    for s0 in starts:  # from the start again at a smaller s if Newton fails
         d.u.x.array[:] = saved
         d.s_c.value = s0
         if ok := newton(residual, f"nonlocal{tag}_s_start"):
