@@ -17,8 +17,8 @@ row: DOFs (the mixed P2 x P1 x P1 unknown), Newton iterations (all attempts: sta
 continuation steps), times, the local mu(I) solve's (``local=True`` on the same mesh: mu
 eliminated, one P2 field), the ratio of the faster coupled solve to it, and the flow rates.
 The targets: 1e5 DOFs in <= 30 s and 1e6 DOFs in <= 5 min on 2 ranks (the faster
-method); Newton iterations on the last mesh within 1.5x from the smallest to the largest
-mesh (>= 1e4 DOFs); the coupled solve within 1.5x of the local one. A target with no row
+method); Newton iterations (per method; the sequence's on its last mesh) within 1.5x from
+the smallest to the largest mesh (>= 1e4 DOFs); the coupled solve within 1.5x of the local one. A target with no row
 to judge it by is "not measured". Timings on a loaded machine are noisy: compare ratios
 from one run.
 
@@ -170,13 +170,13 @@ def targets(rows: list[dict]) -> list[str]:
         for ranks in (1, 2):
             rs = [r for r in rows if r["case"] == case and r["ranks"] == ranks
                   and r["dofs"] >= 0.8e4]
-            if len(rs) >= 2:
-                its = [best(r)[1] for r in rs]
-                out.append(f"{case}, {ranks} rank(s): Newton (faster method) {min(its)} .. "
-                           f"{max(its)} from "
-                           f"{rs[0]['dofs']} to {rs[-1]['dofs']} DOFs, ratio "
-                           f"{max(its) / min(its):.2f} (<= 1.5): "
-                           f"{verdict(max(its) <= 1.5 * min(its))}")
+            for m in ("direct", "sequence"):
+                its = [r[f"{m}_newton"] for r in rs if f"{m}_newton" in r]
+                if len(its) >= 2:
+                    out.append(f"{case}, {ranks} rank(s), {m}: Newton {its[0]} -> {its[-1]} "
+                               f"from {rs[0]['dofs']} to {rs[-1]['dofs']} DOFs, max/min "
+                               f"{max(its) / min(its):.2f} (<= 1.5): "
+                               f"{verdict(max(its) <= 1.5 * min(its))}")
     ratios = [best(r)[2] / r["local_s"] for r in rows]
     if ratios:
         out.append(f"coupled / local mu(I) <= 1.5 on every mesh: {verdict(max(ratios) <= 1.5)} "
