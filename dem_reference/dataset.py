@@ -6,7 +6,7 @@ whole dataset, or one run, with::
     python -m dem_reference.dataset run --out RUNS [--only NAME] [--resume]
     python -m dem_reference.dataset extract RUNS [--only NAME]
     python -m dem_reference.dataset variants RUNS [--json]
-    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--snapshots 2] [--budget-mb 40]
+    python -m dem_reference.dataset pack --runs RUNS --out dem_reference/data/NAME [--snapshots 2] [--budget-mb 40] [--partial]
 
 ``run`` runs each table entry through :func:`dem_reference.runs.run` into ``RUNS/NAME``
 (checkpointed; ``--resume`` continues interrupted runs and skips completed ones, so a
@@ -376,23 +376,31 @@ PACK_BUDGET_MB = 40.0
 _PACK_FILES = ("metadata.json", "summary.json", "calibration.json", "provenance.json")
 
 
-def _pack_dirs(runs: Path, table: str | None) -> list[Path]:
-    """The run directories to bundle (checked: with ``table``, exactly its runs, completed)."""
+def _completed(d: Path) -> bool:
+    return json.loads((d / "metadata.json").read_text()).get("status") == "completed"
+
+
+def _pack_dirs(runs: Path, table: str | None, partial: bool = False) -> tuple[list[Path], list[str]]:
+    """The run directories to bundle and the table's runs left out (checked: with
+    ``table``, exactly its runs, completed; ``partial``: its completed runs, the others
+    left out)."""
     dirs = sorted(p.parent for p in runs.glob("*/metadata.json"))
     if not dirs:
         raise ValueError(f"{runs!s} holds no run directories (*/metadata.json)")
+    left_out: list[str] = []
     if table is not None:
         if table not in TABLES:
             raise ValueError(f"table must be one of {sorted(TABLES)}, got {table!r}")
         names = {r.name for r in TABLES[table]}
-        have = {d.name for d in dirs}
-        if names - have:
-            raise ValueError(f"{runs!s} lacks runs of the {table!r} table: {sorted(names - have)}")
         dirs = [d for d in dirs if d.name in names]
-        unfinished = [d.name for d in dirs
-                      if json.loads((d / "metadata.json").read_text()).get("status") != "completed"]
-        if unfinished:
-            raise ValueError(f"runs not completed (resume them first): {unfinished}")
+        done = {d.name for d in dirs if _completed(d)}
+        left_out = sorted(names - done)
+        if left_out and not partial:
+            raise ValueError(f"{runs!s} lacks completed runs of the {table!r} table (resume them "
+                             f"first, or pack --partial): {left_out}")
+        dirs = [d for d in dirs if d.name in done]
+        if not dirs:
+            raise ValueError(f"{runs!s} holds no completed run of the {table!r} table")
     for d in dirs:
         missing = [f for f in ("summary.json", "calibration.json") if not (d / f).is_file()]
         if missing:
@@ -403,7 +411,7 @@ def _pack_dirs(runs: Path, table: str | None) -> list[Path]:
             raise ValueError(f"run {d!s}: calibration.json is version {cal.get('version')!r} without "
                              f"per-snapshot cluster variants; re-make it with `python -m "
                              f"dem_reference.dataset extract {runs!s} --only {d.name}`")
-    return dirs
+    return dirs, left_out
 
 
 def _pack_plan(dirs, n_snapshots: int) -> list[tuple[Path, str]]:
@@ -417,7 +425,7 @@ def _pack_plan(dirs, n_snapshots: int) -> list[tuple[Path, str]]:
 
 
 def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
-         budget_mb: float = PACK_BUDGET_MB, progress=print) -> Path:
+         budget_mb: float = PACK_BUDGET_MB, partial: bool = False, progress=print) -> Path:
     """Bundle the run directories in ``runs`` (analysed and extracted) into ``out``.
 
     Per run ``out/NAME/``: ``metadata.json``, ``summary.json``, ``calibration.json``
@@ -429,7 +437,9 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
     end (an existing ``out`` is replaced only then).
 
     With ``table``, exactly the runs of that table are bundled, and each must be
-    completed.
+    completed; with ``partial`` too, its completed runs, and ``dataset.json`` lists the
+    others under ``missing_runs`` (a campaign still running: adding its runs later only
+    adds run directories to the bundle).
 
     Args:
         runs: Directory of the run directories.
@@ -437,6 +447,7 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
         table: Name of a table of :data:`TABLES`, or None (every run directory).
         n_snapshots: Snapshots kept per run, >= 0.
         budget_mb: Largest bundle size [MB = 1e6 bytes], > 0.
+        partial: With ``table``: bundle its completed runs only.
         progress: Called with the bundle's size line.
 
     Raises:
@@ -452,7 +463,7 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
     if not (isinstance(budget_mb, (int, float)) and budget_mb > 0):
         raise ValueError(f"budget_mb must be a number > 0 [MB], got {budget_mb!r}")
     runs, out = Path(runs), Path(out)
-    dirs = _pack_dirs(runs, table)
+    dirs, left_out = _pack_dirs(runs, table, partial)
     plan = _pack_plan(dirs, n_snapshots)
     size = sum(src.stat().st_size for src, _ in plan)
     if size > budget_mb * 1e6:
@@ -466,7 +477,8 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
         shutil.copy2(src, tmp / rel)
     index = [_pack_entry(d) for d in dirs]
     atomic_write_json(tmp / "dataset.json", {"format": "dem-reference dataset bundle", "table": table,
-                                             "runs": index, "versions": versions(),
+                                             "runs": index, "missing_runs": left_out,
+                                             "versions": versions(),
                                              "n_snapshots_per_run": n_snapshots, "size_bytes": size})
     if out.exists():
         old = out.with_name(f".old-{os.getpid()}-{out.name}")
@@ -513,6 +525,8 @@ def main(argv=None) -> int:
     k.add_argument("--snapshots", type=int, default=2, help="snapshots kept per run (default 2)")
     k.add_argument("--budget-mb", type=float, default=PACK_BUDGET_MB,
                    help=f"refuse a bundle above this size [MB] (default {PACK_BUDGET_MB:g})")
+    k.add_argument("--partial", action="store_true",
+                   help="with --table: bundle its completed runs, list the others in dataset.json")
     ls = sub.add_parser("list", help="print the table")
     ls.add_argument("--table", choices=sorted(TABLES), default="full")
     a = p.parse_args(argv)
@@ -529,6 +543,7 @@ def main(argv=None) -> int:
             print(json.dumps(rows, indent=1) if a.json else format_variant_table(rows))
         elif a.command == "pack":
             pack(a.runs, a.out, table=a.table, n_snapshots=a.snapshots, budget_mb=a.budget_mb,
+                 partial=a.partial,
                  progress=lambda line: print(line, flush=True))
         else:
             for e in TABLES[a.table]:

@@ -227,7 +227,7 @@ def test_extract_skips_incomplete_and_running_runs(le_run, tmp_path):
     assert dataset.main(["extract", str(root), "--only", "done"]) == 0
 
 
-def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tmp_path):
+def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tmp_path, monkeypatch):
     root = tmp_path / "runs"
     _copy_run(le_run, root / "ps")
     _copy_run(pois_run, root / "pois")
@@ -256,6 +256,15 @@ def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tm
     with pytest.raises(ValueError, match=r"the bundle would be .* MB, above the budget of 0.01 MB"):
         dataset.pack(root, tmp_path / "small", budget_mb=0.01)
     assert not (tmp_path / "small").exists() and not list(tmp_path.glob(".tmp-*"))
+    # a campaign still running: --partial bundles the completed runs of the table, lists the rest
+    from types import SimpleNamespace
+    table = tuple(SimpleNamespace(name=n) for n in ("ps", "pois", "later"))
+    monkeypatch.setitem(dataset.TABLES, "t", table)
+    with pytest.raises(ValueError, match=r"lacks completed runs of the 't' table .*\['later'\]"):
+        dataset.pack(root, tmp_path / "part", table="t")
+    part = dataset.pack(root, tmp_path / "part", table="t", partial=True, progress=lambda line: None)
+    index = json.loads((part / "dataset.json").read_text())
+    assert index["missing_runs"] == ["later"] and {r["name"] for r in index["runs"]} == {"ps", "pois"}
     # a version-1 calibration.json is refused, naming the command that re-makes it
     cal = json.loads((root / "ps" / "calibration.json").read_text())
     (root / "ps" / "calibration.json").write_text(json.dumps({**cal, "version": 1}))
