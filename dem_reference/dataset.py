@@ -433,7 +433,7 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
     any variant is re-measured from the bundle with error bars), ``provenance.json`` and
     the last ``n_snapshots`` snapshots (as the runner wrote them: compressed ``.npz``);
     ``out/dataset.json``: the list of runs with their provenance, the package versions
-    and the bundle size. The bundle is built next to ``out`` and moved into place at the
+    and the bundle size; an existing ``out/README.md`` is kept. The bundle is built next to ``out`` and moved into place at the
     end (an existing ``out`` is replaced only then).
 
     With ``table``, exactly the runs of that table are bundled, and each must be
@@ -480,6 +480,8 @@ def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
                                              "runs": index, "missing_runs": left_out,
                                              "versions": versions(),
                                              "n_snapshots_per_run": n_snapshots, "size_bytes": size})
+    if (out / "README.md").is_file():          # the bundle's provenance text survives a re-pack
+        shutil.copy2(out / "README.md", tmp / "README.md")
     if out.exists():
         old = out.with_name(f".old-{os.getpid()}-{out.name}")
         out.rename(old)

@@ -265,6 +265,9 @@ def test_pack_keeps_the_variants_and_stays_under_its_budget(le_run, pois_run, tm
     part = dataset.pack(root, tmp_path / "part", table="t", partial=True, progress=lambda line: None)
     index = json.loads((part / "dataset.json").read_text())
     assert index["missing_runs"] == ["later"] and {r["name"] for r in index["runs"]} == {"ps", "pois"}
+    (part / "README.md").write_text("provenance")     # kept by a re-pack
+    dataset.pack(root, part, table="t", partial=True, progress=lambda line: None)
+    assert (part / "README.md").read_text() == "provenance"
     # a version-1 calibration.json is refused, naming the command that re-makes it
     cal = json.loads((root / "ps" / "calibration.json").read_text())
     (root / "ps" / "calibration.json").write_text(json.dumps({**cal, "version": 1}))
