@@ -121,7 +121,7 @@ def fig_velocity(curves: list, A: dict, path):
     ax[0].set(xlabel=r"$y/H$", ylabel=r"$v_x$ [m/s]",
               title=rf"Fig. 3c: velocity ($\ell = A d/\sqrt{{I}}$; in sample A = {A['value']:.3g} $\pm$ {A['error']:.2g})")
     ax[1].set(xlabel=r"$y/H$", ylabel=r"local inertial number $|\dot\gamma|\, t_0$", yscale="log",
-              ylim=(1e-5, 1.0), title="the plug creeps: DEM (dots), non-local (lines), local (dashed, 0 in the plug)")
+              ylim=(1e-5, 1.0), title="local I(y): DEM (dots), non-local (lines), local law (dashed)")
     ax[0].legend(fontsize=6, ncol=2)
     save_figure(fig, ax, path)
 

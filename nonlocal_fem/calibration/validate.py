@@ -201,7 +201,9 @@ def _cluster_points(cl: dict) -> dict[str, dict]:
 def _variant_metrics(v: dict) -> dict:
     cl, f, pf = v["cluster"], v["cluster"].get("fit"), v["profile_fit"]
     ok = not isinstance(pf, Exception)
-    return {"label": cl["variant_label"], "alpha": None if f is None else f["alpha"],
+    labels = sorted({r.ell_m_variants[r.variant][0] for r in v["poiseuille"]})
+    return {"label": cl["variant_label"], "profile_label": "; ".join(labels),
+            "alpha": None if f is None else f["alpha"],
             "alpha_err": None if f is None else f.errors["alpha"], "c": None if f is None else f["c"],
             "alpha_fit_range_I": None if f is None else f.info["I_range"],
             "alpha_note": cl.get("note"), "local_exponents": cl["local_exponents"],
@@ -318,7 +320,8 @@ def format_validation(m: dict) -> str:
     rows = [f"mu0 = {pm('mu0')}, b = {pm('b')} over I in [{m['linear_fit_range_I'][0]:.3g}, "
             f"{m['linear_fit_range_I'][1]:.3g}] (paper {paper['mu0']}, {paper['b']}); local law of the "
             f"predictions: {m['local_law']}",
-            f"cluster variant: {m['cluster_variant_label']}",
+            f"cluster variant: {m['cluster_variant_label']}; profiles ell_m(y): "
+            f"{m['variants'][m['cluster_variant']]['profile_label']}",
             f"alpha = {pm('alpha')}" + ("" if m["alpha_fit_range_I"] is None else
                                        f" over I in [{m['alpha_fit_range_I'][0]:.3g}, {m['alpha_fit_range_I'][1]:.3g}]")
             + f" (paper {paper['alpha']})",
