@@ -79,11 +79,12 @@ def _le(name, n, I, strain, seed, purpose="mu(I), cluster law", dt_t0=0.01):
                       purpose)
 
 
-def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity profile)"):
+def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity profile)",
+          snapshot_strain=None):
+    snap = snapshot_strain or (0.1 if strain <= 5 else max(0.25, strain / 200))
     return DatasetRun(name, RunSpec(Poiseuille(n_grains=n, body_force=g, strain=strain,
                                                max_time_t0=max_time_t0),
-                                    Numerics(snapshot_strain=0.1 if strain <= 5
-                                             else max(0.25, strain / 200)), seed),
+                                    Numerics(snapshot_strain=snap), seed),
                       purpose)
 
 
@@ -136,7 +137,9 @@ DATASET_V2: tuple[DatasetRun, ...] = (
     _pois("pois_H20_g25", 400, 25.0, 20.0, 401, purpose="A; H = 20 d, flow (mu_w ~ 0.5)"),
     _pois("pois_H40_g12.5", 1600, 12.5, 50.0, 402, purpose="A; H = 40 d, flow (mu_w ~ 0.5)"),
     _pois("pois_H40_g10", 1600, 10.0, 25.0, 403, purpose="A; H = 40 d, plug (mu_w ~ 0.4)"),
-    _pois("pois_H40_g15", 1600, 15.0, 60.0, 404, purpose="A; H = 40 d, faster flow (mu_w ~ 0.6)"),
+    # strain 60 -> 120: at 60 the mean velocity had not settled (MSER found no steady state)
+    _pois("pois_H40_g15", 1600, 15.0, 120.0, 404, purpose="A; H = 40 d, faster flow (mu_w ~ 0.6)",
+          snapshot_strain=0.3),
     _pois("pois_H60_g8.33", 3600, 8.33, 90.0, 405, purpose="A; H = 60 d, flow (mu_w ~ 0.5)"),
     _pois("pois_H60_g6.67", 3600, 6.67, 40.0, 406, purpose="A; H = 60 d, plug (mu_w ~ 0.4)"),
     *(_le2(f"ps_I{I:g}_N10000", 10000, I, s, 500 + k) for k, (I, s) in enumerate(
@@ -223,7 +226,7 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
     for entry in _select(TABLES[table], only):
         d = out / entry.name
         t = time.perf_counter()
-        done = (d / "metadata.json").is_file() and load_metadata(d).get("status") == "completed"
+        done = _completed_to(d, entry.spec.flow.strain)
         if done and resume:
             progress(f"{entry.name}: completed, skipped")
         else:
@@ -239,6 +242,17 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
         progress(f"{entry.name}: done in {wall:.1f} s")
         dirs.append(d)
     return dirs
+
+
+def _completed_to(d: Path, strain: float) -> bool:
+    """Whether the run in ``d`` is completed to at least ``strain`` (a table entry whose
+    strain grew extends its completed run)."""
+    from dem_reference.runs import load_metadata
+    if not (d / "metadata.json").is_file():
+        return False
+    meta = load_metadata(d)
+    return meta.get("status") == "completed" and \
+        meta["parameters"].get("flow", {}).get("strain", 0.0) >= strain
 
 
 def _postprocessing(d: Path) -> str | None:
