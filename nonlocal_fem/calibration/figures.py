@@ -97,7 +97,8 @@ def fig_cluster_profiles(curves: list, cl: dict, d: float, path):
     ax[1].set(xlabel=r"local inertial number $I(y)$", ylabel=r"$\ell_m/d$", title="Fig. 3d: cluster size vs local I")
     for a in ax:
         a.legend(fontsize=7)
-    save_figure(fig, ax, path, cl["variant_label"])
+    labels = sorted({c["run"].ell_m_variants[c["run"].variant][0] for c in curves})
+    save_figure(fig, ax, path, "; ".join(labels))
 
 
 def fig_velocity(curves: list, A: dict, path):
