@@ -83,7 +83,8 @@ def _parser() -> argparse.ArgumentParser:
                        parents=[common], description=CALIBRATE_RUNS)
     c.add_argument("runs", type=Path, nargs="+", help="dem_reference run directories")
     c.add_argument("--out", type=Path, required=True,
-                   help="params.toml ([material], [law], [closure]; sidecar params.json)")
+                   help="params.toml ([material], [law], [closure]; sidecar params.json; one case "
+                        "per Poiseuille run, with its measured wall rates, in <stem>_cases/)")
     v = sub.add_parser("validate", help="calibrate on a DEM dataset and compare the solver with "
                                         "it (figures of the paper's Fig. 1b and 3, metrics.json)",
                        parents=[common])
@@ -115,16 +116,15 @@ def _command(args) -> int:
         say(format_calibration(cal))
         if on_rank0():
             toml, side = write_params(cal, args.out)
-            say(f"wrote {toml} and {side}")
+            from nonlocal_fem.calibration.calibrate import cases_dir
+            say(f"wrote {toml}, {side} and a case per Poiseuille run in {cases_dir(toml)}/")
     elif args.command == "validate":
         from nonlocal_fem.io import ResultDir
-        from nonlocal_fem.calibration.validate import validate
+        from nonlocal_fem.calibration.validate import format_validation, validate
         with ResultDir(args.out, marker="metrics.json") as res:
             m = validate(res.path, args.data, progress=say)
-        for name, w in m["widths"].items():
-            say(f"{name}: H = {w['H_over_d']:.1f} d, RMS non-local {w['rms_nonlocal']:.3g} m/s, "
-                f"local {w['rms_local']:.3g} m/s")
-        say(f"best closure: {m['best_closure']}; results in {args.out}/")
+        say(format_validation(m))
+        say(f"best closure in sample: {m['best_closure']}; results in {args.out}/")
     return 0
 
 

@@ -95,7 +95,7 @@ def _poiseuille_check(out: Path) -> dict:
 def _dem_validation(out: Path, progress) -> dict | None:
     """Calibrate on the bundled DEM dataset and validate the Poiseuille profiles (None
     when no dataset is bundled)."""
-    from nonlocal_fem.calibration.validate import bundled_dataset, validate
+    from nonlocal_fem.calibration.validate import bundled_dataset, format_validation, validate
 
     data = bundled_dataset()
     if data is None:
@@ -103,23 +103,17 @@ def _dem_validation(out: Path, progress) -> dict | None:
         return None
     progress(f"[dem] calibration and validation on {data.name}")
     m = validate(out / "dem_validation", data, progress=lambda s: progress("    " + s))
-    keep = ("mu0", "mu0_err", "b", "b_err", "alpha", "alpha_err", "A", "A_err", "A_chi2_red",
-            "cluster_fit_range_I", "best_closure", "paper", "widths")
-    return {"data": data.name, **{k: m[k] for k in keep}}
+    keep = ("mu0", "mu0_err", "b", "b_err", "linear_fit_range_I", "alpha", "alpha_err",
+            "alpha_fit_range_I", "A_profile", "A_profile_err", "A", "A_err", "A_chi2_red",
+            "cluster_variant", "cluster_variant_label", "best_closure", "paper", "widths", "heldout")
+    return {"data": data.name, "summary": format_validation(m), **{k: m[k] for k in keep}}
 
 
 def _dem_lines(dem: dict) -> str:
-    paper = dem["paper"]
-    rows = [f"  DEM calibration ({dem['data']}):"]
-    for k in ("mu0", "b", "alpha", "A"):
-        v, e = dem[k], dem[f"{k}_err"]
-        rows.append(f"    {k:<6} {v:.3f} +- {e:.3f}   (paper {paper[k]})" if v is not None
-                    else f"    {k:<6} not fitted")
-    for name, w in dem["widths"].items():
-        rows.append(f"    {name}: H = {w['H_over_d']:.0f} d, mu_w = {w['mu_wall']:.3f}: velocity RMS "
-                    f"non-local {w['rms_nonlocal']:.3g}, local {w['rms_local']:.3g} m/s "
-                    f"(ratio {w['rms_ratio_local_over_nonlocal']:.1f})")
-    return "\n".join(rows)
+    """The validation's summary lines (each value beside the paper's, the variant, the
+    ranges, the held-out RMS per width and wall condition), indented."""
+    return "\n".join([f"  DEM calibration and validation ({dem['data']}):"]
+                     + ["    " + line for line in dem["summary"].splitlines()])
 
 
 def _plane_shear_check() -> float:
@@ -176,8 +170,8 @@ def _run_demo(out: Path, progress) -> bool:
     }
     dem = _dem_validation(out, progress)
     if dem is not None:
-        # the non-local model must beat the local law on every DEM width (velocity RMS);
-        # by how much is reported (the paper's 3x is not reached on our data: README)
+        # the non-local model, A fitted on the other widths, must beat the local law on every
+        # held-out DEM width (velocity RMS, measured wall rates); by how much is reported
         checks["dem_poiseuille_rms_nonlocal_over_local"] = (
             max(w["rms_nonlocal"] / w["rms_local"] for w in dem["widths"].values()), 1.0)
     ok = all(v <= tol for v, tol in checks.values())

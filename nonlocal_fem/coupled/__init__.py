@@ -4,7 +4,7 @@ forms (:mod:`.forms`), the starts (:mod:`.start`), the Newton stages, continuati
 mesh sequencing (:mod:`.solver`), the solution and its derived quantities (:mod:`.post`).
 """
 
-from nonlocal_fem.coupled.post import AntiPlaneSolution, cut_figure, section_cut, \
+from nonlocal_fem.coupled.post import AntiPlaneSolution, section_cut, \
     vertex_average, write_vtx
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, CoupledOptions, \
     HydrostaticPressure, PressureField, UniformPressure, Wall
@@ -12,4 +12,4 @@ from nonlocal_fem.coupled.solver import solve, solve_sequence
 
 __all__ = ["Wall", "UniformPressure", "HydrostaticPressure", "PressureField",
            "AntiPlaneProblem", "CoupledOptions", "AntiPlaneSolution", "solve", "solve_sequence",
-           "vertex_average", "write_vtx", "section_cut", "cut_figure"]
+           "vertex_average", "write_vtx", "section_cut"]

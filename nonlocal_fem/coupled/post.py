@@ -19,8 +19,7 @@ from nonlocal_fem.coupled.problem import AntiPlaneProblem, Discrete, integral
 from nonlocal_fem.fem.newton import check_not_jammed, check_shear_rate, rejected
 from nonlocal_fem.model.rheology import JopLaw
 
-__all__ = ["AntiPlaneSolution", "vertex_average", "write_vtx", "section_cut", "cut_figure",
-           "finish"]
+__all__ = ["AntiPlaneSolution", "vertex_average", "write_vtx", "section_cut", "finish"]
 
 
 
@@ -224,25 +223,5 @@ def section_cut(solution: AntiPlaneSolution, n: int = 200) -> dict[str, np.ndarr
     c = solution.cut((xm, lo[1] + eps), (xm, hi[1] - eps), n)
     keep = np.isfinite(c["velocity"]) & (c["velocity"] > -np.inf)
     return {k: v[keep] for k, v in c.items()}
-
-
-def cut_figure(cuts: dict, path, title: str = "", d: float | None = None) -> Path:
-    """Velocity, shear rate (with the local law's) and stress ratio along cuts
-    {label: cut}; coordinates in grain diameters when d is given."""
-    from nonlocal_fem.plot import pyplot, save_figure
-    plt = pyplot()
-    scale, unit = (d, "d") if d else (1.0, "m")
-    fig, ax = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
-    for i, (label, c) in enumerate(cuts.items()):
-        y = c["y"] / scale
-        ax[0].plot(c["velocity"], y, f"C{i}", lw=2, label=label)
-        ax[1].semilogx(np.maximum(c["shear_rate"], 1e-12), y, f"C{i}", lw=2)
-        ax[1].semilogx(np.maximum(c["local_shear_rate"], 1e-12), y, f"C{i}:", lw=1)
-        ax[2].plot(c["stress_ratio"], y, f"C{i}", lw=2)
-    ax[0].set(xlabel="velocity w [m/s]", ylabel=f"y [{unit}]")
-    ax[0].legend(fontsize=8)
-    ax[1].set(xlabel="shear rate [1/s] (dotted: local law)")
-    ax[2].set(xlabel="stress ratio mu")
-    return save_figure(fig, ax, path, title)
 
 
