@@ -148,7 +148,7 @@ def test_cli_calibrate_and_validate_end_to_end(dem_runs, tmp_path):
 
 def test_dataset_pack_round_trip(dem_runs, tmp_path):
     from dem_reference.dataset import DATASET, TINY, pack
-    with pytest.raises(ValueError, match="lacks runs of the 'full' table"):
+    with pytest.raises(ValueError, match="lacks completed runs of the 'full' table"):
         pack(dem_runs, tmp_path / "full", table="full")     # a bundle named after a table is that table
     bundle = pack(dem_runs, tmp_path / "bundle", n_snapshots=1)
     index = json.loads((bundle / "dataset.json").read_text())
