@@ -1,4 +1,5 @@
 """The model: local laws mu(I) with their inverses, the grain, cluster-size closures
 ell(I) (:mod:`.rheology`) and the stress sources of the canonical flows (:mod:`.flows`).
-Pure functions on NumPy arrays or UFL expressions; no DOLFINx.
+Pure functions on NumPy arrays or UFL expressions; DOLFINx only for the ``Constant`` a
+closure parameter becomes in a UFL form (:func:`.rheology.parameter`).
 """
