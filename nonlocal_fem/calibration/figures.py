@@ -109,7 +109,7 @@ def fig_velocity(curves: list, A: dict, path):
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.6))
     for i, c in enumerate(curves):
-        r, (held, _, v_loc, gb_loc) = c["run"], c["curves"]
+        r, (held, v_loc, gb_loc) = c["run"], c["curves"]
         t0 = r.d * np.sqrt(r.rho / r.P)
         yh, ys = (r.y - r.y_bottom) / r.H, (held["y"] - r.y_bottom) / r.H
         col = f"C{i}"

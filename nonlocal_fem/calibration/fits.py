@@ -219,6 +219,23 @@ def _walls(profile: VelocityProfile) -> tuple[float, float]:
     return y0, H
 
 
+def points(y) -> np.ndarray:
+    """(3, n) coordinates of positions y along the first axis (the 1D solver's)."""
+    x = np.zeros((3, len(y)))
+    x[0] = y
+    return x
+
+
+def local_rates(profile: VelocityProfile, model, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """At positions y of a profile's flow: the points (:func:`points`), the local law's
+    shear rate gdot_b [1/s] and the inertial time t0 [s]."""
+    from nonlocal_fem.model.rheology import local_shear_rate
+    x = points(y)
+    mu, P = (np.broadcast_to(np.asarray(a, float), (len(y),)) for a in profile.flow.stress(x, 1))
+    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
+    return x, gb, np.asarray(model.grain.inertial_time(P), float)
+
+
 def wall_conditions(profile: VelocityProfile, model, walls: str = "measured") -> tuple:
     """The boundary conditions of eq. 4 at the two walls of a profile.
 
@@ -234,7 +251,6 @@ def wall_conditions(profile: VelocityProfile, model, walls: str = "measured") ->
         ValueError: ``walls`` not one of :data:`WALL_CONDITIONS`.
     """
     from nonlocal_fem.fem.forms import Robin, ShearRate
-    from nonlocal_fem.model.rheology import local_shear_rate
     if walls not in WALL_CONDITIONS:
         raise ValueError(f"walls must be one of {WALL_CONDITIONS}, got {walls!r}")
     if walls == "measured":
@@ -242,11 +258,7 @@ def wall_conditions(profile: VelocityProfile, model, walls: str = "measured") ->
     if walls == "zero_flux":
         return ()
     y0, H = _walls(profile)
-    pts = np.zeros((3, 2))
-    pts[0] = (y0, y0 + H)
-    mu, P = (np.broadcast_to(np.asarray(a, float), (2,)) for a in profile.flow.stress(pts, 1))
-    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
-    t0 = np.asarray(model.grain.inertial_time(P), float)
+    pts, gb, t0 = local_rates(profile, model, np.array([y0, y0 + H]))
     inv = np.asarray(model.closure.inv_ell2(gb, t0, model.grain, pts[0]), float)
     k = np.sqrt(np.maximum(inv, 0.0) / model.c)
     return tuple(Robin(w, float(k[i]), float(max(gb[i], 0.0))) for i, w in enumerate(("bottom", "top")))
@@ -260,14 +272,10 @@ def _cells(profile: VelocityProfile, model, cells_per_d: float) -> int:
     """Cells of the 1D mesh: ``cells_per_d`` per grain and 4 per smallest cluster size the
     closure gives at the local law's rates (an upper bound of the actual rates near the
     walls), at least 200, at most :data:`MAX_CELLS`."""
-    from nonlocal_fem.model.rheology import local_shear_rate
     y0, H = _walls(profile)
-    x = np.zeros((3, 101))
-    x[0] = np.linspace(y0, y0 + H, 101)
-    mu, P = (np.broadcast_to(np.asarray(a, float), (101,)) for a in profile.flow.stress(x, 1))
-    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
+    x, gb, t0 = local_rates(profile, model, np.linspace(y0, y0 + H, 101))
     with np.errstate(all="ignore"):
-        ell = np.asarray(model.ell(gb, np.asarray(model.grain.inertial_time(P), float), x), float)
+        ell = np.asarray(model.ell(gb, t0, x), float)
     ell_min = np.nanmin(np.where(ell > 0, ell, np.nan)) if np.any(ell > 0) else np.inf
     n = max(200, cells_per_d * H / model.grain.d, 4 * H / ell_min if np.isfinite(ell_min) else 0)
     return int(min(np.ceil(n), MAX_CELLS))

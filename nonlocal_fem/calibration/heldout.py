@@ -37,27 +37,21 @@ def width_groups(profiles: Sequence, rtol: float = 0.1) -> list[list[int]]:
     return groups
 
 
-def _points(y) -> np.ndarray:
-    x = np.zeros((3, len(y)))
-    x[0] = y
-    return x
-
-
 def local_velocity(profile, model, y) -> tuple[np.ndarray, np.ndarray]:
     """Velocity [m/s] and shear rate [1/s] of the local law at y: v = slip + Int sign gdot_b."""
-    from nonlocal_fem.model.rheology import local_shear_rate
+    from nonlocal_fem.calibration.fits import local_rates, points
     from nonlocal_fem.reference.bvp import velocity
     flow = profile.flow
     yf = np.linspace(flow.y0, flow.y0 + flow.H, 2001)
-    mu, P = flow.stress(_points(yf), 1)
-    gb = np.asarray(local_shear_rate(model.law, model.grain, mu, P), float)
-    vf = velocity(yf, gb, lambda yy: flow.shear_sign(_points(yy), 1), profile.wall_velocity)
+    _, gb, _ = local_rates(profile, model, yf)
+    vf = velocity(yf, gb, lambda yy: flow.shear_sign(points(yy), 1), profile.wall_velocity)
     return np.interp(y, yf, vf), np.interp(y, yf, gb)
 
 
 def plug_mask(profile, model) -> np.ndarray:
     """Where the local law predicts no flow: stress ratio below the law's yield ratio."""
-    mu, _ = profile.flow.stress(_points(profile.y), 1)
+    from nonlocal_fem.calibration.fits import points
+    mu, _ = profile.flow.stress(points(profile.y), 1)
     return np.asarray(mu, float) < model.law.yield_ratio
 
 
@@ -68,7 +62,7 @@ def _prediction(profile, run, model, walls: str) -> dict:
     plug = plug_mask(profile, model)
     t0 = model.grain.inertial_time(run.P)
     gd = np.interp(profile.y, prof["y"], prof["shear_rate"])
-    return {"rms": rms(v - profile.v), "velocity": v, "profile": prof,
+    return {"rms": rms(v - profile.v), "velocity": v, "profile": prof, "plug": plug,
             "plug_I_model": float(np.mean(gd[plug] * t0)) if plug.any() else None}
 
 
@@ -105,7 +99,6 @@ def leave_one_width_out(profiles: Sequence, runs: Sequence, model, walls: str = 
     groups = width_groups(profiles)
     held_out = len(groups) > 1           # one width: nothing to hold out, in sample only
     full = fit_A(profiles, model, closure, walls)
-    val = full[next(iter(full.params))]
     out = {"walls": walls, "closure": closure, "in_sample": _fit_entry(full), "widths": {}}
     for g in groups:
         train = [profiles[i] for i in range(len(profiles)) if i not in g or not held_out]
@@ -116,15 +109,14 @@ def leave_one_width_out(profiles: Sequence, runs: Sequence, model, walls: str = 
         for i in g:
             p, r = profiles[i], runs[i]
             pred = _prediction(p, r, replace(model, closure=closure_of(closure, held, p)), walls)
-            ins = _prediction(p, r, replace(model, closure=closure_of(closure, val, p)), walls)
             v_loc, gb_loc = local_velocity(p, model, p.y)
-            plug = plug_mask(p, model)
+            plug = pred["plug"]
             out["widths"][p.label] = {
                 "H_over_d": p.flow.H / model.grain.d, "heldout": held_out, "trained_on": fit.info["runs"],
                 "fitted": _fit_entry(fit), "rms_nonlocal": pred["rms"],
-                "rms_nonlocal_in_sample": ins["rms"], "rms_local": rms(v_loc - p.v),
+                "rms_nonlocal_in_sample": full.info["rms_by_profile"][p.label], "rms_local": rms(v_loc - p.v),
                 "plug_fraction": float(np.mean(plug)),
                 "plug_I_dem": float(np.nanmean(np.abs(r.I_profile[plug]))) if plug.any() else None,
                 "plug_I_nonlocal": pred["plug_I_model"], "plug_I_local": 0.0 if plug.any() else None,
-                "_curves": (pred["profile"], ins["profile"], v_loc, gb_loc)}
+                "_curves": (pred["profile"], v_loc, gb_loc)}
     return out

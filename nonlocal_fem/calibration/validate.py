@@ -70,7 +70,8 @@ def validate(out, data=None, progress=print, walls=None) -> dict:
     Raises:
         ValueError: no dataset, or the chain fails (messages name the runs).
     """
-    from nonlocal_fem.calibration.calibrate import calibrate_runs, model_of, write_params
+    from nonlocal_fem.calibration.calibrate import calibrate_runs, model_of, velocity_profiles, \
+        write_params
     from nonlocal_fem.calibration.dem_data import common_variants, load_runs
     from nonlocal_fem.calibration.fits import WALL_CONDITIONS
     from nonlocal_fem.io import write_json
@@ -89,10 +90,11 @@ def validate(out, data=None, progress=print, walls=None) -> dict:
         progress(f"cluster variant {key}")
         variants[key] = _variant(runs, key, model, out)
     walls = ["measured"] + [w for w in (walls or WALL_CONDITIONS) if w != "measured"]
-    heldout = _heldout(cal, model, walls, progress)
+    profiles = velocity_profiles(cal.poiseuille)
+    heldout = _heldout(cal, profiles, model, walls, progress)
     progress("closures in sample; eq. 3 vs eq. 4")
-    closures = _closures(cal, model)
-    metrics = _metrics(data, cal, model, variants, heldout, closures)
+    closures = _closures(cal, profiles, model)
+    metrics = _metrics(data, cal, profiles, model, variants, heldout, closures)
     progress("figures")
     _figures(cal, model, variants, heldout, metrics, out)
     write_json(out / "metrics.json", metrics)
@@ -122,11 +124,9 @@ def _variant(runs, key: str, model, out: Path) -> dict:
     return {"cluster": cl, "profile_fit": prof, "poiseuille": pois}
 
 
-def _heldout(cal, model, walls, progress) -> dict:
+def _heldout(cal, profiles, model, walls, progress) -> dict:
     """The held-out validation of the product's closure for each wall condition."""
-    from nonlocal_fem.calibration.calibrate import velocity_profiles
     from nonlocal_fem.calibration.heldout import leave_one_width_out
-    profiles = velocity_profiles(cal.poiseuille)
     out = {}
     for w in walls:
         progress(f"held out by width: {w} walls")
@@ -134,12 +134,11 @@ def _heldout(cal, model, walls, progress) -> dict:
     return out
 
 
-def _closures(cal, model) -> dict:
+def _closures(cal, profiles, model) -> dict:
     """The three closures fitted in sample on all widths (measured wall rates), and the
     cluster closure with the linear law when another law was chosen; an entry is
     ``{"error": ...}`` where a fit failed."""
-    from nonlocal_fem.calibration.calibrate import CLOSURES, fit_A, model_of, velocity_profiles
-    profiles = velocity_profiles(cal.poiseuille)
+    from nonlocal_fem.calibration.calibrate import CLOSURES, fit_A, model_of
     closures = {}
     for kind in CLOSURES:
         try:
@@ -213,12 +212,11 @@ def _variant_metrics(v: dict) -> dict:
             "A_profile_error": None if ok else str(pf)}
 
 
-def _width_entries(cal, model, heldout: dict) -> dict:
+def _width_entries(cal, profiles, model, heldout: dict) -> dict:
     """Per width (measured wall rates): run data, held-out and in-sample RMS, plug creep,
     eq. 3 vs eq. 4."""
-    from nonlocal_fem.calibration.calibrate import velocity_profiles
     out = {}
-    for p, r in zip(velocity_profiles(cal.poiseuille), cal.poiseuille):
+    for p, r in zip(profiles, cal.poiseuille):
         h = {k: v for k, v in heldout["measured"]["widths"][p.label].items() if not k.startswith("_")}
         w = {"H_over_d": r.H / r.d, "g": r.g, "phi": r.phi, "P": r.P, "P_measured": r.P_measured,
              "mu_wall": p.flow.mu_wall, "wall_rates": r.wall_rates.tolist(),
@@ -242,8 +240,9 @@ def _heldout_metrics(heldout: dict) -> dict:
     return out
 
 
-def _metrics(data: Path, cal, model, variants: dict, heldout: dict, closures: dict) -> dict:
+def _metrics(data: Path, cal, profiles, model, variants: dict, heldout: dict, closures: dict) -> dict:
     """The content of ``metrics.json``."""
+    from nonlocal_fem.calibration.fits import FLOOR_RATIO, SATURATION_FRACTION
     from nonlocal_fem.io import versions
     vm = {k: _variant_metrics(v) for k, v in variants.items()}
     main = vm[cal.variant]
@@ -258,26 +257,16 @@ def _metrics(data: Path, cal, model, variants: dict, heldout: dict, closures: di
         "local_law": cal.law, "cluster_variant": cal.variant, "cluster_variant_label": main["label"],
         "alpha": main["alpha"], "alpha_err": main["alpha_err"], "c": main["c"],
         "alpha_fit_range_I": main["alpha_fit_range_I"], "cluster_fit_range_I": main["alpha_fit_range_I"],
-        "cluster_rule": {"floor_ratio": _rule()[0], "saturation_fraction": _rule()[1]},
+        "cluster_rule": {"floor_ratio": FLOOR_RATIO, "saturation_fraction": SATURATION_FRACTION},
         "cluster_points": main["points"], "cluster_local_exponents": main["local_exponents"],
         "A_profile": main["A_profile"], "A_profile_err": main["A_profile_err"],
         "A": cal.A["A"], "A_err": cal.A.errors["A"], "A_chi2_red": cal.A.chi2_red,
-        "variants": vm, "widths": _width_entries(cal, model, heldout),
+        "variants": vm, "widths": _width_entries(cal, profiles, model, heldout),
         "heldout": _heldout_metrics(heldout), "closures": closures,
         "best_closure": min(ok, key=lambda k: ok[k]["rms"]) if ok else None,
         "paper": PAPER, "notes": cal.notes, "versions": versions(),
-        "poiseuille_local_rheology": {r.name: _layers_mu_I(p, r) for p, r in _profiles_runs(cal)},
+        "poiseuille_local_rheology": {r.name: _layers_mu_I(p, r) for p, r in zip(profiles, cal.poiseuille)},
     }
-
-
-def _rule() -> tuple[float, float]:
-    from nonlocal_fem.calibration.fits import FLOOR_RATIO, SATURATION_FRACTION
-    return FLOOR_RATIO, SATURATION_FRACTION
-
-
-def _profiles_runs(cal):
-    from nonlocal_fem.calibration.calibrate import velocity_profiles
-    return list(zip(velocity_profiles(cal.poiseuille), cal.poiseuille))
 
 
 def _layers_mu_I(p, r) -> dict:
