@@ -244,9 +244,9 @@ def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
     return dirs
 
 
-def _completed_to(d: Path, strain: float) -> bool:
+def _completed_to(d: Path, strain: float = 0.0) -> bool:
     """Whether the run in ``d`` is completed to at least ``strain`` (a table entry whose
-    strain grew extends its completed run)."""
+    strain grew extends its completed run; 0: completed at all)."""
     from dem_reference.runs import load_metadata
     if not (d / "metadata.json").is_file():
         return False
@@ -390,10 +390,6 @@ PACK_BUDGET_MB = 40.0
 _PACK_FILES = ("metadata.json", "summary.json", "calibration.json", "provenance.json")
 
 
-def _completed(d: Path) -> bool:
-    return json.loads((d / "metadata.json").read_text()).get("status") == "completed"
-
-
 def _pack_dirs(runs: Path, table: str | None, partial: bool = False) -> tuple[list[Path], list[str]]:
     """The run directories to bundle and the table's runs left out (checked: with
     ``table``, exactly its runs, completed; ``partial``: its completed runs, the others
@@ -407,7 +403,7 @@ def _pack_dirs(runs: Path, table: str | None, partial: bool = False) -> tuple[li
             raise ValueError(f"table must be one of {sorted(TABLES)}, got {table!r}")
         names = {r.name for r in TABLES[table]}
         dirs = [d for d in dirs if d.name in names]
-        done = {d.name for d in dirs if _completed(d)}
+        done = {d.name for d in dirs if _completed_to(d)}
         left_out = sorted(names - done)
         if left_out and not partial:
             raise ValueError(f"{runs!s} lacks completed runs of the {table!r} table (resume them "
