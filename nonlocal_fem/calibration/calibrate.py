@@ -22,6 +22,7 @@ comments) and the sidecar ``params.json`` with everything.
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -307,7 +308,7 @@ def fit_A(profiles, model, closure: str = "cluster", walls: str = "measured") ->
                fit.chi2_red, fit.rms, fit.n, info)
 
 
-def calibrate_runs(runs: Sequence, variant: str | None = None) -> Calibration:
+def calibrate_runs(runs: Sequence, *, variant: str | None = None) -> Calibration:
     """The chain on loaded runs (:func:`nonlocal_fem.calibration.dem_data.load_runs`).
 
     Args:
@@ -369,12 +370,12 @@ def select_variant(runs: Sequence, variant: str | None = None) -> list:
     return [r.with_variant(variant) for r in runs]
 
 
-def calibrate(paths: Sequence, variant: str | None = None) -> Calibration:
+def calibrate(paths: Sequence[str | os.PathLike], *, variant: str | None = None) -> Calibration:
     """Load run directories and run the chain (module docstring) with the cluster variant
     ``variant`` (:func:`calibrate_runs`). The run directories are only read
     (:func:`nonlocal_fem.calibration.dem_data.load_runs`, which also refuses duplicated,
     unfinished and mixed run sets)."""
-    return calibrate_runs(load_runs(paths), variant)
+    return calibrate_runs(load_runs(paths), variant=variant)
 
 
 def _fit_dict(fit: Fit | None):
@@ -412,7 +413,7 @@ def _pm(fit, k, fmt="{:.4g}"):
     return f"{fmt.format(fit.params[k])} +- {fmt.format(fit.errors[k])}"
 
 
-def write_params(cal: Calibration, out) -> tuple[Path, Path]:
+def write_params(cal: Calibration, out: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``out`` (TOML: [material], [law], [closure]), ``out`` with ``.json``, and one
     case per Poiseuille run in :func:`cases_dir` (:func:`write_cases`)."""
     from nonlocal_fem.io import atomic_write, write_json

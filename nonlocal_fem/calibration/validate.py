@@ -22,6 +22,8 @@ plug creep, for each wall condition (``heldout``; the measured-wall-rate one als
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -53,7 +55,9 @@ def _run_dirs(data: Path) -> list[Path]:
     return dirs
 
 
-def validate(out, data=None, progress=print, walls=None) -> dict:
+def validate(out: str | os.PathLike, data: str | os.PathLike | None = None, *,
+             progress: Callable[[str], object] = print,
+             walls: Sequence[str] | None = None) -> dict:
     """Run the chain on ``data`` and write figures and ``metrics.json`` into ``out``.
 
     Args:
