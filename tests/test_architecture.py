@@ -51,7 +51,8 @@ def copy(tmp_path_factory) -> Path:
     ("nonlocal_fem/io.py", "import nonlocal_fem.fem.mesh", "nonlocal_fem layers"),
     ("dem_reference/measure.py", "import nonlocal_fem.io", "dem_reference stands alone"),
     ("nonlocal_fem/fem/mesh.py", "import nonlocal_fem.fem.solve", "no import cycle"),
-], ids=["model->app", "base->fem", "dem_reference->nonlocal_fem", "cycle"])
+    ("nonlocal_fem/app/schema.py", "from nonlocal_fem.app import case", "no import cycle"),
+], ids=["model->app", "base->fem", "dem_reference->nonlocal_fem", "cycle", "app cycle"])
 def test_a_reverse_import_breaks_a_contract(copy, module, line, contract):
     path = copy / module
     original = path.read_text()

@@ -4,9 +4,9 @@ The keys of each table are the parameter names of the dataclass or builder they 
 so the defaults live in one place (the Python signatures). Every key and type is
 checked before any mesh is built: an unknown or missing key, a wrong type or a bad
 value raises :class:`CaseError` naming the table, the key, the value and what is
-allowed. Every number must be finite and inside a physical :class:`Range` (the table
-``_ranges``; mesh sizes and cell counts by mesh.py's ``check_interval`` /
-``check_rectangle``: at most ``mesh.MAX_CELLS`` cells). Consistency: a Poiseuille
+allowed. Every number must be finite and inside a physical :class:`Range`
+(:func:`~nonlocal_fem.app.tables.ranges`; mesh sizes and cell counts by mesh.py's
+``check_interval`` / ``check_rectangle``: at most ``mesh.MAX_CELLS`` cells). Consistency: a Poiseuille
 channel's ``H``, ``y0`` are the mesh's sides, an incline's layer contains the mesh, an
 annulus lies outside ``R_in``, the grain is 10 times smaller than the domain
 (:func:`check_scale_separation`); for a mesh file these, the file's format and every
@@ -48,7 +48,6 @@ Coupled anti-plane flows (stress not known; :mod:`nonlocal_fem.coupled`) on a 2D
 from __future__ import annotations
 
 import dataclasses
-import functools
 import inspect
 import tomllib
 import typing
@@ -57,147 +56,18 @@ from pathlib import Path
 
 import numpy as np
 
-from nonlocal_fem.model import flows
-from nonlocal_fem.fem import forms
-from nonlocal_fem.model import rheology
+from nonlocal_fem.app import schema
+from nonlocal_fem.app.tables import BCS, BODY_FORCE, CLOSURES, FLOWS, LAWS, MESH_BUILDERS, \
+    MESH_KINDS, MESH_SEQUENCE, OUTPUT_KEYS, PARAMS_TABLES, PRESSURE, TABLES, VELOCITY, WINDOW, \
+    Range, mesh_ranges, ranges
 from nonlocal_fem.errors import CaseError
+from nonlocal_fem.model import flows, rheology
 
 __all__ = ["Case", "CoupledCase", "apply_overrides", "load_case", "parse_case"]
 
 
-def _mesh_builders():
-    from nonlocal_fem.fem import mesh
-    return {"interval": mesh.interval, "rectangle": mesh.rectangle,
-            "gmsh": mesh.read_gmsh, "xdmf": mesh.read_xdmf}
-
-
-MESH_KINDS = ("interval", "rectangle", "gmsh", "xdmf")
-LAWS = {"linear": rheology.LinearLaw, "jop": rheology.JopLaw}
-CLOSURES = {"cluster": rheology.ClusterLength, "constant": rheology.ConstantLength,
-            "profile": rheology.ProfileLength}
-FLOWS = {"plane-shear": flows.PlaneShear, "poiseuille": flows.Poiseuille,
-         "incline": flows.Incline, "annular": flows.Annular, "uniform": flows.StressField}
-BCS = {"shear_rate": forms.ShearRate, "flux": forms.Flux, "robin": forms.Robin}
-TABLES = ("params", "mesh", "material", "law", "closure", "flow", "bc", "solver", "output")
-OUTPUT_KEYS = {"vtx": True, "npz": True, "figure": True}
-OUTPUT_MEANING = {"vtx": "write fields.bp (VTX, for ParaView)",
-                  "npz": "write fields.npz (the fields at the DOFs, for Python: "
-                         "nonlocal_fem.io.read_fields)",
-                  "figure": "write a figure (profile.png in 1D, maps in 2D)"}
-PARAMS_TABLES = ("material", "law", "closure")
-"""The tables ``[params] from`` takes from a calibration's params.toml."""
-
-
-# --- number ranges: every number a case sets is checked against one of these -------
-
-
-@dataclass(frozen=True)
-class Range:
-    """Allowed values of a number: finite, in [lo, hi] (ends open or closed), an
-    integer if ``integer``; ``unit`` for the message."""
-
-    lo: float
-    hi: float
-    unit: str = ""
-    lo_open: bool = False
-    hi_open: bool = False
-    integer: bool = False
-
-    def contains(self, v) -> bool:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            return False
-        if self.integer and not isinstance(v, int):
-            return False
-        if not np.isfinite(v):
-            return False
-        above = v > self.lo if self.lo_open else v >= self.lo
-        below = v < self.hi if self.hi_open else v <= self.hi
-        return above and below
-
-    def __str__(self) -> str:
-        what = "an integer" if self.integer else "a number"
-        lo, hi = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
-        return f"{what} in {lo}{self.lo:g}, {self.hi:g}{hi}" + (f" {self.unit}" if self.unit else "")
-
-
-def _open(lo, hi, unit=""):
-    return Range(lo, hi, unit, lo_open=True)
-
-
-# Physical bounds, wide enough for any laboratory or field granular flow, narrow enough
-# that no product of them overflows (t0 = d sqrt(rho/P), I = gdot t0, ...).
-PRESSURE = Range(1e-6, 1e10, "Pa")
-DENSITY = Range(1.0, 1e5, "kg/m^3")
-STRESS_RATIO = Range(0.0, 10.0)
-ACCELERATION = _open(0.0, 1e4, "m/s^2")
-FRACTION = _open(0.0, 1.0)
-SHEAR_RATE = Range(0.0, 1e6, "1/s")
-VELOCITY = Range(-1e3, 1e3, "m/s")
-GRAIN_SIZE = Range(1e-6, 1.0, "m")
-BODY_FORCE = Range(-1e7, 1e7, "N/m^3")
-WINDOW = Range(1e-3, 1.0)          # the window factor c of eq. 4
-RTOL = Range(1e-15, 1.0, hi_open=True)
-ITERATIONS = Range(1, 10_000, integer=True)
-STEPS = Range(0, 1000, integer=True)
-NEG_TOL = Range(0.0, 1.0, hi_open=True)
 # the grain must be much smaller than the domain (see check_scale_separation)
 MIN_GRAINS_ACROSS = 10
-
-
-SOLVER_RANGES = {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS,
-                 "negative_tol": NEG_TOL, "lu_max_dofs": Range(0, 10**9, integer=True),
-                 "I_reg": Range(0.0, 1.0, lo_open=True, hi_open=True)}
-
-
-@functools.lru_cache(maxsize=1)
-def _ranges() -> dict:
-    """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py),
-    whose length bounds the other lengths share."""
-    from nonlocal_fem import coupled
-    from nonlocal_fem.fem import mesh
-    from nonlocal_fem.fem.solve import SolverOptions
-    LENGTH = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
-    COORDINATE = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
-    unit_open = Range(0.0, 1.0, lo_open=True, hi_open=True)
-    return {
-        rheology.Grain: {"d": GRAIN_SIZE, "rho": DENSITY},
-        rheology.LinearLaw: {"mu0": unit_open, "b": Range(1e-3, 1e3)},
-        rheology.JopLaw: {"mu_s": unit_open, "mu_2": _open(0.0, 10.0), "I0": Range(1e-6, 1e3)},
-        rheology.ClusterLength: {"A": Range(1e-3, 100.0), "ell_max": LENGTH},
-        rheology.ConstantLength: {"ell": LENGTH},
-        rheology.ProfileLength: {"s": COORDINATE, "ell": LENGTH,
-                                 "axis": Range(0, 2, integer=True)},
-        flows.PlaneShear: {"mu": STRESS_RATIO, "P": PRESSURE},
-        flows.Poiseuille: {"H": LENGTH, "P": PRESSURE, "g": ACCELERATION, "rho": DENSITY,
-                           "phi": FRACTION, "y0": COORDINATE},
-        flows.Incline: {"angle_deg": Range(0.0, 90.0, "degree", True, True), "h": LENGTH,
-                        "g": ACCELERATION, "rho": DENSITY, "phi": FRACTION,
-                        "surface_pressure": PRESSURE},
-        flows.Annular: {"mu_in": _open(0.0, 10.0), "R_in": LENGTH, "P": PRESSURE},
-        flows.StressField: {"mu": STRESS_RATIO, "P": PRESSURE},
-        forms.ShearRate: {"value": SHEAR_RATE},
-        forms.Flux: {"value": Range(-1e9, 1e9, "1/(s m)")},
-        forms.Robin: {"alpha": Range(0.0, 1e9, "1/m"), "value": SHEAR_RATE},
-        SolverOptions: SOLVER_RANGES,
-        coupled.CoupledOptions: SOLVER_RANGES,
-        coupled.UniformPressure: {"P": PRESSURE},
-        coupled.HydrostaticPressure: {"weight": _open(0.0, 1e8, "Pa/m"),
-                                      "surface_pressure": PRESSURE, "level": COORDINATE,
-                                      "axis": Range(0, 1, integer=True)},
-    }
-
-
-@functools.lru_cache(maxsize=1)
-def mesh_ranges() -> dict:
-    """{mesh builder: {key: Range}}: the bounds of mesh.py's own checks (its lengths,
-    coordinates and cell counts), and of the gmsh reader's options."""
-    from nonlocal_fem.fem import mesh
-    length = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
-    coordinate = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
-    cells = Range(1, mesh.MAX_CELLS, integer=True)
-    return {mesh.interval: {"H": length, "n": cells, "y0": coordinate},
-            mesh.rectangle: {"Lx": length, "H": length, "nx": cells, "ny": cells},
-            mesh.read_gmsh: {"gdim": Range(1, 2, integer=True), "size_factor": _open(0.0, 100.0)}}
 
 
 def _number(table: str, key: str, value, allowed: Range | None = None) -> float:
@@ -261,7 +131,7 @@ def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dic
     types, required keys present, numbers within their :class:`Range` and finite
     (``finite=False``: the caller checks them, as mesh.py does the mesh's)."""
     params = _parameters(target)
-    ranges = _ranges().get(target, {})
+    bounds = ranges().get(target, {})
     kwargs = {}
     for key, value in values.items():
         if key in skip:
@@ -277,12 +147,12 @@ def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dic
         if not ok:
             raise CaseError(f"[{table}]: {key} = {_show(value)} has type {type(value).__name__}; "
                             f"allowed: {', '.join(t.__name__ for t in allowed)}")
-        if key in ranges and value is not None:
+        if key in bounds and value is not None:
             if isinstance(value, list):
                 for i, v in enumerate(value):
-                    _number(table, f"{key}[{i}]", v, ranges[key])
+                    _number(table, f"{key}[{i}]", v, bounds[key])
             else:
-                _number(table, key, value, ranges[key])
+                _number(table, key, value, bounds[key])
         if finite and isinstance(value, float) and not np.isfinite(value):
             raise CaseError(f"[{table}]: {key} = {_show(value)} must be a finite number")
         kwargs[key] = value
@@ -511,7 +381,7 @@ def _source_prefix(source: str) -> str:
 def _build_domain(mesh_kind: str, args: dict, source: str = ""):
     """Build the mesh; an unreadable or unusable mesh file is a CaseError naming it."""
     try:
-        return _mesh_builders()[mesh_kind](**args)
+        return MESH_BUILDERS[mesh_kind](**args)
     except (ValueError, OSError, RuntimeError) as exc:
         key = " path" if "path" in args else ""
         raise CaseError(f"{_source_prefix(source)}[mesh]{key}: {str(exc).splitlines()[0]}") from exc
@@ -561,7 +431,7 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
 
     m = _table(data, "mesh")
     kind = _kind("mesh", m, MESH_KINDS)
-    args = _check("mesh", m, _mesh_builders()[kind], finite=False)
+    args = _check("mesh", m, MESH_BUILDERS[kind], finite=False)
     try:
         if kind == "interval":
             mesh.check_interval(**args)
@@ -789,7 +659,7 @@ def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
     """[solver] mesh_sequence: coarsening factors in (1, 100], decreasing, on a mesh that
     can be coarsened (a rectangle, or a gmsh .geo script), for the non-local problem."""
     ok = isinstance(value, list) and all(
-        _open(1.0, 100.0).contains(v) for v in value) and all(a > b for a, b in zip(value, value[1:]))
+        MESH_SEQUENCE.contains(v) for v in value) and all(a > b for a, b in zip(value, value[1:]))
     if not ok:
         raise CaseError(f"[solver]: mesh_sequence = {_show(value)} must be a list of decreasing "
                         "coarsening factors > 1 (e.g. [4, 2]), at most 100")
@@ -911,7 +781,6 @@ def _override_target(data: dict, item: str, parts: list[str]) -> tuple[dict, str
 
 def _allowed_keys(data: dict, name: str, where: dict) -> set | None:
     """The keys [name] takes for its kind (None: not checked here)."""
-    from nonlocal_fem.app import schema
     if name == "solver.petsc_options":
         return None
     table = "bc" if name.startswith("bc #") else name

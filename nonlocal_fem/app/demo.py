@@ -15,15 +15,13 @@
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_demo"]
+from nonlocal_fem.app.tables import EXAMPLES
 
-EXAMPLES = Path(resources.files("nonlocal_fem.app") / "examples")
-"""The example case files and meshes (package data; ``examples/`` in a clone)."""
+__all__ = ["run_demo"]
 
 
 def _poiseuille_check(out: Path) -> dict:

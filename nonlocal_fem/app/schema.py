@@ -2,9 +2,9 @@
 allowed values and meaning.
 
 :mod:`nonlocal_fem.app.case` validates a table against the parameters of the class or
-builder it feeds and against its number ranges (``case._ranges``); this module reads
-the same sources (the signatures, the ranges, the ``Attributes:`` / ``Args:`` sections
-of the docstrings) into :class:`Key` rows. The case-file reference of the documentation
+builder it feeds and against its number ranges (:mod:`nonlocal_fem.app.tables`); this
+module reads the same sources (the signatures, the ranges, the ``Attributes:`` /
+``Args:`` sections of the docstrings) into :class:`Key` rows. The case-file reference of the documentation
 (``docs/_ext/casedoc.py``), the templates of ``nonlocal-fem new`` (:func:`template`) and
 the allowed keys of ``--set`` come from here, so none of them can fall out of date with
 the validation.
@@ -19,6 +19,8 @@ import textwrap
 import tomllib
 import typing
 from dataclasses import dataclass
+
+from nonlocal_fem.app import tables
 
 __all__ = ["Key", "REQUIRED", "doc_fields", "keys", "kinds", "template", "TEMPLATES",
            "toml_value"]
@@ -141,9 +143,8 @@ def _signature(target, skip) -> list[tuple[str, object, object]]:
 def parameters(target, skip=("comm",)) -> list[Key]:
     """The keys of a table that feeds ``target`` (a dataclass or a builder function),
     with the ranges the case module checks them against."""
-    from nonlocal_fem.app import case
     docs = doc_fields(target)
-    ranges = {**case._ranges().get(target, {}), **case.mesh_ranges().get(target, {})}
+    ranges = {**tables.ranges().get(target, {}), **tables.mesh_ranges().get(target, {})}
     name = getattr(target, "__name__", "")
     rows = []
     for key, annotation, default in _signature(target, skip):
@@ -157,26 +158,24 @@ def kinds(table: str) -> dict[str, object]:
     """``{kind: target}`` of a table that has kinds (mesh, law, closure, flow, bc,
     flow.pressure); ``bc`` is keyed by ``type``."""
     from nonlocal_fem import coupled
-    from nonlocal_fem.app import case
-    return {"mesh": case._mesh_builders(), "law": case.LAWS, "closure": case.CLOSURES,
-            "flow": {**case.FLOWS, "anti-plane": coupled.AntiPlaneProblem}, "bc": case.BCS,
+    return {"mesh": tables.MESH_BUILDERS, "law": tables.LAWS, "closure": tables.CLOSURES,
+            "flow": {**tables.FLOWS, "anti-plane": coupled.AntiPlaneProblem}, "bc": tables.BCS,
             "flow.pressure": {"uniform": coupled.UniformPressure,
                               "hydrostatic": coupled.HydrostaticPressure}}.get(table, {})
 
 
 def _anti_plane_keys() -> list[Key]:
     from nonlocal_fem import coupled
-    from nonlocal_fem.app import case
     docs = doc_fields(coupled.AntiPlaneProblem)
     return [
-        Key("body_force", "float", 0.0, str(case.BODY_FORCE), docs["body_force"].split(":")[0]),
+        Key("body_force", "float", 0.0, str(tables.BODY_FORCE), docs["body_force"].split(":")[0]),
         Key("walls", "list of str", [], "boundary names",
             "no-slip walls (velocity 0); at least one is needed to hold a body force"),
-        Key("wall_velocity", "table", {}, f"{{name = {case.VELOCITY}}}",
+        Key("wall_velocity", "table", {}, f"{{name = {tables.VELOCITY}}}",
             "moving walls and their velocity along z [m/s] (added to walls)"),
         Key("free_surfaces", "list of str", [], "boundary names",
             "stress-free surfaces (the hydrostatic level is their highest point)"),
-        Key("pressure", "float or table", 1000.0, f"{case.PRESSURE}, or a [flow.pressure] table",
+        Key("pressure", "float or table", 1000.0, f"{tables.PRESSURE}, or a [flow.pressure] table",
             "confining pressure [Pa]: a number (uniform) or a [flow.pressure] table"),
         Key("local", "bool", False, "true or false", docs["local"]),
     ]
@@ -186,7 +185,6 @@ def keys(table: str, kind: str | None = None) -> list[Key]:
     """The keys a case table accepts (for a table with kinds, those of ``kind``; ``kind``
     itself not included). [[bc]]: ``kind`` is the condition's ``type``."""
     from nonlocal_fem import coupled
-    from nonlocal_fem.app import case
     from nonlocal_fem.fem.solve import SolverOptions
     from nonlocal_fem.model.rheology import Grain
     if table == "material":
@@ -199,8 +197,8 @@ def keys(table: str, kind: str | None = None) -> list[Key]:
                 "divided, a gmsh .geo script's element sizes multiplied)")]
         return parameters(SolverOptions)
     if table == "output":
-        return [Key(k, "bool", v, "true or false", case.OUTPUT_MEANING[k])
-                for k, v in case.OUTPUT_KEYS.items()]
+        return [Key(k, "bool", v, "true or false", tables.OUTPUT_MEANING[k])
+                for k, v in tables.OUTPUT_KEYS.items()]
     if table == "params":
         return [Key("from", "str", REQUIRED, "a file name",
                     "a calibration (the params.toml of `nonlocal-fem calibrate`) whose "
@@ -212,7 +210,7 @@ def keys(table: str, kind: str | None = None) -> list[Key]:
         raise KeyError(f"[{table}] has no kind {kind!r}")
     rows = parameters(registry[kind])
     if table == "closure":
-        rows.append(Key("c", "float", 1.0 / 24.0, str(case.WINDOW),
+        rows.append(Key("c", "float", 1.0 / 24.0, str(tables.WINDOW),
                         "window factor of eq. 4 (1/24: the paper's square window; 1/32: a disc)"))
         if kind == "profile":
             rows.append(Key("path", "str", "", "a CSV file",
@@ -220,7 +218,7 @@ def keys(table: str, kind: str | None = None) -> list[Key]:
                             "to the case file"))
     if table == "flow":
         rows = [r for r in rows if r.name != "radial"] if kind != "uniform" else rows
-        rows.append(Key("wall_velocity", "float", 0.0, str(case.VELOCITY),
+        rows.append(Key("wall_velocity", "float", 0.0, str(tables.VELOCITY),
                         "velocity at the first boundary, from which the velocity profile is "
                         "integrated [m/s]"))
     return rows
@@ -272,8 +270,7 @@ _RECTANGLES = {
 
 
 def _example_data(kind: str) -> dict:
-    from nonlocal_fem.app.demo import EXAMPLES
-    data = tomllib.loads((EXAMPLES / TEMPLATES[kind][0]).read_text())
+    data = tomllib.loads((tables.EXAMPLES / TEMPLATES[kind][0]).read_text())
     if kind == "uniform":
         data["flow"] = {"kind": "uniform", "mu": data["flow"]["mu"], "P": data["flow"]["P"]}
     if kind in _RECTANGLES:
