@@ -93,9 +93,11 @@ def render() -> str:
         "",
         "```{note}",
         "This page is generated from the code when the documentation is built "
-        "(`docs/_ext/casedoc.py` introspects `nonlocal_fem.app.case`): every key below is a "
-        "parameter of the class or function that the table feeds, with its type, default and "
-        "the description of its docstring. It cannot fall out of date with the code.",
+        "(`docs/_ext/casedoc.py` reads {py:mod}`nonlocal_fem.app.schema`, the schema that "
+        "validates a case, checks the keys of `--set` and writes the templates of "
+        "`nonlocal-fem new`): every key below is a parameter of the class or function that "
+        "the table feeds, with its type, default, range and the description of its "
+        "docstring. It cannot fall out of date with the code.",
         "```",
         "",
         "A case is a TOML file, SI units throughout. Unknown tables or keys, wrong types "
