@@ -74,6 +74,10 @@ suppress_warnings = [
     "ref.python",  # short attribute names (y, radii) defined in several classes
 ]
 nitpicky = False
+# viewcode: the [docs] links of a module's source page point to where the module's own
+# entries are; following re-exports (nonlocal_fem.coupled re-exports coupled.problem) made
+# them point to nonlocal_fem.coupled.Discrete and the like, which no page defines
+viewcode_follow_imported_members = False
 
 # HTML
 html_theme = "sphinx_book_theme"

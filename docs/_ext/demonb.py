@@ -45,6 +45,7 @@ def _clean(nb) -> None:
 
 
 def _execute(nb, root: Path, timeout: int):
+    import subprocess
     import tempfile
 
     from jupyter_client import KernelManager
@@ -56,8 +57,12 @@ def _execute(nb, root: Path, timeout: int):
     km = KernelManager(kernel_name="python3", transport="ipc",
                        ip=os.path.join(tempfile.mkdtemp(prefix="demonb-"), "kernel"))
     try:
+        # the kernel's own stdout to /dev/null: ipykernel captures the outputs of the cells
+        # (also what C libraries write to fd 1, such as gmsh's "Info" lines, dropped by
+        # _clean) and echoes fd 1 there, which would print them in the build's log
         NotebookClient(nb, km=km, timeout=timeout,
-                       resources={"metadata": {"path": str(root)}}).execute()
+                       resources={"metadata": {"path": str(root)}}).execute(
+                           stdout=subprocess.DEVNULL)
     finally:
         if km.has_kernel:
             km.shutdown_kernel(now=False)

@@ -11,7 +11,9 @@ import re
 import subprocess
 import sys
 import tomllib
+from html.parser import HTMLParser
 from pathlib import Path
+from urllib.parse import unquote, urlsplit
 
 import pytest
 
@@ -39,6 +41,69 @@ def test_docs_build_without_warnings(tmp_path):
     reference = (html / "user-guide" / "case-reference.html").read_text()
     for key in ("mu0", "ell_max", "mesh_sequence", "size_factor", "I_reg", "surface_pressure"):
         assert key in reference, f"the generated case-file reference does not list {key!r}"
+    broken = _broken_internal_links(html)
+    assert not broken, f"links of the built site that lead nowhere: {broken[:20]}"
+
+
+class _Anchors(HTMLParser):
+    """The ids of a page and the href/src of its elements."""
+
+    def __init__(self):
+        super().__init__()
+        self.ids, self.links = set(), []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if attrs.get("id"):
+            self.ids.add(attrs["id"])
+        for k in ("href", "src"):
+            if attrs.get(k):
+                self.links.append(attrs[k])
+
+
+def _broken_internal_links(html: Path) -> list[str]:
+    """Every relative link of every page (the API's source pages too) to a file that exists
+    and, with a #fragment, to an id on that page (Sphinx's linkcheck needs the network; the
+    internal references are checked here)."""
+    pages = {}
+    for f in html.rglob("*.html"):
+        parser = _Anchors()
+        parser.feed(f.read_text(errors="replace"))
+        pages[f.resolve()] = parser
+    broken = []
+    for f, parser in pages.items():
+        if "_static" in f.relative_to(html.resolve()).parts:
+            continue
+        for link in parser.links:
+            u = urlsplit(link)
+            if u.scheme or u.netloc or not (u.path or u.fragment):
+                continue
+            target = (f.parent / unquote(u.path)).resolve() if u.path else f
+            where = f"{f.relative_to(html.resolve())}: {link}"
+            if not target.exists():
+                broken.append(where)
+            elif u.fragment and target in pages and unquote(u.fragment) not in pages[target].ids:
+                broken.append(where)
+    return broken
+
+
+REPO_PATH = re.compile(r"`((?:tests|nonlocal_fem|dem_reference|demos|examples|benchmarks|docs|tools)"
+                       r"/[\w./-]+\.(?:py|toml|geo|msh|md|json|csv|sh))`")
+
+
+def test_docs_name_files_that_exist():
+    """Every repository file the pages quote (`tests/fem/test_mms.py`,
+    `examples/duct.toml`, ...) exists: a moved file leaves no stale path behind. The design
+    notes are a record of past states and may name files that are gone."""
+    missing = []
+    for page in (ROOT / "docs").rglob("*.md"):
+        rel = page.relative_to(ROOT / "docs")
+        if rel.parts[0] in ("_build", "_generated") or rel.name == "design-notes.md":
+            continue
+        for path in REPO_PATH.findall(page.read_text()):
+            if not (ROOT / path).exists():
+                missing.append(f"docs/{rel}: {path}")
+    assert not missing, missing
 
 
 def test_readme_is_short():
