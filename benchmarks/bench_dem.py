@@ -22,11 +22,11 @@ import time
 
 from dem_reference.engines import create_engine
 from dem_reference.flows import build_system
-from dem_reference.params import PlaneShear, RunSpec
+from dem_reference.params import PlaneShearSpec, RunSpec
 
 
 def bench(n: int, lees_edwards: bool, steps: int, warmup: int, I: float = 0.05) -> dict:
-    spec = RunSpec(flow=PlaneShear(n_grains=n, inertial_number=I, lees_edwards=lees_edwards), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=n, inertial_number=I, lees_edwards=lees_edwards), seed=1)
     t = time.perf_counter()
     system = build_system(spec)
     e = create_engine("pymunk", system, spec.numerics)

@@ -35,11 +35,11 @@ from dem_reference.clusters import PAPER_HOMOGENEOUS, cluster_stats, snapshot_cl
 from dem_reference.engines.lammps_engine import LammpsEngine, LammpsOptions
 from dem_reference.flows import build_system
 from dem_reference.measure import block_average, love_weber_stress
-from dem_reference.params import PlaneShear, RunSpec
+from dem_reference.params import PlaneShearSpec, RunSpec
 
 
 def _engine(n, inertial, seed, kappa):
-    spec = RunSpec(flow=PlaneShear(n_grains=n, inertial_number=inertial, lees_edwards=True), seed=seed)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=n, inertial_number=inertial, lees_edwards=True), seed=seed)
     return spec.flow, LammpsEngine(build_system(spec), options=LammpsOptions(kappa=kappa))
 
 

@@ -53,7 +53,7 @@ from dem_reference.clusters import (PAPER_HOMOGENEOUS, PAPER_PROFILE, cluster_pr
                                     snapshot_cluster_variants)
 from dem_reference.measure import (layer_edges, layer_profiles, love_weber_stress, mean_and_stderr,
                                    steady_state_start)
-from dem_reference.params import PlaneShear, Poiseuille
+from dem_reference.params import PlaneShearSpec, PoiseuilleSpec
 from dem_reference.runs import (CHECKPOINT, SNAPDIR, TIMESERIES, RunError, RunWarning,
                                 atomic_write_json, load_checksums, load_metadata, load_snapshot,
                                 load_spec, load_timeseries, snapshot_index, snapshot_paths,
@@ -121,7 +121,7 @@ def snapshot_measures(snap, flow) -> dict:
     grains' mean ``v_x`` [m/s], the jammed ``clusters`` by :data:`SUMMARY_PROTOCOL` and their
     ``cluster_stats``, and the ``profile_clusters`` by :data:`PROFILE_PROTOCOL` (threshold per
     layer of :func:`threshold_layers`; same triangulation)."""
-    le = isinstance(flow, PlaneShear) and flow.lees_edwards
+    le = isinstance(flow, PlaneShearSpec) and flow.lees_edwards
     d = flow.grain.diameter
     band = band_of(snap, le)
     sig = love_weber_stress(snap, band, bin_width=d)
@@ -227,8 +227,8 @@ def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dic
 
 def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
     flow = spec.flow
-    le = isinstance(flow, PlaneShear) and flow.lees_edwards
-    poiseuille = isinstance(flow, Poiseuille)
+    le = isinstance(flow, PlaneShearSpec) and flow.lees_edwards
+    poiseuille = isinstance(flow, PoiseuilleSpec)
     d, rho = flow.grain.diameter, flow.grain.density
     snaps, strains, mu, P, gdot, vx, stats, clus, pclus = [], [], [], [], [], [], [], [], []
     for p in paths:
@@ -267,7 +267,7 @@ def _analyze(run_dir, spec, meta, paths, ts, plots, dest, warn) -> dict:
                   "cluster_n_number_mean": "grains", "cluster_n_weighted_mean": "grains",
                   "cluster_ell_weighted_over_d": "d", "largest_cluster_n": "grains", "largest_cluster_fraction": "-"},
     }
-    if isinstance(flow, PlaneShear) and not le:
+    if isinstance(flow, PlaneShearSpec) and not le:
         summary["imposed_inertial_number"] = flow.inertial_number
     keep = ts["strain"] >= strains[start]
     if "top_fy" in ts and keep.sum() >= 4:

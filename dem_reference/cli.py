@@ -26,7 +26,7 @@ import sys
 import warnings
 
 from dem_reference.engines import ENGINE_OPTIONS, option_fields, parse_engine_options
-from dem_reference.params import Grain, Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import GrainSpec, Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 
 __all__ = ["main", "build_parser", "spec_from_args"]
 
@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a DEM flow into a run directory")
     r.add_argument("flow", choices=["plane-shear", "poiseuille"])
     for opt, field in _FLOW_OPTS.items():
-        owner = [c for c in (PlaneShear, Poiseuille) if field in {f.name for f in dataclasses.fields(c)}]
+        owner = [c for c in (PlaneShearSpec, PoiseuilleSpec) if field in {f.name for f in dataclasses.fields(c)}]
         dflt = " / ".join(f"{c.kind}: {_default(c, field)}" for c in owner)
         r.add_argument("--" + opt.replace("_", "-"), dest=opt, default=None,
                        type=int if field == "n_grains" else float,
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plane shear: bi-periodic Lees-Edwards instead of walls")
     for opt in _GRAIN_OPTS:
         r.add_argument("--" + opt, dest="grain_" + opt, type=float, default=None,
-                       help=f"grain {opt} [{_unit(Grain, opt)}] (default {_default(Grain, opt)})")
+                       help=f"grain {opt} [{_unit(GrainSpec, opt)}] (default {_default(GrainSpec, opt)})")
     for opt in _NUM_OPTS:
         typ = int if isinstance(_default(Numerics, opt), int) else float
         r.add_argument("--" + opt.replace("_", "-"), dest="num_" + opt, type=typ, default=None,
@@ -106,17 +106,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def spec_from_args(args) -> RunSpec:
     """The :class:`RunSpec` that parsed ``run`` arguments describe (validated)."""
-    grain = Grain(**{k: getattr(args, "grain_" + k) for k in _GRAIN_OPTS
+    grain = GrainSpec(**{k: getattr(args, "grain_" + k) for k in _GRAIN_OPTS
                      if getattr(args, "grain_" + k) is not None})
     given = {field: getattr(args, opt) for opt, field in _FLOW_OPTS.items() if getattr(args, opt) is not None}
     if args.flow == "plane-shear":
         if "body_force" in given or "max_time_t0" in given:
             raise ValueError("--body-force and --max-time-t0 are Poiseuille options, not plane-shear ones")
-        flow = PlaneShear(grain=grain, lees_edwards=bool(args.lees_edwards), **given)
+        flow = PlaneShearSpec(grain=grain, lees_edwards=bool(args.lees_edwards), **given)
     else:
         if "inertial_number" in given or args.lees_edwards:
             raise ValueError("--inertial-number and --lees-edwards are plane-shear options, not Poiseuille ones")
-        flow = Poiseuille(grain=grain, **given)
+        flow = PoiseuilleSpec(grain=grain, **given)
     num = Numerics(**{k: getattr(args, "num_" + k) for k in _NUM_OPTS if getattr(args, "num_" + k) is not None})
     kw = {k: getattr(args, k) for k in ("seed", "engine") if getattr(args, k) is not None}
     if args.engine_option:

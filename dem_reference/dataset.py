@@ -50,7 +50,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 
 __all__ = ["DatasetRun", "DATASET", "DATASET_V2", "TINY", "TABLES", "command_of", "run_dataset",
            "extract_runs", "variant_table", "format_variant_table", "pack", "PACK_BUDGET_MB"]
@@ -72,7 +72,7 @@ class DatasetRun:
 
 
 def _le(name, n, I, strain, seed, purpose="mu(I), cluster law", dt_t0=0.01):
-    return DatasetRun(name, RunSpec(PlaneShear(n_grains=n, inertial_number=I, strain=strain,
+    return DatasetRun(name, RunSpec(PlaneShearSpec(n_grains=n, inertial_number=I, strain=strain,
                                                lees_edwards=True),
                                     Numerics(snapshot_strain=0.1 if strain <= 5 else 0.25,
                                              dt_t0=dt_t0), seed),
@@ -82,7 +82,7 @@ def _le(name, n, I, strain, seed, purpose="mu(I), cluster law", dt_t0=0.01):
 def _pois(name, n, g, strain, seed, max_time_t0=2.0e4, purpose="A (velocity profile)",
           snapshot_strain=None):
     snap = snapshot_strain or (0.1 if strain <= 5 else max(0.25, strain / 200))
-    return DatasetRun(name, RunSpec(Poiseuille(n_grains=n, body_force=g, strain=strain,
+    return DatasetRun(name, RunSpec(PoiseuilleSpec(n_grains=n, body_force=g, strain=strain,
                                                max_time_t0=max_time_t0),
                                     Numerics(snapshot_strain=snap), seed),
                       purpose)
@@ -123,7 +123,7 @@ DATASET: tuple[DatasetRun, ...] = (
 # not depend on dt at I = 0.01). The large runs checkpoint every 0.5 strain (~15 min of wall time).
 # Ordered cheapest first, so that an interrupted campaign leaves complete runs behind.
 def _le2(name, n, I, strain, seed, purpose="mu(I), cluster law"):
-    return DatasetRun(name, RunSpec(PlaneShear(n_grains=n, inertial_number=I, strain=strain,
+    return DatasetRun(name, RunSpec(PlaneShearSpec(n_grains=n, inertial_number=I, strain=strain,
                                                lees_edwards=True),
                                     Numerics(snapshot_strain=0.25 if strain > 5 else 0.1,
                                              checkpoint_strain=0.5 if n > 2500 else 2.0,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem_reference.packing import loose_packing, polydisperse_diameters, wall_row
-from dem_reference.params import REFERENCE_SOLID_FRACTION, PlaneShear, RunSpec, nominal_width
+from dem_reference.params import REFERENCE_SOLID_FRACTION, PlaneShearSpec, RunSpec, nominal_width
 
 __all__ = ["WallSpec", "System", "build_system", "strain_rate", "shear_velocity"]
 
@@ -160,7 +160,7 @@ class System:
         return cls(walls=walls, body_force=tuple(float(v) for v in a["body_force"]), **kw)
 
 
-def shear_velocity(flow: PlaneShear, gap: float) -> float:
+def shear_velocity(flow: PlaneShearSpec, gap: float) -> float:
     """Bottom-wall speed V = I H / t0 [m/s] for a wall gap H [m] (centre line to centre line)."""
     return flow.inertial_number * gap / flow.t0
 
@@ -182,7 +182,7 @@ def _walled(spec: RunSpec, rng) -> System:
     y_top = y_lo + h_loose + rt.max() + 0.02 * d
     h_dense = area / (REFERENCE_SOLID_FRACTION * lx) + d_wall
     t0 = flow.t0
-    if isinstance(flow, PlaneShear):
+    if isinstance(flow, PlaneShearSpec):
         v_wall = shear_velocity(flow, h_dense)
         vel = np.column_stack([v_wall * (pos[:, 1] / y_top - 0.5), np.zeros(len(radii))])
         body = (0.0, 0.0)
@@ -231,7 +231,7 @@ def build_system(spec: RunSpec) -> System:
         The system.
     """
     rng = np.random.default_rng(spec.seed)
-    if isinstance(spec.flow, PlaneShear) and spec.flow.lees_edwards:
+    if isinstance(spec.flow, PlaneShearSpec) and spec.flow.lees_edwards:
         return _lees_edwards(spec, rng)
     return _walled(spec, rng)
 
@@ -249,7 +249,7 @@ def strain_rate(spec: RunSpec, system: System, sample: dict) -> float:
     """
     if system.periodic_y:
         return system.shear_rate
-    if isinstance(spec.flow, PlaneShear):
+    if isinstance(spec.flow, PlaneShearSpec):
         v = abs(system.walls[0].velocity_x - system.walls[1].velocity_x)
         return v / sample["gap"]
     return 2.0 * abs(sample["vx_mean"]) / sample["gap"]

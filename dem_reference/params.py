@@ -14,7 +14,7 @@ strain and say so in their name.
 
 Sweeps use :func:`dataclasses.replace`::
 
-    spec = RunSpec(flow=PlaneShear(n_grains=500, inertial_number=0.05), seed=3)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=500, inertial_number=0.05), seed=3)
     faster = dataclasses.replace(spec, flow=dataclasses.replace(spec.flow, inertial_number=0.1))
 """
 
@@ -30,7 +30,7 @@ from dem_reference.checks import in_range, integer, positive
 from dem_reference.engine_options import (ENGINES, check_engine_options, effective_engine_options,
                                           option_fields)
 
-__all__ = ["Grain", "PlaneShear", "Poiseuille", "Numerics", "RunSpec", "Flow",
+__all__ = ["GrainSpec", "PlaneShearSpec", "PoiseuilleSpec", "Numerics", "RunSpec", "Flow",
            "REFERENCE_SOLID_FRACTION", "mean_grain_area", "nominal_width",
            "minimum_width", "spec_from_dict"]
 
@@ -39,7 +39,7 @@ REFERENCE_SOLID_FRACTION = 0.80
 
 
 @dataclass(frozen=True)
-class Grain:
+class GrainSpec:
     """Grain material (the paper: friction 0.5, restitution 0.5, +-20 % sizes).
 
     Attributes:
@@ -58,11 +58,11 @@ class Grain:
     polydispersity: float = 0.2
 
     def __post_init__(self) -> None:
-        positive("Grain.diameter", self.diameter, "m")
-        positive("Grain.density", self.density, "kg/m^2")
-        in_range("Grain.friction", self.friction, 0.0, 10.0)
-        in_range("Grain.restitution", self.restitution, 0.0, 1.0)
-        in_range("Grain.polydispersity", self.polydispersity, 0.0, 0.5, hi_open=True)
+        positive("GrainSpec.diameter", self.diameter, "m")
+        positive("GrainSpec.density", self.density, "kg/m^2")
+        in_range("GrainSpec.friction", self.friction, 0.0, 10.0)
+        in_range("GrainSpec.restitution", self.restitution, 0.0, 1.0)
+        in_range("GrainSpec.polydispersity", self.polydispersity, 0.0, 0.5, hi_open=True)
 
     def inertial_time(self, pressure: float) -> float:
         """``t0 = d sqrt(rho / P)`` [s] for a pressure [N/m]."""
@@ -70,17 +70,17 @@ class Grain:
         return self.diameter * math.sqrt(self.density / pressure)
 
 
-def mean_grain_area(grain: Grain) -> float:
+def mean_grain_area(grain: GrainSpec) -> float:
     """Mean disk area [m^2] of the uniform diameter distribution: pi d^2 (1 + p^2/3) / 4."""
     return math.pi * grain.diameter**2 * (1.0 + grain.polydispersity**2 / 3.0) / 4.0
 
 
-def nominal_width(n_grains: int, grain: Grain, aspect_ratio: float) -> float:
+def nominal_width(n_grains: int, grain: GrainSpec, aspect_ratio: float) -> float:
     """Box width lx [m] such that the grains at the reference solid fraction fill lx x (aspect lx)."""
     return math.sqrt(n_grains * mean_grain_area(grain) / (REFERENCE_SOLID_FRACTION * aspect_ratio))
 
 
-def minimum_width(grain: Grain, wall_diameter: float | None) -> float:
+def minimum_width(grain: GrainSpec, wall_diameter: float | None) -> float:
     """Smallest admissible box width [m].
 
     x-periodicity needs a width of at least 6 largest grains (ghost bands on one
@@ -96,20 +96,20 @@ def minimum_width(grain: Grain, wall_diameter: float | None) -> float:
 def _check_flow(name: str, flow, walls: bool) -> None:
     """The fields a plane-shear and a Poiseuille run share: ``n_grains`` >= 2, ``pressure``
     [N/m] and ``strain`` > 0, ``aspect_ratio`` in [0.05, 20], ``wall_diameter_ratio`` in
-    [0.5, 5], a Grain, and a box that holds the grains (:func:`_check_box`; with wall
+    [0.5, 5], a GrainSpec, and a box that holds the grains (:func:`_check_box`; with wall
     grains of ``wall_diameter_ratio d`` when ``walls``)."""
     integer(f"{name}.n_grains", flow.n_grains, 2)
     positive(f"{name}.pressure", flow.pressure, "N/m")
     positive(f"{name}.strain", flow.strain, "-")
     in_range(f"{name}.aspect_ratio", flow.aspect_ratio, 0.05, 20.0)
     in_range(f"{name}.wall_diameter_ratio", flow.wall_diameter_ratio, 0.5, 5.0)
-    if not isinstance(flow.grain, Grain):
-        raise TypeError(f"{name}.grain must be a Grain, got {type(flow.grain).__name__}")
+    if not isinstance(flow.grain, GrainSpec):
+        raise TypeError(f"{name}.grain must be a GrainSpec, got {type(flow.grain).__name__}")
     _check_box(name, flow.n_grains, flow.grain, flow.aspect_ratio,
                flow.wall_diameter_ratio * flow.grain.diameter if walls else None)
 
 
-def _check_box(cls_name: str, n_grains: int, grain: Grain, aspect_ratio: float,
+def _check_box(cls_name: str, n_grains: int, grain: GrainSpec, aspect_ratio: float,
                wall_diameter: float | None) -> None:
     lx = nominal_width(n_grains, grain, aspect_ratio)
     lmin = minimum_width(grain, wall_diameter)
@@ -126,7 +126,7 @@ def _check_box(cls_name: str, n_grains: int, grain: Grain, aspect_ratio: float,
 
 
 @dataclass(frozen=True)
-class PlaneShear:
+class PlaneShearSpec:
     """Plane shear at constant pressure and prescribed inertial number.
 
     With ``lees_edwards=False``: between two rough walls of glued grains, x-periodic;
@@ -154,15 +154,15 @@ class PlaneShear:
     lees_edwards: bool = False
     aspect_ratio: float = 1.0
     wall_diameter_ratio: float = 1.0
-    grain: Grain = field(default_factory=Grain)
+    grain: GrainSpec = field(default_factory=GrainSpec)
 
     kind = "plane-shear"
 
     def __post_init__(self) -> None:
-        positive("PlaneShear.inertial_number", self.inertial_number, "-")
+        positive("PlaneShearSpec.inertial_number", self.inertial_number, "-")
         if not isinstance(self.lees_edwards, bool):
-            raise TypeError(f"PlaneShear.lees_edwards must be a bool, got {self.lees_edwards!r}")
-        _check_flow("PlaneShear", self, walls=not self.lees_edwards)
+            raise TypeError(f"PlaneShearSpec.lees_edwards must be a bool, got {self.lees_edwards!r}")
+        _check_flow("PlaneShearSpec", self, walls=not self.lees_edwards)
 
     @property
     def t0(self) -> float:
@@ -176,7 +176,7 @@ class PlaneShear:
 
 
 @dataclass(frozen=True)
-class Poiseuille:
+class PoiseuilleSpec:
     """Poiseuille flow: grains driven along x by a body force between rough walls.
 
     The walls are rows of glued grains of mean diameter ``wall_diameter_ratio * d``
@@ -209,14 +209,14 @@ class Poiseuille:
     aspect_ratio: float = 1.0
     wall_diameter_ratio: float = 2.0
     max_time_t0: float = 1.0e5
-    grain: Grain = field(default_factory=Grain)
+    grain: GrainSpec = field(default_factory=GrainSpec)
 
     kind = "poiseuille"
 
     def __post_init__(self) -> None:
-        positive("Poiseuille.body_force", self.body_force, "m/s^2")
-        positive("Poiseuille.max_time_t0", self.max_time_t0, "-")
-        _check_flow("Poiseuille", self, walls=True)
+        positive("PoiseuilleSpec.body_force", self.body_force, "m/s^2")
+        positive("PoiseuilleSpec.max_time_t0", self.max_time_t0, "-")
+        _check_flow("PoiseuilleSpec", self, walls=True)
 
     @property
     def t0(self) -> float:
@@ -224,7 +224,7 @@ class Poiseuille:
         return self.grain.inertial_time(self.pressure)
 
 
-Flow = Union[PlaneShear, Poiseuille]
+Flow = Union[PlaneShearSpec, PoiseuilleSpec]
 
 
 @dataclass(frozen=True)
@@ -295,15 +295,15 @@ class RunSpec:
             existed); :meth:`effective_engine_options` gives every option's value.
     """
 
-    flow: Flow = field(default_factory=PlaneShear)
+    flow: Flow = field(default_factory=PlaneShearSpec)
     numerics: Numerics = field(default_factory=Numerics)
     seed: int = 0
     engine: str = "pymunk"
     engine_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.flow, (PlaneShear, Poiseuille)):
-            raise TypeError(f"RunSpec.flow must be PlaneShear or Poiseuille, got {type(self.flow).__name__}")
+        if not isinstance(self.flow, (PlaneShearSpec, PoiseuilleSpec)):
+            raise TypeError(f"RunSpec.flow must be PlaneShearSpec or PoiseuilleSpec, got {type(self.flow).__name__}")
         if not isinstance(self.numerics, Numerics):
             raise TypeError(f"RunSpec.numerics must be Numerics, got {type(self.numerics).__name__}")
         integer("RunSpec.seed", self.seed, 0)
@@ -368,8 +368,8 @@ def spec_from_dict(d: dict[str, Any]) -> RunSpec:
     try:
         flow = dict(d["flow"])
         kind = flow.pop("kind")
-        grain = Grain(**flow.pop("grain"))
-        cls = {"plane-shear": PlaneShear, "poiseuille": Poiseuille}[kind]
+        grain = GrainSpec(**flow.pop("grain"))
+        cls = {"plane-shear": PlaneShearSpec, "poiseuille": PoiseuilleSpec}[kind]
         return RunSpec(flow=cls(grain=grain, **flow), numerics=Numerics(**d["numerics"]),
                        seed=d["seed"], engine=d["engine"],
                        engine_options=d.get("engine_options", {}))   # older runs: none

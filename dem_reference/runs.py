@@ -68,7 +68,7 @@ import numpy as np
 
 from dem_reference.engines import create_engine, effective_engine_options, restore_engine
 from dem_reference.flows import System, build_system, strain_rate
-from dem_reference.params import Poiseuille, RunSpec, spec_from_dict, units_of
+from dem_reference.params import PoiseuilleSpec, RunSpec, spec_from_dict, units_of
 from dem_reference.snapshot import Snapshot
 
 __all__ = ["SCHEMA_VERSION", "RunError", "RunWarning", "RunTerminated", "run", "load_metadata",
@@ -733,7 +733,7 @@ def _run(spec, out, resume, progress, stop_after_checkpoints) -> Path:
         if write:
             atomic_write_json(out / METADATA, meta)
     target = flow.strain
-    t_max = flow.max_time_t0 * flow.t0 if isinstance(flow, Poiseuille) else float("inf")
+    t_max = flow.max_time_t0 * flow.t0 if isinstance(flow, PoiseuilleSpec) else float("inf")
     tacc = {"space_step": 0.0, "total": 0.0, "steps": 0}
     try:
         engine = _loop(out, spec, engine, system, rstate, rows, meta, progress,

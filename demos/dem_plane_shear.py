@@ -42,10 +42,10 @@ import numpy as np
 from dem_reference import runs
 from dem_reference.analyze import analyze
 from dem_reference.clusters import PAPER_HOMOGENEOUS, ClusterProtocol, cluster_stats, snapshot_clusters
-from dem_reference.params import Numerics, PlaneShear, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, RunSpec
 from dem_reference.plot import plot_snapshot
 
-spec = RunSpec(flow=PlaneShear(n_grains=500, inertial_number=0.05, strain=5.0, lees_edwards=True),
+spec = RunSpec(flow=PlaneShearSpec(n_grains=500, inertial_number=0.05, strain=5.0, lees_edwards=True),
                numerics=Numerics(snapshot_strain=0.2), seed=1)
 out = Path(tempfile.mkdtemp()) / "le_I0.05"
 runs.run(spec, out)

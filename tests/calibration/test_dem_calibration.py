@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 from nonlocal_fem.calibration.dem_data import load_run, load_runs, plane_shear_arrays
 
 NUM = Numerics(snapshot_strain=0.1, checkpoint_strain=10.0)
 SPECS = {
-    "ps_a": RunSpec(PlaneShear(n_grains=200, inertial_number=0.02, strain=1.5, lees_edwards=True), NUM, 1),
-    "ps_b": RunSpec(PlaneShear(n_grains=200, inertial_number=0.08, strain=1.5, lees_edwards=True), NUM, 2),
-    "ps_c": RunSpec(PlaneShear(n_grains=200, inertial_number=0.25, strain=1.5, lees_edwards=True), NUM, 3),
-    "pois": RunSpec(Poiseuille(n_grains=300, body_force=30.0, strain=1.5, max_time_t0=2000.0), NUM, 4),
+    "ps_a": RunSpec(PlaneShearSpec(n_grains=200, inertial_number=0.02, strain=1.5, lees_edwards=True), NUM, 1),
+    "ps_b": RunSpec(PlaneShearSpec(n_grains=200, inertial_number=0.08, strain=1.5, lees_edwards=True), NUM, 2),
+    "ps_c": RunSpec(PlaneShearSpec(n_grains=200, inertial_number=0.25, strain=1.5, lees_edwards=True), NUM, 3),
+    "pois": RunSpec(PoiseuilleSpec(n_grains=300, body_force=30.0, strain=1.5, max_time_t0=2000.0), NUM, 4),
 }
 
 

@@ -11,9 +11,9 @@ import pytest
 from dem_reference import runs
 from dem_reference.analyze import analyze
 from dem_reference.cli import main
-from dem_reference.params import Numerics, PlaneShear, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, RunSpec
 
-SPEC = RunSpec(flow=PlaneShear(n_grains=150, inertial_number=0.1, strain=0.5),
+SPEC = RunSpec(flow=PlaneShearSpec(n_grains=150, inertial_number=0.1, strain=0.5),
                numerics=Numerics(snapshot_strain=0.1, checkpoint_strain=0.2), seed=7)
 
 

@@ -17,12 +17,12 @@ from dem_reference.clusters import (PAPER_HOMOGENEOUS, ClusterProtocol, cluster_
                                     find_cluster_variants, find_clusters, snapshot_clusters,
                                     synthetic_shear)
 from dem_reference.measure import mean_and_stderr
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 from dem_reference.snapshot import FLOWING, Box, Snapshot
 
-LE = RunSpec(flow=PlaneShear(n_grains=150, inertial_number=0.1, strain=0.5, lees_edwards=True),
+LE = RunSpec(flow=PlaneShearSpec(n_grains=150, inertial_number=0.1, strain=0.5, lees_edwards=True),
              numerics=Numerics(snapshot_strain=0.05, checkpoint_strain=0.25), seed=5)
-POIS = RunSpec(flow=Poiseuille(n_grains=120, body_force=40.0, strain=0.3, max_time_t0=300.0),
+POIS = RunSpec(flow=PoiseuilleSpec(n_grains=120, body_force=40.0, strain=0.3, max_time_t0=300.0),
                numerics=Numerics(snapshot_strain=0.05, checkpoint_strain=0.15), seed=3)
 
 

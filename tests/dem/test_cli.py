@@ -12,7 +12,7 @@ from dem_reference.cli import build_parser, main, spec_from_args
 from dem_reference.clusters import cluster_stats, snapshot_clusters
 from dem_reference.engines import create_engine
 from dem_reference.flows import build_system
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 
 
 def test_cli_defaults_come_from_the_dataclasses():
@@ -22,7 +22,7 @@ def test_cli_defaults_come_from_the_dataclasses():
     a = build_parser().parse_args(["run", "poiseuille", "--grains", "300", "--body-force", "12",
                                    "--strain", "2", "--seed", "4", "--out", "x", "--dt-t0", "0.02"])
     spec = spec_from_args(a)
-    assert spec.flow == Poiseuille(n_grains=300, body_force=12.0, strain=2.0)
+    assert spec.flow == PoiseuilleSpec(n_grains=300, body_force=12.0, strain=2.0)
     assert spec.numerics == Numerics(dt_t0=0.02) and spec.seed == 4
 
 
@@ -77,7 +77,7 @@ def test_cli_errors_name_the_value(tmp_path, capsys, argv, match):
 
 
 def _cluster_size(I, strain, n=300, seed=1):
-    spec = RunSpec(flow=PlaneShear(n_grains=n, inertial_number=I, lees_edwards=True), seed=seed)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=n, inertial_number=I, lees_edwards=True), seed=seed)
     e = create_engine("pymunk", build_system(spec), spec.numerics)
     steps = int(strain / spec.flow.shear_rate / (spec.numerics.dt_t0 * spec.flow.t0))
     e.step(steps // 2)
@@ -112,12 +112,12 @@ def test_mu_with_walls_at_measured_I():
     from dem_reference.analyze import analyze
     import tempfile
     with tempfile.TemporaryDirectory() as t:
-        spec = RunSpec(flow=PlaneShear(n_grains=500, inertial_number=0.08, strain=8.0),
+        spec = RunSpec(flow=PlaneShearSpec(n_grains=500, inertial_number=0.08, strain=8.0),
                        numerics=Numerics(snapshot_strain=0.2), seed=1)
         runs.run(spec, t + "/w")
         w = analyze(t + "/w", plots=False)
         I = w["inertial_number"]["mean"]
-        le = RunSpec(flow=PlaneShear(n_grains=500, inertial_number=I, strain=8.0, lees_edwards=True),
+        le = RunSpec(flow=PlaneShearSpec(n_grains=500, inertial_number=I, strain=8.0, lees_edwards=True),
                      numerics=Numerics(snapshot_strain=0.2), seed=1)
         runs.run(le, t + "/le")
         h = analyze(t + "/le", plots=False)

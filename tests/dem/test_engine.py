@@ -9,7 +9,7 @@ import pytest
 
 from dem_reference.engines import create_engine, restore_engine
 from dem_reference.flows import System, build_system
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec
 
 D, RHO, P = 1e-3, 2500.0, 1000.0
 T0 = D * np.sqrt(RHO / P)
@@ -83,7 +83,7 @@ def test_pair_coefficients_are_not_squared():
 
 def _small(flow_kw=None, num_kw=None, lees_edwards=False, seed=3):
     kw = {"n_grains": 200, "inertial_number": 0.1, "strain": 1.0, **(flow_kw or {})}
-    flow = PlaneShear(lees_edwards=lees_edwards, **kw)
+    flow = PlaneShearSpec(lees_edwards=lees_edwards, **kw)
     return RunSpec(flow=flow, numerics=Numerics(**(num_kw or {})), seed=seed)
 
 
@@ -181,7 +181,7 @@ def test_lees_edwards_barostat_holds_the_pressure_and_the_cell_does_not_drift():
 
 def test_mu_at_I_005_lees_edwards():
     """~500 grains, homogeneous shear at I = 0.05: mu in [0.29, 0.37] (paper: 0.343)."""
-    spec = RunSpec(flow=PlaneShear(n_grains=500, inertial_number=0.05, lees_edwards=True), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=500, inertial_number=0.05, lees_edwards=True), seed=1)
     e = create_engine("pymunk", build_system(spec), spec.numerics)
     n = int(6.0 / spec.flow.shear_rate / (spec.numerics.dt_t0 * spec.flow.t0))
     e.step(n // 3)                                   # 2 strain units of start-up
@@ -192,7 +192,7 @@ def test_mu_at_I_005_lees_edwards():
 
 
 def test_poiseuille_runs_and_walls_hold():
-    spec = RunSpec(flow=Poiseuille(n_grains=300, body_force=20.0, strain=1.0), seed=2)
+    spec = RunSpec(flow=PoiseuilleSpec(n_grains=300, body_force=20.0, strain=1.0), seed=2)
     system = build_system(spec)
     e = create_engine("pymunk", system, spec.numerics)
     e.step(2500)
@@ -231,7 +231,7 @@ def test_seam_contacts_are_not_hotter_than_the_bulk(lees_edwards):
     A ghost solved as a separate body and folded into its grain after the step left a
     residual normal velocity at every seam contact: their mean |dv| was 25-30x the bulk's.
     """
-    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.02, lees_edwards=lees_edwards), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.02, lees_edwards=lees_edwards), seed=1)
     e = create_engine("pymunk", build_system(spec), spec.numerics)
     spu = int(1.0 / spec.flow.shear_rate / (spec.numerics.dt_t0 * spec.flow.t0))   # steps per strain
     e.step(spu)
@@ -249,7 +249,7 @@ def test_direct_velocity_view_is_the_bodies_velocities(monkeypatch):
     (_map_velocities): the view agrees with pymunk for every body, a write reaches the body,
     and a wrong layout is refused."""
     from dem_reference.engines import pymunk_engine
-    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
     e = create_engine("pymunk", build_system(spec), spec.numerics)
     e.step(30)
     want = np.array([(b.velocity.x, b.velocity.y, b.angular_velocity) for b in e._rbody])
@@ -267,7 +267,7 @@ def test_seam_filter_with_hash_collisions_gives_the_same_run(monkeypatch):
     """The seam impulse filters the contacts with a hash of the body ids (_hash_ids): a hash
     with collisions (its candidates then checked) gives the same trajectory, bit for bit."""
     from dem_reference.engines import pymunk_engine
-    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
 
     def run():
         e = create_engine("pymunk", build_system(spec), spec.numerics)
@@ -296,7 +296,7 @@ def test_position_view_and_raw_joints(monkeypatch):
     is active, and the mass of a grain is shared among its bodies."""
     from dem_reference.engines import pymunk_engine
     from pymunk._chipmunk_cffi import lib
-    spec = RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=1)
     e = create_engine("pymunk", build_system(spec), spec.numerics)
     e.step(500)
     A = e._R[e._rix_read]

@@ -21,7 +21,7 @@ from dem_reference.engines import (check_engine_options, create_engine,
                                    parse_engine_options, restore_engine)
 from dem_reference.engines.lammps_engine import LammpsOptions
 from dem_reference.flows import build_system
-from dem_reference.params import Numerics, PlaneShear, RunSpec, spec_from_dict, units_of
+from dem_reference.params import Numerics, PlaneShearSpec, RunSpec, spec_from_dict, units_of
 
 try:
     from dem_reference.engines.lammps_engine import load_lammps
@@ -36,7 +36,7 @@ KEYS = [f.name for f in dataclasses.fields(LammpsOptions)]
 
 
 def tiny(engine="lammps", **opts) -> RunSpec:
-    flow = PlaneShear(n_grains=150, inertial_number=0.1, strain=0.3, lees_edwards=True)
+    flow = PlaneShearSpec(n_grains=150, inertial_number=0.1, strain=0.3, lees_edwards=True)
     return RunSpec(flow=flow, numerics=Numerics(snapshot_strain=0.1, checkpoint_strain=0.1), seed=1,
                    engine=engine, engine_options=opts)
 

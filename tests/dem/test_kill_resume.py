@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -23,11 +24,11 @@ import numpy as np
 import pytest
 
 from dem_reference import runs
-from dem_reference.params import Numerics, PlaneShear, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, RunSpec
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
 
-SPEC = RunSpec(flow=PlaneShear(n_grains=80, inertial_number=0.1, strain=0.2, lees_edwards=True),
+SPEC = RunSpec(flow=PlaneShearSpec(n_grains=80, inertial_number=0.1, strain=0.2, lees_edwards=True),
                numerics=Numerics(snapshot_strain=0.07, checkpoint_strain=0.1), seed=3)
 CLI_ARGS = ["run", "plane-shear", "--lees-edwards", "--grains", "80", "--inertial-number", "0.1",
             "--strain", "0.2", "--snapshot-strain", "0.07", "--checkpoint-strain", "0.1",
@@ -248,6 +249,13 @@ def test_run_without_checksums_resumes_bit_identically(reference, tmp_path):
         runs.run(SPEC, out, resume=True)
 
 
+def _renamed_specs(src: str) -> str:
+    """Old code run against today's dem_reference.params, whose run-specification classes
+    are GrainSpec, PlaneShearSpec and PoiseuilleSpec: imported under the old names."""
+    return re.sub(r"^(from dem_reference\.params import )(.*)$", lambda m: m.group(1) + re.sub(
+        r"\b(Grain|PlaneShear|Poiseuille)\b", r"\1Spec as \1", m.group(2)), src, flags=re.M)
+
+
 def test_run_written_by_the_previous_code_resumes_bit_identically(reference, tmp_path):
     """A run interrupted by the run-directory code of BASE_COMMIT (as a long campaign
     started before the checksums) resumes with this code to the same files."""
@@ -258,6 +266,7 @@ def test_run_written_by_the_previous_code_resumes_bit_identically(reference, tmp
                              capture_output=True, text=True, timeout=30, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         pytest.skip(f"git history with {BASE_COMMIT} not available")
+    src = _renamed_specs(src)
     (tmp_path / "old_runs.py").write_text(src)
     spec = importlib.util.spec_from_file_location("old_runs", tmp_path / "old_runs.py")
     old = importlib.util.module_from_spec(spec)

@@ -19,7 +19,7 @@ import pytest
 from dem_reference.engines import lammps_engine as le
 from dem_reference.flows import System, build_system
 from dem_reference.measure import block_average, layer_edges, layer_profiles, love_weber_stress
-from dem_reference.params import Grain, PlaneShear, Poiseuille, RunSpec
+from dem_reference.params import GrainSpec, PlaneShearSpec, PoiseuilleSpec, RunSpec
 from dem_reference.snapshot import FLOWING, WALL
 
 try:
@@ -129,7 +129,7 @@ def test_tangential_force_is_on_b_and_opposes_sliding():
 
 @needs_lammps
 def test_same_seed_same_run():
-    spec = RunSpec(flow=PlaneShear(n_grains=300, inertial_number=0.05, lees_edwards=True), seed=4)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=300, inertial_number=0.05, lees_edwards=True), seed=4)
     runs = []
     for _ in range(2):
         eng = le.LammpsEngine(build_system(spec))
@@ -143,7 +143,7 @@ def test_same_seed_same_run():
 
 @needs_lammps
 def test_restore_continues_the_run():
-    spec = RunSpec(flow=PlaneShear(n_grains=300, inertial_number=0.05, lees_edwards=True), seed=5)
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=300, inertial_number=0.05, lees_edwards=True), seed=5)
     eng = le.LammpsEngine(build_system(spec))
     eng.step(300)
     st = eng.state()
@@ -159,7 +159,7 @@ def test_restore_continues_the_run():
 
 @needs_lammps
 def test_walls_and_poiseuille_snapshot():
-    spec = RunSpec(flow=Poiseuille(n_grains=300, body_force=50.0), seed=1)
+    spec = RunSpec(flow=PoiseuilleSpec(n_grains=300, body_force=50.0), seed=1)
     s = build_system(spec)
     eng = le.LammpsEngine(s)
     eng.step(3000)
@@ -181,12 +181,12 @@ def test_walls_and_poiseuille_snapshot():
 
 @needs_lammps
 def test_bad_input():
-    grain = Grain()
-    thin = build_system(RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True,
+    grain = GrainSpec()
+    thin = build_system(RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.05, lees_edwards=True,
                                                 aspect_ratio=0.08), seed=0))
     with pytest.raises(ValueError, match="Lees-Edwards box too thin"):
         le.LammpsEngine(thin)
-    s = build_system(RunSpec(flow=PlaneShear(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=0))
+    s = build_system(RunSpec(flow=PlaneShearSpec(n_grains=400, inertial_number=0.05, lees_edwards=True), seed=0))
     with pytest.raises(ValueError, match="body force is not supported"):
         le.LammpsEngine(dataclasses.replace(s, body_force=(1.0, 0.0)))
 
@@ -211,7 +211,7 @@ def test_bad_input():
 @pytest.fixture(scope="module")
 def sheared():
     """600 grains at I = 0.05 (kappa 1e-3): 4 strain units to steady state, 6 measured."""
-    flow = PlaneShear(n_grains=600, inertial_number=0.05, lees_edwards=True)
+    flow = PlaneShearSpec(n_grains=600, inertial_number=0.05, lees_edwards=True)
     spec = RunSpec(flow=flow, seed=11)
     eng = le.LammpsEngine(build_system(spec))
     per = int(round(0.25 / (flow.shear_rate * eng.dt)))         # steps per 0.25 strain
@@ -260,8 +260,8 @@ import numpy as np
 from mpi4py import MPI
 from dem_reference.engines.lammps_engine import LammpsEngine
 from dem_reference.flows import build_system
-from dem_reference.params import PlaneShear, RunSpec
-spec = RunSpec(flow=PlaneShear(n_grains=800, inertial_number=0.05, lees_edwards=True), seed=3)
+from dem_reference.params import PlaneShearSpec, RunSpec
+spec = RunSpec(flow=PlaneShearSpec(n_grains=800, inertial_number=0.05, lees_edwards=True), seed=3)
 eng = LammpsEngine(build_system(spec))
 assert eng.size == MPI.COMM_WORLD.Get_size()
 eng.step(300)
@@ -283,7 +283,7 @@ def test_mpi_two_ranks_match_serial(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     two = np.load(out)
-    eng = le.LammpsEngine(build_system(RunSpec(flow=PlaneShear(n_grains=800, inertial_number=0.05,
+    eng = le.LammpsEngine(build_system(RunSpec(flow=PlaneShearSpec(n_grains=800, inertial_number=0.05,
                                                                lees_edwards=True), seed=3)))
     eng.step(300)
     one = eng.snapshot()
@@ -320,7 +320,7 @@ def test_snapshot_stress_matches_the_engine_pressure_tensor_after_barostat_steps
     the contact forces of the run itself. It did not when change_box came last and the
     contacts were re-computed by a `run 0` set-up: the Love-Weber mu of such snapshots
     was 0.04-0.29 against 0.29-0.45 from LAMMPS' own pressure tensor (I = 0.1)."""
-    spec = RunSpec(flow=PlaneShear(n_grains=600, inertial_number=0.1, lees_edwards=True), seed=1,
+    spec = RunSpec(flow=PlaneShearSpec(n_grains=600, inertial_number=0.1, lees_edwards=True), seed=1,
                    engine="lammps")
     e = le.LammpsEngine(build_system(spec))
     kb = e.options.barostat_steps

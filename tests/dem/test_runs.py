@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from dem_reference import runs
-from dem_reference.params import Numerics, PlaneShear, Poiseuille, RunSpec, spec_from_dict
+from dem_reference.params import Numerics, PlaneShearSpec, PoiseuilleSpec, RunSpec, spec_from_dict
 
 
 def small_spec(lees_edwards=False, **kw) -> RunSpec:
-    flow = PlaneShear(n_grains=150, inertial_number=0.1, strain=0.6, lees_edwards=lees_edwards, **kw)
+    flow = PlaneShearSpec(n_grains=150, inertial_number=0.1, strain=0.6, lees_edwards=lees_edwards, **kw)
     return RunSpec(flow=flow, numerics=Numerics(snapshot_strain=0.1, checkpoint_strain=0.2), seed=5)
 
 
@@ -122,16 +122,16 @@ def test_other_schema_and_non_run_directories_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize("make, match", [
-    (lambda: PlaneShear(n_grains=1), r"n_grains must be an integer >= 2, got 1"),
-    (lambda: PlaneShear(n_grains=2.5), r"n_grains must be an integer >= 2, got 2.5"),
-    (lambda: PlaneShear(inertial_number=-0.1), r"inertial_number must be a finite number > 0 \[-\], got -0.1"),
-    (lambda: PlaneShear(pressure=-5.0), r"pressure must be a finite number > 0 \[N/m\], got -5.0"),
-    (lambda: Poiseuille(body_force=-1.0), r"body_force must be a finite number > 0 \[m/s\^2\], got -1.0"),
-    (lambda: Poiseuille(pressure=0.0), r"pressure must be a finite number > 0 \[N/m\], got 0.0"),
-    (lambda: PlaneShear(n_grains=20), r"box too small for the walls.*n_grains=20.*lx=0.00446"),
-    (lambda: Poiseuille(n_grains=60), r"box too small for the walls"),
-    (lambda: PlaneShear(n_grains=200, aspect_ratio=15.0), r"box too small"),
-    (lambda: PlaneShear(strain=0.0), r"strain must be a finite number > 0"),
+    (lambda: PlaneShearSpec(n_grains=1), r"n_grains must be an integer >= 2, got 1"),
+    (lambda: PlaneShearSpec(n_grains=2.5), r"n_grains must be an integer >= 2, got 2.5"),
+    (lambda: PlaneShearSpec(inertial_number=-0.1), r"inertial_number must be a finite number > 0 \[-\], got -0.1"),
+    (lambda: PlaneShearSpec(pressure=-5.0), r"pressure must be a finite number > 0 \[N/m\], got -5.0"),
+    (lambda: PoiseuilleSpec(body_force=-1.0), r"body_force must be a finite number > 0 \[m/s\^2\], got -1.0"),
+    (lambda: PoiseuilleSpec(pressure=0.0), r"pressure must be a finite number > 0 \[N/m\], got 0.0"),
+    (lambda: PlaneShearSpec(n_grains=20), r"box too small for the walls.*n_grains=20.*lx=0.00446"),
+    (lambda: PoiseuilleSpec(n_grains=60), r"box too small for the walls"),
+    (lambda: PlaneShearSpec(n_grains=200, aspect_ratio=15.0), r"box too small"),
+    (lambda: PlaneShearSpec(strain=0.0), r"strain must be a finite number > 0"),
     (lambda: Numerics(dt_t0=0.5), r"dt_t0 must be in \(0.0, 0.1\]"),
     (lambda: RunSpec(seed=-1), r"seed must be an integer >= 0, got -1"),
 ])
@@ -142,9 +142,9 @@ def test_bad_input_names_the_value(make, match):
 
 def test_lees_edwards_box_without_walls_accepts_fewer_grains():
     # no walls: only the periodic images limit the size
-    PlaneShear(n_grains=60, lees_edwards=True)
+    PlaneShearSpec(n_grains=60, lees_edwards=True)
     with pytest.raises(ValueError, match="box too small for the periodic images"):
-        PlaneShear(n_grains=10, lees_edwards=True)
+        PlaneShearSpec(n_grains=10, lees_edwards=True)
 
 
 def test_only_rank_zero_writes(tmp_path, monkeypatch):

@@ -11,7 +11,7 @@ import pytest
 
 from dem_reference import runs
 from dem_reference.measure import block_average, layer_edges, layer_profiles, layer_stress, love_weber_stress
-from dem_reference.params import Numerics, PlaneShear, RunSpec
+from dem_reference.params import Numerics, PlaneShearSpec, RunSpec
 from dem_reference.snapshot import FLOWING, WALL, Box, Snapshot
 
 D = 1e-3
@@ -119,7 +119,7 @@ def test_balanced_network_gives_the_wall_traction_in_every_layer(name, geometry)
 @pytest.fixture(scope="module")
 def walled_run(tmp_path_factory):
     """Plane shear between walls of 2d grains (as in the Poiseuille runs), ~100 snapshots."""
-    flow = PlaneShear(n_grains=300, inertial_number=0.05, strain=5.0, wall_diameter_ratio=2.0)
+    flow = PlaneShearSpec(n_grains=300, inertial_number=0.05, strain=5.0, wall_diameter_ratio=2.0)
     spec = RunSpec(flow=flow, numerics=Numerics(snapshot_strain=0.04, checkpoint_strain=5.0), seed=11)
     out = runs.run(spec, tmp_path_factory.mktemp("walled") / "run")
     snaps = [runs.load_snapshot(p)[0] for p in runs.snapshot_paths(out)]
