@@ -10,9 +10,14 @@ __all__ = ["pyplot", "profile_figure", "cut_figure", "map_figure", "save_figure"
 
 
 def pyplot():
-    """``matplotlib.pyplot`` on the Agg backend (imported on first use)."""
+    """``matplotlib.pyplot``, on the Agg backend when nothing imported pyplot before (a
+    script, the CLI); a session that did (a notebook, an interactive shell) keeps its
+    backend, so its own figures still show."""
+    import sys
+
     import matplotlib
-    matplotlib.use("Agg", force=False)
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
     return plt
 

@@ -201,3 +201,14 @@ def test_sigkill_at_random_times_leaves_old_or_new(tmp_path):
             subprocess.run(solve_cmd(old_case, out), env=env, capture_output=True, timeout=300,
                            check=True)
     assert killed >= 1 and set(seen) <= {"old", "new"}
+
+
+@pytest.mark.parametrize("before, expected", [("", "agg"), ("matplotlib.use('svg'); import matplotlib.pyplot; ", "svg")])
+def test_library_figures_keep_a_session_backend(before, expected):
+    """A script gets Agg; a session that imported pyplot (a notebook's inline backend) keeps
+    its backend, so the figures it shows after a library figure still appear."""
+    code = (f"import matplotlib; {before}from nonlocal_fem.plot import pyplot; "
+            "plt = pyplot(); print(matplotlib.get_backend().lower())")
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.split()[-1] == expected
