@@ -81,21 +81,22 @@ print(f"mu0 = {lin['mu0']:.4f} +- {lin.errors['mu0']:.4f}, b = {lin['b']:.3f} +-
       f"(paper: 0.266, 1.54)")
 if jop is not None:
     print("Jop law: " + ", ".join(f"{k} = {jop[k]:.3f} +- {jop.errors[k]:.3f}" for k in ("mu_s", "mu_2", "I0")))
-law_name, why = choose_law(lin, jop)     # the Jop law only when it fits significantly better
+law_name, why = choose_law(lin, jop, pois)  # the law whose fitted range covers the Poiseuille layers
 law_fit = jop if law_name == "jop" else lin
 print(f"local law used below: {law_name} ({why})")
 print(*notes, sep="\n")
 I = np.array([r.I for r in plane])
-fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-ax[0].errorbar(I, [r.mu for r in plane], [r.mu_err for r in plane], xerr=[r.I_err for r in plane],
-               fmt="o", label="DEM (plane shear)")
+fig, ax = plt.subplots(figsize=(6, 4))
+ax.errorbar(I, [r.mu for r in plane], [r.mu_err for r in plane], xerr=[r.I_err for r in plane],
+            fmt="o", label="DEM (plane shear)")
 Ig = np.linspace(0, I.max() * 1.1, 50)
-ax[0].plot(Ig, lin["mu0"] + lin["b"] * Ig, label="fit $\\mu_0 + bI$")
+ax.plot(Ig, lin["mu0"] + lin["b"] * Ig, label="fit $\\mu_0 + bI$")
 if jop is not None:
-    ax[0].plot(Ig, law_of(jop).mu(Ig), label="fit, Jop law")
-ax[0].set_xlabel("I")
-ax[0].set_ylabel(r"$\mu$")
-ax[0].legend()
+    ax.plot(Ig, law_of(jop).mu(Ig), label="fit, Jop law")
+ax.set_xlabel("inertial number I")
+ax.set_ylabel(r"stress ratio $\mu$")
+ax.legend()
+plt.show()
 
 # %% [markdown]
 # ## Step 2: the cluster law
@@ -103,7 +104,7 @@ ax[0].legend()
 # The grain-weighted mean cluster size (the cluster a random grain belongs to) is fitted
 # over a range fixed by a rule that does not look at the exponent: drop points whose
 # largest cluster holds more than 10 % of the grains (system-size saturation) and points
-# within 3 combined standard errors of the shuffled-velocity floor.
+# less than 1.5 times the shuffled-velocity floor (no signal above the noise).
 
 # %%
 cl = fit_cluster_law(plane)
@@ -114,19 +115,20 @@ print(cl.get("note") or f"alpha = {f['alpha']:.3f} +- {f.errors['alpha']:.3f}, c
 for e in cl["local_exponents"]:  # how the exponent runs with I, whatever the fitted range
     print(f"  local exponent over I = {e['I_low']:.3g}-{e['I_high']:.3g}: {e['alpha']:.2f} +- {e['alpha_err']:.2f}")
 keep = cl["keep"]
-ax[1].errorbar(I[keep], cl["ell_w_over_d"][keep], cl["ell_w_err_over_d"][keep], fmt="o", label="grain-weighted (fitted)")
-ax[1].errorbar(I[~keep], cl["ell_w_over_d"][~keep], cl["ell_w_err_over_d"][~keep], fmt="o", mfc="none",
-               label="grain-weighted (excluded)")
-ax[1].plot(I, cl["ell_n_over_d"], "s", label="number mean")
-ax[1].plot(I, cl["floor_over_d"], "x--", color="grey", label="shuffled floor")
-ax[1].plot(I, cl["ell_w_over_d"][0] * (I / I[0]) ** -0.5, "k:", label="slope -1/2")
+fig, ax = plt.subplots(figsize=(6, 4))
+ax.errorbar(I[keep], cl["ell_w_over_d"][keep], cl["ell_w_err_over_d"][keep], fmt="o", label="grain-weighted (fitted)")
+ax.errorbar(I[~keep], cl["ell_w_over_d"][~keep], cl["ell_w_err_over_d"][~keep], fmt="o", mfc="none",
+            label="grain-weighted (excluded)")
+ax.plot(I, cl["ell_n_over_d"], "s", label="number mean")
+ax.plot(I, cl["floor_over_d"], "x--", color="grey", label="shuffled floor")
+ax.plot(I, cl["ell_w_over_d"][0] * (I / I[0]) ** -0.5, "k:", label="slope -1/2")
 if f is not None:
-    ax[1].plot(I[keep], f["c"] * I[keep] ** -f["alpha"], "-", label="fit")
-ax[1].set_xscale("log")
-ax[1].set_yscale("log")
-ax[1].set_xlabel("I")
-ax[1].set_ylabel(r"$\ell/d$")
-ax[1].legend(fontsize=7)
+    ax.plot(I[keep], f["c"] * I[keep] ** -f["alpha"], "-", label="fit")
+ax.set_xscale("log")
+ax.set_yscale("log")
+ax.set_xlabel("inertial number I")
+ax.set_ylabel(r"cluster size $\ell/d$")
+ax.legend(fontsize=7)
 fig.suptitle("tiny pipeline-check dataset (not physics)" if TINY_DATA else "bundled dataset")
 plt.show()
 
@@ -146,8 +148,12 @@ profiles = velocity_profiles(pois)
 A = fit_A(profiles, model_of(runs[0].grain, law_fit), "cluster")
 print(f"A = {A['A']:.3f} +- {A.errors['A']:.3f} (paper: 0.55, with its linear law); chi2_red = {A.chi2_red:.3g}")
 model = model_of(runs[0].grain, law_fit, ClusterLength(A["A"]))
-fig, ax = plt.subplots(1, len(profiles), figsize=(5 * len(profiles), 4), squeeze=False)
-for a, p in zip(ax[0], profiles):
+ncol = min(3, len(profiles))
+nrow = -(-len(profiles) // ncol)
+fig, ax = plt.subplots(nrow, ncol, figsize=(4.5 * ncol, 3.6 * nrow), squeeze=False)
+for a in ax.flat[len(profiles):]:
+    a.set_visible(False)
+for a, p in zip(ax.flat, profiles):
     v_nl = predict_velocity(p, model)
     v_loc, _ = local_velocity(p, model, p.y)
     a.errorbar(p.y / d, p.v, p.v_err, fmt="o", ms=3, label="DEM")

@@ -211,9 +211,12 @@ def choose_law(linear: Fit, jop: Fit | None, poiseuille: Sequence = ()) -> tuple
     range of I. The linear law when the largest measured I of the Poiseuille layers at
     least one d inside the walls lies within its fitted range (``linear.info["I_range"]``),
     else the Jop law (fitted over all plane-shear points), else the linear law with a
-    note that it is extrapolated; (name, why)."""
-    I_max = max((_max_interior_I(r) for r in poiseuille), default=float("nan"))
+    note that it is extrapolated; without Poiseuille runs the linear law, saying so;
+    (name, why)."""
     hi = linear.info.get("I_range", [0.0, np.inf])[1]
+    if not poiseuille:
+        return "linear", "no Poiseuille runs given: the range of their layers is not known"
+    I_max = max(_max_interior_I(r) for r in poiseuille)
     if not np.isfinite(I_max) or I_max <= hi:
         return "linear", (f"the Poiseuille layers reach I = {I_max:.3g}, inside the linear law's "
                           f"range (I <= {hi:.3g})")
@@ -255,10 +258,23 @@ def velocity_profiles(runs: Sequence, min_runs: int = 1) -> list[VelocityProfile
         ell = np.asarray(r.ell_m, float)
         ok = np.isfinite(ell) & (ell > 0)
         ell = np.interp(r.y, r.y[ok], ell[ok]) if ok.sum() >= 1 else np.full_like(r.y, r.d)
-        rates = tuple(float(max(w, 0.0)) for w in r.wall_rates)
+        rates = measured_wall_rates(r)
         out.append(VelocityProfile(r.y, r.v, flow, rates, r.v_err if weighted else None,
                                    float(r.slip[0]), ell, label=r.name))
     return out
+
+
+def measured_wall_rates(run) -> tuple[float, float]:
+    """A Poiseuille run's measured wall shear rates [1/s] (bottom, top), the boundary data
+    of eq. 4; ``ValueError`` naming the run and the wall when one is not a finite number
+    >= 0 (the measurement found no wall layer to fit)."""
+    rates = tuple(float(w) for w in run.wall_rates)
+    for where, w in zip(("bottom", "top"), rates):
+        if not (np.isfinite(w) and w >= 0.0):
+            raise ValueError(f"run {run.name}: the measured {where} wall shear rate is {w!r}; "
+                             f"eq. 4 needs a finite rate >= 0 [1/s] (re-extract the run: "
+                             f"python -m dem_reference.dataset extract RUNS --only {run.name})")
+    return rates
 
 
 CLOSURES = ("cluster", "profile", "constant")
@@ -485,7 +501,7 @@ def run_case_text(cal: Calibration, run, params_from: str) -> str:
         f"wall_velocity = {float(run.slip[0])!r}       # measured slip at the bottom wall [m/s]", "",
         *[line for i, w in enumerate(("bottom", "top")) for line in (
             "[[bc]]", f'where = "{w}"', 'type = "shear_rate"',
-            f"value = {max(float(run.wall_rates[i]), 0.0)!r}   # measured, +- {float(e[i]):.3g} 1/s", "")],
+            f"value = {prof.wall_rates[i]!r}   # measured, +- {float(e[i]):.3g} 1/s", "")],
     ])
 
 

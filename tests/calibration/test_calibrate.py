@@ -77,6 +77,8 @@ def test_the_law_of_the_predictions_covers_their_range_of_I():
     assert choose_law(lin, jop, [run(3 * I[4])])[0] == "jop"
     assert choose_law(lin, None, [run(3 * I[4])])[0] == "linear"
     assert "extrapolated" in choose_law(lin, None, [run(3 * I[4])])[1]
+    name, why = choose_law(lin, jop)         # no Poiseuille runs: said so, not a comparison with nan
+    assert name == "linear" and "no Poiseuille runs" in why and "nan" not in why
     m = model_of({"diameter": 1e-3, "density": 2500.0}, jop)
     assert isinstance(m.law, JopLaw) and abs(m.law.mu_s - 0.27) < 0.02
 
@@ -207,3 +209,12 @@ def test_local_exponents_follow_a_running_power_law():
     assert len(le) == 2 and le[0]["alpha"] == pytest.approx(np.log(2.0) / np.log(4.0))
     assert le[1]["alpha"] == pytest.approx(np.log(1.25) / np.log(4.0))
     assert le[0]["alpha_err"] == pytest.approx(np.sqrt(2) * 0.01 / np.log(4.0))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -2.0, float("inf")])
+def test_a_wall_rate_that_is_no_boundary_data_is_refused_with_the_run_and_wall(bad):
+    from types import SimpleNamespace
+    from nonlocal_fem.calibration.calibrate import measured_wall_rates
+    assert measured_wall_rates(SimpleNamespace(name="p", wall_rates=[3.0, 4.5])) == (3.0, 4.5)
+    with pytest.raises(ValueError, match=r"run p: the measured top wall shear rate is .*>= 0"):
+        measured_wall_rates(SimpleNamespace(name="p", wall_rates=[3.0, bad]))
