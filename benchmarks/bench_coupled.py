@@ -16,14 +16,21 @@ then the mesh; its time covers all of them, its Newton count is the last mesh's)
 row: DOFs (the mixed P2 x P1 x P1 unknown), Newton iterations (all attempts: starts and
 continuation steps), times, the local mu(I) solve's (``local=True`` on the same mesh: mu
 eliminated, one P2 field), the ratio of the faster coupled solve to it, and the flow rates.
-The targets: 1e5 DOFs in <= 30 s and 1e6 DOFs in <= 5 min on 2 ranks (the faster
-method); Newton iterations (per method; the sequence's on its last mesh) within 1.5x from
-the smallest to the largest mesh (>= 1e4 DOFs); the coupled solve within 1.5x of the local one. A target with no row
-to judge it by is "not measured". Timings on a loaded machine are noisy: compare ratios
-from one run.
+Then the decoupled 2D solver (``bench_solver.py``'s channel, its worker run here): its
+non-linear solve against one linear Helmholtz solve on the same mesh.
+
+The targets, each printed as met / NOT MET / not measured, per rank count: 1e5 DOFs in
+<= 30 s and 1e6 DOFs in <= 5 min (the faster method; judged on 2 ranks, the 1-rank
+figure printed beside); Newton iterations (per method; the sequence's on its last mesh)
+within 1.5x from the smallest to the largest mesh (>= 1e4 DOFs); the coupled solve within
+1.5x of the local one; the flow rate of the duct's reference meshes as the solver's before
+issue 19 (``REFERENCE_Q``) to 1e-3; the decoupled non-linear solve within 3x of one linear
+solve. A target with no row to judge it by is "not measured". Timings on a loaded machine
+are noisy: compare ratios from one run.
 
     .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e5] [--min-dofs 1e4]
         [--points 3] [--ranks 1 2] [--cases duct chute vchute] [--methods direct sequence]
+        [--skip-local] [--decoupled-dofs 2e5]
 """
 
 from __future__ import annotations
@@ -41,6 +48,9 @@ EXAMPLES = ROOT / "nonlocal_fem" / "app" / "examples"
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
 SIDE = 20e-3
 CASES = ("duct", "chute", "vchute")
+# [m^3/s]: the duct's flow rate by the solver before issue 19 (commit c7b015a, 1 rank), on
+# the meshes of n = 16 and 29 cells a side (``tests/coupled/test_reference_flow_rates.py``)
+REFERENCE_Q = {("duct", 3203): 2.002014630386589e-05, ("duct", 10327): 2.0957112752196305e-05}
 # the V-shaped chute: walls from the apex (0, 0) to the rim (+-20 mm, 15 mm), cell size h
 V_GEO = """h = {h};
 Point(1) = {{0, 0, 0, h}}; Point(2) = {{0.02, 0.015, 0, h}}; Point(3) = {{-0.02, 0.015, 0, h}};
@@ -118,7 +128,8 @@ def timed(comm, fn):
     return out, comm.allreduce(time.perf_counter() - t, op=MPI.MAX)
 
 
-def worker(dofs_list: list[int], cases: list[str], methods: list[str]) -> list[dict]:
+def worker(dofs_list: list[int], cases: list[str], methods: list[str],
+           local: bool = True) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI
     from nonlocal_fem.coupled import solve, solve_sequence
     comm = MPI.COMM_WORLD
@@ -140,9 +151,11 @@ def worker(dofs_list: list[int], cases: list[str], methods: list[str]) -> list[d
                 row |= {"sequence_newton": sol.info["sequence"][-1]["newton_iterations"],
                         "sequence_s": seconds, "sequence_Q": sol.info["flow_rate"],
                         "sequence_dofs": [lv["ndofs"] for lv in sol.info["sequence"]]}
-            loc, local_s = timed(comm, lambda: solve(replace(p, local=True, bcs=()), opts))
-            rows.append(row | {"dofs": sol.info["ndofs"], "local_s": local_s,
-                               "local_newton": loc.info["newton_iterations"]})
+            row["dofs"] = sol.info["ndofs"]
+            if local:
+                loc, local_s = timed(comm, lambda: solve(replace(p, local=True, bcs=()), opts))
+                row |= {"local_s": local_s, "local_newton": loc.info["newton_iterations"]}
+            rows.append(row)
     return rows
 
 
@@ -156,31 +169,63 @@ def verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("met" if ok else "NOT MET")
 
 
-def targets(rows: list[dict]) -> list[str]:
+def targets(rows: list[dict], decoupled: list[dict]) -> list[str]:
     """The issue's targets judged on the rows (module docstring)."""
     out = []
-    two = [r for r in rows if r["ranks"] == 2]
     for dofs, limit in ((1e5, 30.0), (1e6, 300.0)):
-        near = [r for r in two if 0.8 * dofs <= r["dofs"] <= 1.5 * dofs]
-        ok = all(best(r)[2] <= limit for r in near) if near else None
-        what = ", ".join(f"{r['case']} {best(r)[2]:.0f} s ({best(r)[0]})" for r in near) \
-            or "no row"
-        out.append(f"{dofs:.0e} DOFs in <= {limit:.0f} s on 2 ranks: {verdict(ok)} ({what})")
+        for ranks in (2, 1):
+            near = [r for r in rows
+                    if r["ranks"] == ranks and 0.8 * dofs <= r["dofs"] <= 1.5 * dofs]
+            if ranks == 1 and not near:
+                continue
+            ok = all(best(r)[2] <= limit for r in near) if near else None
+            what = ", ".join(f"{r['case']} {best(r)[2]:.1f} s ({best(r)[0]})" for r in near) \
+                or "no row"
+            judged = "" if ranks == 2 else " (for information: the target is on 2 ranks)"
+            out.append(f"{dofs:.0e} DOFs in <= {limit:.0f} s, {ranks} rank(s): {verdict(ok)} "
+                       f"({what}){judged}")
+    out += newton_targets(rows)
+    ratios = [best(r)[2] / r["local_s"] for r in rows if "local_s" in r]
+    out.append(f"coupled / local mu(I) <= 1.5 on every mesh: "
+               f"{verdict(max(ratios) <= 1.5 if ratios else None)}"
+               + (f" (ratios {min(ratios):.2f} .. {max(ratios):.2f})" if ratios else ""))
+    for r in rows:
+        ref = REFERENCE_Q.get((r["case"], r["dofs"]))
+        for m in ("direct", "sequence"):
+            if ref is not None and f"{m}_Q" in r:
+                dev = abs(r[f"{m}_Q"] / ref - 1)
+                out.append(f"flow rate as before issue 19 to 1e-3, {r['case']} {r['dofs']} DOFs, "
+                           f"{r['ranks']} rank(s), {m}: {verdict(dev <= 1e-3)} "
+                           f"(relative difference {dev:.1e})")
+    for ranks in sorted({d["ranks"] for d in decoupled}) or [None]:
+        ds = [d for d in decoupled if d["ranks"] == ranks]
+        ratio = [d["nonlinear_s"] / d["linear_s"] for d in ds]
+        what = ", ".join(f"{d['dofs']} DOFs: {d['newton_iterations']} Newton, "
+                         f"{d['nonlinear_s']:.2f} s / {d['linear_s']:.2f} s = {x:.2f}"
+                         for d, x in zip(ds, ratio)) or "no row"
+        out.append(f"decoupled 2D non-linear solve <= 3x one linear solve, {ranks or '-'} "
+                   f"rank(s): {verdict(max(ratio) <= 3.0 if ratio else None)} ({what})")
+    return out
+
+
+def newton_targets(rows: list[dict]) -> list[str]:
+    """Newton iterations within 1.5x from the smallest (>= 1e4 DOFs) to the largest mesh,
+    per case, rank count and method."""
+    out = []
     for case in dict.fromkeys(r["case"] for r in rows):
-        for ranks in (1, 2):
+        for ranks in sorted({r["ranks"] for r in rows if r["case"] == case}):
             rs = [r for r in rows if r["case"] == case and r["ranks"] == ranks
                   and r["dofs"] >= 0.8e4]
             for m in ("direct", "sequence"):
-                its = [r[f"{m}_newton"] for r in rs if f"{m}_newton" in r]
-                if len(its) >= 2:
-                    out.append(f"{case}, {ranks} rank(s), {m}: Newton {its[0]} -> {its[-1]} "
-                               f"from {rs[0]['dofs']} to {rs[-1]['dofs']} DOFs, max/min "
-                               f"{max(its) / min(its):.2f} (<= 1.5): "
-                               f"{verdict(max(its) <= 1.5 * min(its))}")
-    ratios = [best(r)[2] / r["local_s"] for r in rows]
-    if ratios:
-        out.append(f"coupled / local mu(I) <= 1.5 on every mesh: {verdict(max(ratios) <= 1.5)} "
-                   f"(ratios {min(ratios):.2f} .. {max(ratios):.2f})")
+                got = [(r["dofs"], r[f"{m}_newton"]) for r in rs if f"{m}_newton" in r]
+                if len(got) < 2:
+                    out.append(f"{case}, {ranks} rank(s), {m}: Newton iterations within 1.5x: "
+                               f"not measured ({len(got)} mesh(es) of >= 1e4 DOFs)")
+                    continue
+                its = [n for _, n in got]
+                out.append(f"{case}, {ranks} rank(s), {m}: Newton {its[0]} -> {its[-1]} from "
+                           f"{got[0][0]} to {got[-1][0]} DOFs, max/min {max(its) / min(its):.2f} "
+                           f"(<= 1.5): {verdict(max(its) <= 1.5 * min(its))}")
     return out
 
 
@@ -192,32 +237,53 @@ def main() -> None:
     p.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
     p.add_argument("--methods", nargs="+", choices=("direct", "sequence"),
                    default=["direct", "sequence"])
+    p.add_argument("--skip-local", action="store_true",
+                   help="no local mu(I) solve (a large point: its time is not needed)")
+    p.add_argument("--decoupled-dofs", type=float, default=2e5,
+                   help="DOFs of the decoupled solver's ratio (bench_solver.py's worker); 0: none")
     args = p.parse_args()
+    # the workers' cases, methods and local solve come from the environment (set below)
     if worker_mode(args, lambda dofs: worker(dofs, os.environ["BENCH_COUPLED_CASES"].split(),
-                                             os.environ["BENCH_COUPLED_METHODS"].split())):
+                                             os.environ["BENCH_COUPLED_METHODS"].split(),
+                                             os.environ["BENCH_COUPLED_LOCAL"] == "1")):
         return
-    os.environ["BENCH_COUPLED_CASES"] = " ".join(args.cases)  # for the workers
     os.environ["BENCH_COUPLED_METHODS"] = " ".join(args.methods)
+    os.environ["BENCH_COUPLED_LOCAL"] = "0" if args.skip_local else "1"
     dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
     print(f"{'case':>7} {'ranks':>5} {'DOFs':>8} {'direct: Newton':>14} {'[s]':>7} "
           f"{'sequence: Newton':>16} {'[s]':>7} {'local: Newton':>13} {'[s]':>7} "
           f"{'best/local':>10} {'flow rate [m^3/s]':>18}")
     rows = []
     for ranks in args.ranks:
-        for d in dofs:  # one mpiexec per size: a failure costs one row
-            try:
-                got = run_worker(__file__, ranks, [d])
-            except RuntimeError as exc:
-                print(f"{'':>7} {ranks:>5} {d:>8}  failed: "
-                      f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
-                continue
-            for r in got:
-                rows.append(r)
-                print(row_line(r), flush=True)
+        for d in dofs:
+            for case in args.cases:  # one mpiexec per size and case: a failure costs one row
+                os.environ["BENCH_COUPLED_CASES"] = case
+                try:
+                    got = run_worker(__file__, ranks, [d])
+                except RuntimeError as exc:
+                    print(f"{case:>7} {ranks:>5} {d:>8}  failed: "
+                          f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
+                    continue
+                for r in got:
+                    rows.append(r)
+                    print(row_line(r), flush=True)
+    decoupled = decoupled_rows(args.ranks, args.decoupled_dofs)
     rows.sort(key=lambda r: (r["case"], r["ranks"], r["dofs"]))
     print("\nTargets of issue 19:")
-    for line in targets(rows):
+    for line in targets(rows, decoupled):
         print(f"  {line}")
+
+
+def decoupled_rows(ranks_list: list[int], dofs: float) -> list[dict]:
+    """``bench_solver.py``'s 2D rows (non-linear and one linear solve) at ``dofs``."""
+    rows = []
+    for ranks in ranks_list if dofs > 0 else ():
+        try:
+            rows += run_worker(str(ROOT / "benchmarks" / "bench_solver.py"), ranks, [int(dofs)])
+        except RuntimeError as exc:
+            print(f"decoupled, {ranks} rank(s): failed: "
+                  f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
+    return rows
 
 
 def row_line(r: dict) -> str:
@@ -225,10 +291,11 @@ def row_line(r: dict) -> str:
     q = r.get("sequence_Q", r.get("direct_Q"))
     gap = f" (methods differ by {abs(r['sequence_Q'] / r['direct_Q'] - 1):.1e})" \
         if "direct_Q" in r and "sequence_Q" in r else ""
+    ratio = best(r)[2] / r["local_s"] if "local_s" in r else nan
     return (f"{r['case']:>7} {r['ranks']:>5} {r['dofs']:>8} {r.get('direct_newton', '-'):>14} "
             f"{r.get('direct_s', nan):>7.2f} {r.get('sequence_newton', '-'):>16} "
-            f"{r.get('sequence_s', nan):>7.2f} {r['local_newton']:>13} {r['local_s']:>7.2f} "
-            f"{best(r)[2] / r['local_s']:>10.2f} {q:>18.6e}{gap}")
+            f"{r.get('sequence_s', nan):>7.2f} {r.get('local_newton', '-'):>13} "
+            f"{r.get('local_s', nan):>7.2f} {ratio:>10.2f} {q:>18.6e}{gap}")
 
 
 if __name__ == "__main__":

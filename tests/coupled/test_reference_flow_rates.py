@@ -1,11 +1,11 @@
 """The coupled solver's flow rates against the values of the solver before the work on
-its performance (issue 19): the three anti-plane example cases and the benchmark's square
-duct on two meshes.
+its performance (issue 19): the three anti-plane example cases, the benchmark's square
+duct on two meshes and its user-style V-shaped chute (gmsh, Jop law, free surface).
 
 The reference values were computed with the code at commit c7b015a (``git archive
 c7b015a``, then ``solve(problem, case.options)`` for each example case file of
 ``nonlocal_fem/app/examples`` with ``case.problems()[-1]``, and ``solve(duct(n))`` for
-the duct below, default CoupledOptions, 1 rank). The tolerance is the issue's, 1e-3
+the duct and the V-shaped chute below, default CoupledOptions, 1 rank). The tolerance is the issue's, 1e-3
 relative: the solver's Newton tolerance (rtol 1e-9) and regularisation are unchanged, so
 any root of the same discrete problem agrees to far better; a different root or a
 different discrete problem would not (the flow rate moves by 5 % from the 16- to the
@@ -14,12 +14,13 @@ different discrete problem would not (the flow rate moves by 5 % from the 16- to
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from nonlocal_fem.coupled import AntiPlaneProblem, Wall, solve
-from nonlocal_fem.fem.forms import ShearRate
-from nonlocal_fem.fem.mesh import rectangle
-from nonlocal_fem.model.rheology import ClusterLength, Grain, LinearLaw, NonlocalModel
+from nonlocal_fem.coupled import AntiPlaneProblem, HydrostaticPressure, Wall, solve
+from nonlocal_fem.fem.forms import Flux, ShearRate
+from nonlocal_fem.fem.mesh import rectangle, read_gmsh
+from nonlocal_fem.model.rheology import ClusterLength, Grain, JopLaw, LinearLaw, NonlocalModel
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "nonlocal_fem" / "app" / "examples"
 RTOL = 1e-3  # issue 19: the same flow rates as before to 1e-3
@@ -28,6 +29,8 @@ RTOL = 1e-3  # issue 19: the same flow rates as before to 1e-3
 CASE_FLOW_RATES = {"duct": 2.0319522127055096e-05, "chute": 6.45908906748482e-05,
                    "trapezoid": 3.0214027813801574e-05}
 DUCT_FLOW_RATES = {16: 2.002014630386589e-05, 29: 2.0957112752196305e-05}
+V_CHUTE_H = 1.2e-3  # [m], the cell size of the V-shaped chute's mesh
+V_CHUTE_FLOW_RATE = 1.7037520657982107e-05  # [m^3/s], 1,709 DOFs, at commit c7b015a
 
 MODEL = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
 SIDES = ("left", "right", "bottom", "top")
@@ -51,3 +54,30 @@ def test_example_case_flow_rate(name):
 @pytest.mark.parametrize("n", sorted(DUCT_FLOW_RATES))
 def test_benchmark_duct_flow_rate(n):
     assert solve(duct(n)).flow_rate() == pytest.approx(DUCT_FLOW_RATES[n], rel=RTOL)
+
+
+# benchmarks/bench_coupled.py's V-shaped chute: walls from the apex (0, 0) to the rim
+# (+-20 mm, 15 mm), a free surface between the rims
+V_GEO = """h = {h};
+Point(1) = {{0, 0, 0, h}}; Point(2) = {{0.02, 0.015, 0, h}}; Point(3) = {{-0.02, 0.015, 0, h}};
+Line(1) = {{1, 2}}; Line(2) = {{2, 3}}; Line(3) = {{3, 1}};
+Curve Loop(1) = {{1, 2, 3}}; Plane Surface(1) = {{1}};
+Physical Curve("walls", 1) = {{1, 3}}; Physical Curve("surface", 2) = {{2}};
+Physical Surface("granular", 1) = {{1}};
+"""
+
+
+def test_user_style_v_chute_flow_rate(tmp_path):
+    """The benchmark's user-style section (Jop law, slope 24 degrees, hydrostatic pressure
+    with 5 Pa at the surface), meshed by gmsh at cell size V_CHUTE_H."""
+    path = tmp_path / "v.geo"
+    path.write_text(V_GEO.format(h=V_CHUTE_H))
+    dom = read_gmsh(path)
+    model = NonlocalModel(Grain(1e-3, 2500.0), JopLaw(mu_s=0.266, mu_2=0.9, I0=0.4),
+                          ClusterLength(0.55))
+    weight = 14715.0  # rho phi g [N/m^3]
+    problem = AntiPlaneProblem(dom, model, weight * np.sin(np.radians(24.0)),
+                               HydrostaticPressure(weight * np.cos(np.radians(24.0)), 5.0),
+                               walls=[Wall("walls")], free_surfaces=["surface"],
+                               bcs=[Flux("surface", 0.0)])
+    assert solve(problem).flow_rate() == pytest.approx(V_CHUTE_FLOW_RATE, rel=RTOL)
