@@ -59,31 +59,22 @@ import numpy as np
 from nonlocal_fem.app import schema
 from nonlocal_fem.app.tables import BCS, BODY_FORCE, CLOSURES, FLOWS, LAWS, MESH_BUILDERS, \
     MESH_KINDS, MESH_SEQUENCE, OUTPUT_KEYS, PARAMS_TABLES, PRESSURE, TABLES, VELOCITY, WINDOW, \
-    Range, mesh_ranges, ranges
+    mesh_ranges, ranges
 from nonlocal_fem.errors import CaseError
 from nonlocal_fem.model import flows, rheology
+from nonlocal_fem.model.ranges import Range, show
 
 __all__ = ["Case", "CoupledCase", "apply_overrides", "load_case", "parse_case"]
 
 
 # the grain must be much smaller than the domain (see check_scale_separation)
 MIN_GRAINS_ACROSS = 10
+ANY_NUMBER = Range(-np.inf, np.inf)
 
 
-def _number(table: str, key: str, value, allowed: Range | None = None) -> float:
+def _number(table: str, key: str, value, allowed: Range = ANY_NUMBER) -> float:
     """A number of the case, checked against ``allowed`` (default: any finite number)."""
-    allowed = allowed or Range(-np.inf, np.inf)
-    if not allowed.contains(value):
-        raise CaseError(f"[{table}]: {key} = {_show(value)} must be {allowed}")
-    return value if allowed.integer else float(value)
-
-
-def _show(value) -> str:
-    """A value as the case file writes it (nan, inf rather than Python's spellings)."""
-    if isinstance(value, float) and not np.isfinite(value):
-        return "nan" if np.isnan(value) else ("inf" if value > 0 else "-inf")
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    return allowed.check(f"[{table}]: {key}", value, CaseError)
 
 
 def _allowed_types(annotation) -> tuple:
@@ -137,7 +128,7 @@ def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dic
         if key in skip:
             continue
         if key not in params:
-            raise CaseError(f"[{table}]: unknown key {key!r} = {_show(value)}; allowed keys: "
+            raise CaseError(f"[{table}]: unknown key {key!r} = {show(value)}; allowed keys: "
                             f"{', '.join(sorted(params))}")
         allowed = params[key]
         if isinstance(value, bool) and bool not in allowed:
@@ -145,7 +136,7 @@ def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dic
         else:
             ok = object in allowed or isinstance(value, allowed)
         if not ok:
-            raise CaseError(f"[{table}]: {key} = {_show(value)} has type {type(value).__name__}; "
+            raise CaseError(f"[{table}]: {key} = {show(value)} has type {type(value).__name__}; "
                             f"allowed: {', '.join(t.__name__ for t in allowed)}")
         if key in bounds and value is not None:
             if isinstance(value, list):
@@ -154,7 +145,7 @@ def _check(table: str, values: dict, target, skip=("kind",), finite=True) -> dic
             else:
                 _number(table, key, value, bounds[key])
         if finite and isinstance(value, float) and not np.isfinite(value):
-            raise CaseError(f"[{table}]: {key} = {_show(value)} must be a finite number")
+            raise CaseError(f"[{table}]: {key} = {show(value)} must be a finite number")
         kwargs[key] = value
     missing = [k for k in _required(target) if k not in kwargs and k not in skip]
     if missing:
@@ -171,14 +162,14 @@ def _table(data: dict, name: str, default=None) -> dict:
         return dict(default)
     value = data[name]
     if not isinstance(value, dict):
-        raise CaseError(f"[{name}] must be a table of keys, got {name} = {_show(value)}")
+        raise CaseError(f"[{name}] must be a table of keys, got {name} = {show(value)}")
     return dict(value)
 
 
 def _kind(table: str, values: dict, choices) -> str:
     kind = values.get("kind")
     if not isinstance(kind, str) or kind not in choices:
-        raise CaseError(f"[{table}]: kind = {_show(kind)}; allowed: {', '.join(choices)}")
+        raise CaseError(f"[{table}]: kind = {show(kind)}; allowed: {', '.join(choices)}")
     return kind
 
 
@@ -205,7 +196,7 @@ def _petsc_options(table: str, options) -> dict:
     ``*_type`` options (snes, ksp, pc, line search, factorisation package) must name a
     type PETSc knows. Other option names cannot be checked before PETSc reads them."""
     if not isinstance(options, dict):
-        raise CaseError(f"[{table}]: petsc_options = {_show(options)} must be a table "
+        raise CaseError(f"[{table}]: petsc_options = {show(options)} must be a table "
                         "{option = value}")
     types = _petsc_types()
     for key, value in options.items():
@@ -213,12 +204,12 @@ def _petsc_options(table: str, options) -> dict:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             _number(table, name, value)
         elif not isinstance(value, (str, bool)):
-            raise CaseError(f"[{table}]: {name} = {_show(value)} must be a string, a number or "
+            raise CaseError(f"[{table}]: {name} = {show(value)} must be a string, a number or "
                             "a boolean")
         for suffix, known in types.items():
             if key.lstrip("-").endswith(suffix) and not (suffix == "snes_type" and key.endswith(
                     "linesearch_type")) and value not in known:
-                raise CaseError(f"[{table}]: {name} = {_show(value)} is not a PETSc {suffix}; "
+                raise CaseError(f"[{table}]: {name} = {show(value)} is not a PETSc {suffix}; "
                                 f"known: {', '.join(sorted(known))}")
     return options
 
@@ -234,7 +225,7 @@ def _output(data: dict) -> dict:
     out = dict(OUTPUT_KEYS)
     for k, v in _table(data, "output", {}).items():
         if k not in OUTPUT_KEYS or not isinstance(v, bool):
-            raise CaseError(f"[output]: {k} = {_show(v)}; allowed: {', '.join(OUTPUT_KEYS)} "
+            raise CaseError(f"[output]: {k} = {show(v)}; allowed: {', '.join(OUTPUT_KEYS)} "
                             "(true/false)")
         out[k] = v
     return out
@@ -246,12 +237,12 @@ def _bcs(data: dict) -> list:
     bc_list = data.get("bc", [])
     if not isinstance(bc_list, list) or not all(isinstance(b, dict) for b in bc_list):
         raise CaseError(f"[[bc]] must be an array of tables ([[bc]] blocks), got bc = "
-                        f"{_show(bc_list)}")
+                        f"{show(bc_list)}")
     for i, b in enumerate(bc_list):
         b = dict(b)
         btype = b.pop("type", None)
         if not isinstance(btype, str) or btype not in BCS:
-            raise CaseError(f"[bc #{i + 1}]: type = {_show(btype)}; allowed: {', '.join(BCS)}")
+            raise CaseError(f"[bc #{i + 1}]: type = {show(btype)}; allowed: {', '.join(BCS)}")
         bcs.append(_make(f"bc #{i + 1}", BCS[btype], _check(f"bc #{i + 1}", b, BCS[btype])))
     return bcs
 
@@ -359,9 +350,9 @@ def _check_domain(case, domain) -> None:
         try:
             tag = domain.tag(bc.where)
         except ValueError as exc:
-            raise CaseError(f"[bc #{i + 1}]: where = {_show(bc.where)}: {exc}") from exc
+            raise CaseError(f"[bc #{i + 1}]: where = {show(bc.where)}: {exc}") from exc
         if tag in seen:
-            raise CaseError(f"[bc #{i + 1}]: where = {_show(bc.where)}: that boundary already has "
+            raise CaseError(f"[bc #{i + 1}]: where = {show(bc.where)}: that boundary already has "
                             f"a condition ([bc #{seen[tag] + 1}]); one condition per boundary")
         seen[tag] = i
     if isinstance(case.flow, dict):
@@ -441,7 +432,7 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
         raise CaseError(f"[mesh]: {exc}") from exc
     if kind in ("gmsh", "xdmf"):
         if not (isinstance(args["path"], str) and args["path"]):
-            raise CaseError(f"[mesh]: path = {_show(args['path'])} must name a mesh file (a string)")
+            raise CaseError(f"[mesh]: path = {show(args['path'])} must name a mesh file (a string)")
         args["path"] = str((base / args["path"]).resolve())
     if kind == "gmsh":
         for key, allowed in mesh_ranges()[mesh.read_gmsh].items():
@@ -464,7 +455,7 @@ def _model(data: dict, base: Path) -> rheology.NonlocalModel:
     if ckind == "profile" and "path" in cl:
         from nonlocal_fem.io import read_csv
         if not isinstance(cl["path"], str) or not cl["path"]:
-            raise CaseError(f"[closure]: path = {_show(cl['path'])} must name a CSV file")
+            raise CaseError(f"[closure]: path = {show(cl['path'])} must name a CSV file")
         p = base / cl.pop("path")
         try:
             cols = read_csv(p)
@@ -500,7 +491,7 @@ def parse_case(data: dict, base: Path = Path("."), overrides=()) -> Case | Coupl
             (:func:`apply_overrides`).
     """
     if not isinstance(data, dict):
-        raise CaseError(f"a case is a table of tables, got {_show(data)}")
+        raise CaseError(f"a case is a table of tables, got {show(data)}")
     unknown = set(data) - set(TABLES)
     if unknown:
         raise CaseError(f"unknown table(s) {sorted(unknown)}; allowed: {', '.join(TABLES)}")
@@ -601,7 +592,7 @@ class CoupledCase:
 def _names(table: str, key: str, value) -> tuple:
     if not (isinstance(value, list) and all(isinstance(v, (str, int)) and not isinstance(v, bool)
                                             for v in value)):
-        raise CaseError(f"[{table}]: {key} = {_show(value)} must be a list of boundary names")
+        raise CaseError(f"[{table}]: {key} = {show(value)} must be a list of boundary names")
     return tuple(value)
 
 
@@ -620,7 +611,7 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
     walls = {w: 0.0 for w in _names("flow", "walls", fl.get("walls", []))}
     moving = fl.get("wall_velocity", {})
     if not isinstance(moving, dict):
-        raise CaseError(f"[flow]: wall_velocity = {_show(moving)} must be a table {{name = m/s}}")
+        raise CaseError(f"[flow]: wall_velocity = {show(moving)} must be a table {{name = m/s}}")
     for name, value in moving.items():
         walls[name] = _number("flow", f"wall_velocity.{name}", value, VELOCITY)
     body_force = _number("flow", "body_force", fl.get("body_force", 0.0), BODY_FORCE)
@@ -637,7 +628,7 @@ def _parse_anti_plane(data, fl, mesh_kind, mesh_args, model) -> CoupledCase:
         pressure = coupled.UniformPressure(_number("flow", "pressure", p, PRESSURE))
     local = fl.get("local", False)
     if not isinstance(local, bool):
-        raise CaseError(f"[flow]: local = {_show(local)} must be true or false")
+        raise CaseError(f"[flow]: local = {show(local)} must be true or false")
     try:
         flow = {"body_force": body_force, "pressure": pressure,
                 "walls": tuple(coupled.Wall(n, v) for n, v in walls.items()),
@@ -661,7 +652,7 @@ def _mesh_sequence(value, mesh_kind: str, mesh_args: dict, flow: dict) -> tuple:
     ok = isinstance(value, list) and all(
         MESH_SEQUENCE.contains(v) for v in value) and all(a > b for a, b in zip(value, value[1:]))
     if not ok:
-        raise CaseError(f"[solver]: mesh_sequence = {_show(value)} must be a list of decreasing "
+        raise CaseError(f"[solver]: mesh_sequence = {show(value)} must be a list of decreasing "
                         "coarsening factors > 1 (e.g. [4, 2]), at most 100")
     if value and not (mesh_kind == "rectangle" or (
             mesh_kind == "gmsh" and str(mesh_args.get("path", "")).endswith(".geo"))):
@@ -721,10 +712,10 @@ def _with_params(data: dict, base: Path, overridden=frozenset()) -> tuple[dict, 
     p = _table(data, "params")
     for key in p:
         if key != "from":
-            raise CaseError(f"[params]: unknown key {key!r} = {_show(p[key])}; allowed keys: from")
+            raise CaseError(f"[params]: unknown key {key!r} = {show(p[key])}; allowed keys: from")
     src = p.get("from")
     if not (isinstance(src, str) and src):
-        raise CaseError(f"[params]: from = {_show(src)} must name a calibration file (the "
+        raise CaseError(f"[params]: from = {show(src)} must name a calibration file (the "
                         "params.toml of `nonlocal-fem calibrate`), relative to the case file")
     path = (base / src).resolve()
     calib = _read_toml(path, f"[params]: from = {src!r}: {str(path)!r}")
@@ -743,8 +734,8 @@ def _with_params(data: dict, base: Path, overridden=frozenset()) -> tuple[dict, 
         for key in sorted(set(inline) & set(values)):
             if inline[key] != values[key] and f"{t}.{key}" not in overridden:
                 raise CaseError(
-                    f"[{t}]: {key} = {_show(inline[key])} in the case, but {key} = "
-                    f"{_show(values[key])} in [params] from = {src!r} ({path}): set it in one "
+                    f"[{t}]: {key} = {show(inline[key])} in the case, but {key} = "
+                    f"{show(values[key])} in [params] from = {src!r} ({path}): set it in one "
                     f"place (delete it from the case to take the calibration's; --set "
                     f"{t}.{key}=... overrides both)")
         merged[t] = {**values, **inline}

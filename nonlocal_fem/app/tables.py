@@ -1,6 +1,6 @@
 """The tables of a case file: their names, the kinds of each table and the class or
-builder a kind feeds, the ``[output]`` keys, and the :class:`Range` every number is
-checked against.
+builder a kind feeds, the ``[output]`` keys, and the
+:class:`~nonlocal_fem.model.ranges.Range` every number is checked against.
 
 :mod:`nonlocal_fem.app.case` validates a case against these, and
 :mod:`nonlocal_fem.app.schema` describes them (the case-file reference, the templates,
@@ -10,14 +10,12 @@ the keys ``--set`` accepts); both import this module and neither needs the other
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
-
 from nonlocal_fem.fem import forms, mesh
 from nonlocal_fem.model import flows, rheology
+from nonlocal_fem.model.ranges import Range
 
 __all__ = ["BCS", "CLOSURES", "EXAMPLES", "FLOWS", "LAWS", "MESH_BUILDERS", "MESH_KINDS",
            "OUTPUT_KEYS", "OUTPUT_MEANING", "PARAMS_TABLES", "Range", "TABLES", "mesh_ranges",
@@ -46,35 +44,6 @@ PARAMS_TABLES = ("material", "law", "closure")
 
 
 # --- number ranges: every number a case sets is checked against one of these -------
-
-
-@dataclass(frozen=True)
-class Range:
-    """Allowed values of a number: finite, in [lo, hi] (ends open or closed), an
-    integer if ``integer``; ``unit`` for the message."""
-
-    lo: float
-    hi: float
-    unit: str = ""
-    lo_open: bool = False
-    hi_open: bool = False
-    integer: bool = False
-
-    def contains(self, v) -> bool:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            return False
-        if self.integer and not isinstance(v, int):
-            return False
-        if not np.isfinite(v):
-            return False
-        above = v > self.lo if self.lo_open else v >= self.lo
-        below = v < self.hi if self.hi_open else v <= self.hi
-        return above and below
-
-    def __str__(self) -> str:
-        what = "an integer" if self.integer else "a number"
-        lo, hi = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
-        return f"{what} in {lo}{self.lo:g}, {self.hi:g}{hi}" + (f" {self.unit}" if self.unit else "")
 
 
 def _open(lo, hi, unit=""):
@@ -107,11 +76,11 @@ SOLVER_RANGES = {"rtol": RTOL, "max_it": ITERATIONS, "continuation_steps": STEPS
 @functools.lru_cache(maxsize=1)
 def ranges() -> dict:
     """{target: {key: Range}}; the mesh builders check their own arguments (mesh.py),
-    whose length bounds the other lengths share."""
+    whose lengths and coordinates (:data:`~nonlocal_fem.fem.mesh.LENGTH`,
+    :data:`~nonlocal_fem.fem.mesh.COORDINATE`) the other lengths share."""
     from nonlocal_fem import coupled
     from nonlocal_fem.fem.solve import SolverOptions
-    LENGTH = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
-    COORDINATE = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
+    LENGTH, COORDINATE = mesh.LENGTH, mesh.COORDINATE
     unit_open = Range(0.0, 1.0, lo_open=True, hi_open=True)
     return {
         rheology.Grain: {"d": GRAIN_SIZE, "rho": DENSITY},
@@ -145,9 +114,7 @@ def ranges() -> dict:
 def mesh_ranges() -> dict:
     """{mesh builder: {key: Range}}: the bounds of mesh.py's own checks (its lengths,
     coordinates and cell counts), and of the gmsh reader's options."""
-    length = Range(mesh.MIN_LENGTH, mesh.MAX_LENGTH, "m")
-    coordinate = Range(-mesh.MAX_LENGTH, mesh.MAX_LENGTH, "m")
-    cells = Range(1, mesh.MAX_CELLS, integer=True)
+    length, coordinate, cells = mesh.LENGTH, mesh.COORDINATE, mesh.CELLS
     return {mesh.interval: {"H": length, "n": cells, "y0": coordinate},
             mesh.rectangle: {"Lx": length, "H": length, "nx": cells, "ny": cells},
             mesh.read_gmsh: {"gdim": Range(1, 2, integer=True), "size_factor": _open(0.0, 100.0)}}

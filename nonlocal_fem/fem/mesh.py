@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from nonlocal_fem._dolfinx import MPI, dolfinx
+from nonlocal_fem.model.ranges import Range
 
 __all__ = ["Domain", "interval", "rectangle", "read_gmsh", "read_xdmf", "write_annulus"]
 
@@ -88,29 +89,12 @@ MAX_CELLS = 10**7
 # Lengths [m] a builder accepts: finite, in [MIN_LENGTH, MAX_LENGTH] (DOLFINx refuses
 # an interval shorter than the machine epsilon); coordinates |x| <= MAX_LENGTH.
 MIN_LENGTH, MAX_LENGTH = 1.0e-9, 1.0e3
-
-
-def _count(name: str, n) -> int:
-    if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and 1 <= n <= MAX_CELLS):
-        raise ValueError(f"{name} = {n!r} must be an integer in [1, {MAX_CELLS:.0e}] "
-                         "(at most that many cells fit in memory)")
-    return int(n)
-
-
-def _length(name: str, value) -> float:
-    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-            and np.isfinite(value) and MIN_LENGTH <= value <= MAX_LENGTH):
-        raise ValueError(f"{name} = {value!r} must be a finite length in [{MIN_LENGTH:g}, "
-                         f"{MAX_LENGTH:g}] m")
-    return float(value)
-
-
-def _coordinate(name: str, value) -> float:
-    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-            and np.isfinite(value) and abs(value) <= MAX_LENGTH):
-        raise ValueError(f"{name} = {value!r} must be a finite coordinate in "
-                         f"[-{MAX_LENGTH:g}, {MAX_LENGTH:g}] m")
-    return float(value)
+LENGTH = Range(MIN_LENGTH, MAX_LENGTH, "m", noun="a finite length")
+"""A length [m] of a mesh (and of a case: cluster sizes, a channel's width)."""
+COORDINATE = Range(-MAX_LENGTH, MAX_LENGTH, "m", noun="a finite coordinate")
+"""A coordinate [m] of a mesh (and of a case)."""
+CELLS = Range(1, MAX_CELLS, integer=True, note="at most that many cells fit in memory")
+"""A cell count of a mesh builder."""
 
 
 def _cell_size(name: str, L: float, n: int, origin: float) -> None:
@@ -122,16 +106,16 @@ def _cell_size(name: str, L: float, n: int, origin: float) -> None:
 
 def check_interval(H, n, y0=0.0) -> None:
     """Validate the arguments of :func:`interval` (raises ValueError naming the value)."""
-    H, y0 = _length("H", H), _coordinate("y0", y0)
-    n = _count("n", n)
+    H, y0 = LENGTH.check("H", H), COORDINATE.check("y0", y0)
+    n = CELLS.check("n", n)
     _cell_size("H/n", H, n, y0)
 
 
 def check_rectangle(Lx, H, nx, ny) -> None:
     """Validate the sizes and cell counts of :func:`rectangle` (2 triangles a square
     counted against :data:`MAX_CELLS`)."""
-    Lx, H = _length("Lx", Lx), _length("H", H)
-    nx, ny = _count("nx", nx), _count("ny", ny)
+    Lx, H = LENGTH.check("Lx", Lx), LENGTH.check("H", H)
+    nx, ny = CELLS.check("nx", nx), CELLS.check("ny", ny)
     if 2 * nx * ny > MAX_CELLS:
         raise ValueError(f"nx * ny = {nx} * {ny} gives {2 * nx * ny:.3g} triangles: at most "
                          f"{MAX_CELLS:.0e} cells fit in memory")
