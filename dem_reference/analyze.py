@@ -148,7 +148,7 @@ def steady_start(signal) -> tuple[int, bool]:
     return lead + ss.start, bool(ss.reached)
 
 
-def check_run(run_dir) -> tuple[object, dict, list, dict, list[str]]:
+def check_run(run_dir: str | Path) -> tuple[object, dict, list, dict, list[str]]:
     """Check a run directory before its analysis: (spec, metadata, snapshot paths, time
     series, warnings).
 
@@ -190,7 +190,8 @@ def check_run(run_dir) -> tuple[object, dict, list, dict, list[str]]:
     return spec, meta, paths, ts, warn
 
 
-def analyze(run_dir, *, plots: bool = True, out=None, write: bool = True) -> dict:
+def analyze(run_dir: str | Path, *, plots: bool = True, out: str | Path | None = None,
+            write: bool = True) -> dict:
     """Summarise a run directory and (optionally) write its figures.
 
     Writes ``summary.json`` and, with ``plots``, ``profiles.png`` and ``snapshot.png``:

@@ -47,6 +47,7 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,8 +198,9 @@ def _every(interval_s: float, name: str, progress):
     return cb
 
 
-def run_dataset(out, *, table: str = "full", only=None, resume: bool = False,
-                progress=print, progress_interval_s: float = 60.0) -> list[Path]:
+def run_dataset(out: str | Path, *, table: str = "full", only: Iterable[str] | None = None,
+                resume: bool = False, progress: Callable[[str], None] = print,
+                progress_interval_s: float = 60.0) -> list[Path]:
     """Run (or resume) the runs of a table into ``out/NAME``, analyse and extract each.
 
     Args:
@@ -265,7 +267,8 @@ def _postprocessing(d: Path) -> str | None:
     return None
 
 
-def extract_runs(runs, *, only=None, progress=print) -> dict[str, str]:
+def extract_runs(runs: str | Path, *, only: Iterable[str] | None = None,
+                 progress: Callable[[str], None] = print) -> dict[str, str]:
     """Re-make the derived files (``summary.json``, ``calibration.json``) of existing runs.
 
     Each run directory ``runs/*/metadata.json`` (or only the names in ``only``) that is a
@@ -434,8 +437,9 @@ def _pack_plan(dirs, n_snapshots: int) -> list[tuple[Path, str]]:
     return plan
 
 
-def pack(runs, out, *, table: str | None = None, n_snapshots: int = 2,
-         budget_mb: float = PACK_BUDGET_MB, partial: bool = False, progress=print) -> Path:
+def pack(runs: str | Path, out: str | Path, *, table: str | None = None, n_snapshots: int = 2,
+         budget_mb: float = PACK_BUDGET_MB, partial: bool = False,
+         progress: Callable[[str], None] = print) -> Path:
     """Bundle the run directories in ``runs`` (analysed and extracted) into ``out``.
 
     Per run ``out/NAME/``: ``metadata.json``, ``summary.json``, ``calibration.json``

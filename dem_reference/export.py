@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +135,7 @@ def _steady_snapshots(run_dir: Path, summary: dict):
     return out, strains
 
 
-def summary_of(run_dir) -> dict:
+def summary_of(run_dir: str | Path) -> dict:
     """A run's summary: its ``summary.json``, else :func:`dem_reference.analyze.analyze`
     computed in memory (nothing is written)."""
     run_dir = Path(run_dir)
@@ -144,8 +145,8 @@ def summary_of(run_dir) -> dict:
     return analyze(run_dir, plots=False, write=False)
 
 
-def measure(run_dir, summary: dict | None = None, *, wall_window_d: float = 2.0,
-            progress=None) -> dict:
+def measure(run_dir: str | Path, summary: dict | None = None, *, wall_window_d: float = 2.0,
+            progress: Callable[[str], None] | None = None) -> dict:
     """The calibration arrays of a run (the content of ``calibration.json``); writes nothing.
 
     Args:
@@ -183,7 +184,8 @@ def measure(run_dir, summary: dict | None = None, *, wall_window_d: float = 2.0,
     return jsonable(out)
 
 
-def extract(run_dir, *, wall_window_d: float = 2.0, progress=None) -> dict:
+def extract(run_dir: str | Path, *, wall_window_d: float = 2.0,
+            progress: Callable[[str], None] | None = None) -> dict:
     """Measure the calibration arrays of an analysed run and write them as the run's
     derived file ``calibration.json`` (the dataset runner's step after the analysis).
 

@@ -179,7 +179,7 @@ def _remove(path: Path) -> None:
         _write_point()
 
 
-def atomic_write_json(path, obj) -> str:
+def atomic_write_json(path: str | Path, obj: object) -> str:
     """Write ``obj`` as JSON to ``path`` atomically; the file's sha256."""
     text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
     return _atomic_write(Path(path), lambda f: f.write(text.encode()))
@@ -193,7 +193,7 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def atomic_savez(path, compressed: bool = True, **arrays) -> str:
+def atomic_savez(path: str | Path, compressed: bool = True, **arrays: np.ndarray) -> str:
     """``np.savez[_compressed]`` to ``path`` atomically; the file's sha256."""
     return _atomic_write(Path(path), lambda f: (np.savez_compressed if compressed else np.savez)(f, **arrays),
                          ".npz")
@@ -225,7 +225,7 @@ def _is_orphan(p: Path) -> bool:
     return bool(m) and not _pid_alive(int(m.group(1)))
 
 
-def remove_orphan_temporaries(run_dir) -> list[Path]:
+def remove_orphan_temporaries(run_dir: str | Path) -> list[Path]:
     """Remove the ``.tmp-PID-*`` files of processes no longer alive in a run directory
     (and its ``snapshots/``); the files removed."""
     run_dir = Path(run_dir)
@@ -240,7 +240,7 @@ def remove_orphan_temporaries(run_dir) -> list[Path]:
     return gone
 
 
-def completion_problem(run_dir) -> str | None:
+def completion_problem(run_dir: str | Path) -> str | None:
     """Why a run directory is not a completed run at rest, or None if it is.
 
     A run is at rest and completed when its metadata says ``"completed"``, no checkpoint
@@ -269,7 +269,7 @@ def completion_problem(run_dir) -> str | None:
 
 
 # ----------------------------------------------------------------------------- reading
-def load_metadata(run_dir) -> dict:
+def load_metadata(run_dir: str | Path) -> dict:
     """The run's ``metadata.json`` (raises :class:`RunError` if there is none or it is damaged)."""
     p = Path(run_dir) / METADATA
     if not p.is_file():
@@ -283,7 +283,7 @@ def load_metadata(run_dir) -> dict:
     return meta
 
 
-def load_spec(run_dir) -> RunSpec:
+def load_spec(run_dir: str | Path) -> RunSpec:
     """The :class:`~dem_reference.params.RunSpec` a run was made with."""
     meta = load_metadata(run_dir)
     _check_schema(meta, run_dir)
@@ -294,7 +294,7 @@ def load_spec(run_dir) -> RunSpec:
                        f"({type(exc).__name__}: {exc})") from None
 
 
-def load_timeseries(run_dir) -> dict[str, np.ndarray]:
+def load_timeseries(run_dir: str | Path) -> dict[str, np.ndarray]:
     """Time series of a run: dict quantity -> (S,) array (SI; see the engine's ``sample``)."""
     p = Path(run_dir) / TIMESERIES
     if not p.is_file():
@@ -306,7 +306,7 @@ def load_timeseries(run_dir) -> dict[str, np.ndarray]:
         raise RunError(f"{run_dir!s}: {TIMESERIES} is unreadable ({type(exc).__name__}: {exc})") from None
 
 
-def load_checksums(run_dir) -> dict | None:
+def load_checksums(run_dir: str | Path) -> dict | None:
     """The run's ``checksums.json`` (None for runs written without one, or if unreadable)."""
     p = Path(run_dir) / CHECKSUMS
     try:
@@ -316,7 +316,7 @@ def load_checksums(run_dir) -> dict | None:
     return c if isinstance(c, dict) else None
 
 
-def snapshot_paths(run_dir) -> list[Path]:
+def snapshot_paths(run_dir: str | Path) -> list[Path]:
     """Snapshot files in order."""
     return sorted(p for p in (Path(run_dir) / SNAPDIR).glob("snap_*.npz") if _SNAP_RE.match(p.name))
 
@@ -329,7 +329,7 @@ def snapshot_index(path) -> int:
     return int(m.group(1))
 
 
-def load_snapshot(path) -> tuple[Snapshot, float]:
+def load_snapshot(path: str | Path) -> tuple[Snapshot, float]:
     """(snapshot, strain at which it was taken); :class:`RunError` naming the file if it
     is unreadable or incomplete."""
     try:
@@ -339,7 +339,7 @@ def load_snapshot(path) -> tuple[Snapshot, float]:
         raise RunError(f"snapshot {path!s} is unreadable ({type(exc).__name__}: {exc})") from None
 
 
-def verify_snapshot(path, sha256: str | None = None) -> str | None:
+def verify_snapshot(path: str | Path, sha256: str | None = None) -> str | None:
     """What is wrong with a snapshot file (None if nothing): missing, sha256 other than
     ``sha256`` when given, otherwise not loadable in full."""
     path = Path(path)
@@ -646,7 +646,7 @@ class _SigtermAsInterrupt:
         return False
 
 
-def run(spec: RunSpec, out, *, resume: bool = False,
+def run(spec: RunSpec, out: str | Path, *, resume: bool = False,
         progress: Callable[[dict], None] | None = None,
         stop_after_checkpoints: int | None = None) -> Path:
     """Run (or resume) a DEM simulation into the directory ``out``.

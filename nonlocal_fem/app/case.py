@@ -4,12 +4,12 @@ The keys of each table are the parameter names of the dataclass or builder they 
 so the defaults live in one place (the Python signatures). Every key and type is
 checked before any mesh is built: an unknown or missing key, a wrong type or a bad
 value raises :class:`CaseError` naming the table, the key, the value and what is
-allowed. Every number must be finite and inside a physical :class:`Range`
-(:func:`~nonlocal_fem.app.tables.ranges`; mesh sizes and cell counts by mesh.py's
-``check_interval`` / ``check_rectangle``: at most ``mesh.MAX_CELLS`` cells). Consistency: a Poiseuille
-channel's ``H``, ``y0`` are the mesh's sides, an incline's layer contains the mesh, an
-annulus lies outside ``R_in``, the grain is 10 times smaller than the domain
-(:func:`check_scale_separation`); for a mesh file these, the file's format and every
+allowed. Every number must be finite and inside a physical
+:class:`~nonlocal_fem.model.ranges.Range` (:func:`~nonlocal_fem.app.tables.ranges`; mesh
+sizes and cell counts by mesh.py's ``check_interval`` / ``check_rectangle``: at most
+``mesh.MAX_CELLS`` cells). Consistency: a Poiseuille channel's ``H``, ``y0`` are the
+mesh's sides, an incline's layer contains the mesh, an annulus lies outside ``R_in``,
+the grain is 10 times smaller than the domain (:func:`check_scale_separation`); for a mesh file these, the file's format and every
 boundary name are checked when the problem is built (``Case.problem``), before a solve.
 A case file must be UTF-8 TOML; :func:`load_case` prefixes every message with its name.
 
@@ -51,8 +51,10 @@ import dataclasses
 import inspect
 import tomllib
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -63,6 +65,11 @@ from nonlocal_fem.app.tables import BCS, BODY_FORCE, CLOSURES, FLOWS, LAWS, MESH
 from nonlocal_fem.errors import CaseError
 from nonlocal_fem.model import flows, rheology
 from nonlocal_fem.model.ranges import Range, show
+
+if TYPE_CHECKING:
+    from nonlocal_fem.coupled import AntiPlaneProblem
+    from nonlocal_fem.fem.mesh import Domain
+    from nonlocal_fem.fem.solve import Problem
 
 __all__ = ["Case", "CoupledCase", "apply_overrides", "load_case", "parse_case"]
 
@@ -393,11 +400,11 @@ class Case:
     source: str = ""
     provenance: dict = field(default_factory=dict)
 
-    def domain(self):
+    def domain(self) -> Domain:
         """Build the mesh (raises CaseError for a missing or unreadable mesh file)."""
         return _build_domain(self.mesh_kind, self.mesh_args, self.source)
 
-    def problem(self, domain=None):
+    def problem(self, domain: Domain | None = None) -> Problem:
         """The solver's problem, after the checks that need the mesh (the boundary
         names, and for a read mesh the grain size and the flow's geometry)."""
         from nonlocal_fem.fem.solve import Problem
@@ -422,6 +429,8 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
 
     m = _table(data, "mesh")
     kind = _kind("mesh", m, MESH_KINDS)
+    if kind in ("gmsh", "xdmf") and "path" in m and not (isinstance(m["path"], str) and m["path"]):
+        raise CaseError(f"[mesh]: path = {show(m['path'])} must name a mesh file (a string)")
     args = _check("mesh", m, MESH_BUILDERS[kind], finite=False)
     try:
         if kind == "interval":
@@ -431,8 +440,6 @@ def _mesh(data: dict, base: Path) -> tuple[str, dict]:
     except ValueError as exc:
         raise CaseError(f"[mesh]: {exc}") from exc
     if kind in ("gmsh", "xdmf"):
-        if not (isinstance(args["path"], str) and args["path"]):
-            raise CaseError(f"[mesh]: path = {show(args['path'])} must name a mesh file (a string)")
         args["path"] = str((base / args["path"]).resolve())
     if kind == "gmsh":
         for key, allowed in mesh_ranges()[mesh.read_gmsh].items():
@@ -481,7 +488,8 @@ def _extent(kind: str, args: dict) -> tuple | None:
     return None
 
 
-def parse_case(data: dict, base: Path = Path("."), overrides=()) -> Case | CoupledCase:
+def parse_case(data: dict, base: Path = Path("."), *,
+               overrides: Sequence[str] = ()) -> Case | CoupledCase:
     """Validate a case given as a dict (the parsed TOML).
 
     Args:
@@ -554,7 +562,7 @@ class CoupledCase:
     mesh_sequence: tuple = ()
     provenance: dict = field(default_factory=dict)
 
-    def domain(self, coarsen: float = 1.0):
+    def domain(self, coarsen: float = 1.0) -> Domain:
         """The mesh, or one ``coarsen`` times coarser (cells a side divided for a
         rectangle, element sizes multiplied for a gmsh .geo script)."""
         args = dict(self.mesh_args)
@@ -565,12 +573,14 @@ class CoupledCase:
             args["size_factor"] = coarsen * args.get("size_factor", 1.0)
         return _build_domain(self.mesh_kind, args, self.source)
 
-    def problems(self) -> list:
+    def problems(self) -> list[AntiPlaneProblem]:
         """The problems of the mesh sequence, coarse to fine (just the case's problem
         without ``mesh_sequence``)."""
         return [self.problem(self.domain(f)) for f in self.mesh_sequence] + [self.problem()]
 
-    def problem(self, domain=None):
+    def problem(self, domain: Domain | None = None) -> AntiPlaneProblem:
+        """The anti-plane problem on ``domain`` (default: the case's mesh), after the
+        checks that need the mesh (the boundary names of walls, free surfaces and bcs)."""
         from nonlocal_fem.coupled import AntiPlaneProblem
         domain = domain or self.domain()
         try:
@@ -683,7 +693,7 @@ def _read_toml(path: Path, where: str) -> dict:
         raise CaseError(f"{where} is not valid TOML: {exc}") from None
 
 
-def load_case(path, overrides=()) -> Case | CoupledCase:
+def load_case(path: str | Path, *, overrides: Sequence[str] = ()) -> Case | CoupledCase:
     """Read and validate a TOML case file (UTF-8), with ``--set`` ``overrides``
     (:func:`apply_overrides`). Every problem is a CaseError whose message starts with
     the file's name."""
@@ -691,7 +701,7 @@ def load_case(path, overrides=()) -> Case | CoupledCase:
     where = f"case file {str(path)!r}"
     data = _read_toml(path, where)
     try:
-        case = parse_case(data, path.parent, overrides)
+        case = parse_case(data, path.parent, overrides=overrides)
     except CaseError as exc:
         raise CaseError(f"{where}: {exc}") from exc
     return dataclasses.replace(case, source=str(path.resolve()))
@@ -787,7 +797,7 @@ def _allowed_keys(data: dict, name: str, where: dict) -> set | None:
     return {k.name for k in schema.keys(table, kind)} | extra
 
 
-def apply_overrides(data: dict, overrides) -> tuple[dict, dict]:
+def apply_overrides(data: dict, overrides: Sequence[str]) -> tuple[dict, dict]:
     """``--set table.key=value`` overrides applied to a copy of the case's tables.
 
     The value is a TOML value (``flow.H=0.05``, ``closure.kind="cluster"``,

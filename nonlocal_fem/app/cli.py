@@ -98,7 +98,7 @@ def _parser() -> argparse.ArgumentParser:
 def _command(args) -> int:
     if args.command == "solve":
         from nonlocal_fem.app.case import load_case
-        case = load_case(args.case, args.set)
+        case = load_case(args.case, overrides=args.set)
         run_case(case, args.out, progress=(lambda m: None) if args.quiet else say)
         if not args.quiet:
             say(f"results in {args.out}/")
@@ -155,7 +155,7 @@ def _check_case(path: Path, overrides=()) -> str:
     """Parse a case and build its mesh and problem (the checks of a solve, no solve); the
     one-line description of what would be solved."""
     from nonlocal_fem.app.case import load_case
-    case = load_case(path, overrides)
+    case = load_case(path, overrides=overrides)
     problem = case.problem()
     mesh = problem.domain.mesh
     cells = mesh.topology.index_map(mesh.topology.dim).size_global

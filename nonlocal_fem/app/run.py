@@ -7,7 +7,12 @@ solver); :func:`summary` writes the ``summary.json`` of both.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from nonlocal_fem.app.case import Case, CoupledCase
 
 __all__ = ["run_case", "say", "summary"]
 
@@ -32,7 +37,8 @@ def _quiet(message: str) -> None:
     """A progress callback that prints nothing."""
 
 
-def run_case(case, out: Path, progress=say) -> dict:
+def run_case(case: Case | CoupledCase, out: str | Path, *,
+             progress: Callable[[str], None] | None = say) -> dict:
     """Solve a parsed case and write its results into ``out``; returns the summary.
 
     ``out`` is written all-or-nothing (:class:`nonlocal_fem.io.ResultDir`: checked before

@@ -4,10 +4,10 @@ allowed values and meaning.
 :mod:`nonlocal_fem.app.case` validates a table against the parameters of the class or
 builder it feeds and against its number ranges (:mod:`nonlocal_fem.app.tables`); this
 module reads the same sources (the signatures, the ranges, the ``Attributes:`` /
-``Args:`` sections of the docstrings) into :class:`Key` rows. The case-file reference of the documentation
-(``docs/_ext/casedoc.py``), the templates of ``nonlocal-fem new`` (:func:`template`) and
-the allowed keys of ``--set`` come from here, so none of them can fall out of date with
-the validation.
+``Args:`` sections of the docstrings) into :class:`Key` rows. The case-file reference of
+the documentation (``docs/_ext/casedoc.py``), the templates of ``nonlocal-fem new``
+(:func:`template`) and the allowed keys of ``--set`` come from here, so none of them can
+fall out of date with the validation.
 """
 
 from __future__ import annotations

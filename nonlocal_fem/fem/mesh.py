@@ -28,8 +28,8 @@ class Domain:
         names: Boundary name -> facet tag value.
     """
 
-    mesh: object
-    facet_tags: object | None
+    mesh: dolfinx.mesh.Mesh
+    facet_tags: dolfinx.mesh.MeshTags | None
     names: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -104,14 +104,14 @@ def _cell_size(name: str, L: float, n: int, origin: float) -> None:
                          f"{abs(origin) + L:.3g} m (need a cell size > 1e-12 times the coordinates)")
 
 
-def check_interval(H, n, y0=0.0) -> None:
+def check_interval(H: float, n: int, y0: float = 0.0) -> None:
     """Validate the arguments of :func:`interval` (raises ValueError naming the value)."""
     H, y0 = LENGTH.check("H", H), COORDINATE.check("y0", y0)
     n = CELLS.check("n", n)
     _cell_size("H/n", H, n, y0)
 
 
-def check_rectangle(Lx, H, nx, ny) -> None:
+def check_rectangle(Lx: float, H: float, nx: int, ny: int) -> None:
     """Validate the sizes and cell counts of :func:`rectangle` (2 triangles a square
     counted against :data:`MAX_CELLS`)."""
     Lx, H = LENGTH.check("Lx", Lx), LENGTH.check("H", H)
@@ -123,7 +123,7 @@ def check_rectangle(Lx, H, nx, ny) -> None:
     _cell_size("H/ny", H, ny, 0.0)
 
 
-def interval(H: float, n: int, y0: float = 0.0, comm=MPI.COMM_WORLD) -> Domain:
+def interval(H: float, n: int, *, y0: float = 0.0, comm: MPI.Comm = MPI.COMM_WORLD) -> Domain:
     """The interval [y0, y0 + H] with n cells; boundaries "bottom" (1) and "top" (2).
 
     H [m] in [1e-9, 1e3], |y0| <= 1e3 m, 1 <= n <= :data:`MAX_CELLS`."""
@@ -139,8 +139,8 @@ def interval(H: float, n: int, y0: float = 0.0, comm=MPI.COMM_WORLD) -> Domain:
 DIAGONALS = ("right", "left", "crossed", "left/right", "right/left")
 
 
-def rectangle(Lx: float, H: float, nx: int, ny: int, cell: str = "triangle",
-              comm=MPI.COMM_WORLD, diagonal: str = "right") -> Domain:
+def rectangle(Lx: float, H: float, nx: int, ny: int, *, cell: str = "triangle",
+              comm: MPI.Comm = MPI.COMM_WORLD, diagonal: str = "right") -> Domain:
     """[0, Lx] x [0, H]; boundaries "left" (1), "right" (2), "bottom" (3), "top" (4).
 
     ``diagonal`` (triangles): how each square is cut (DOLFINx's options). With "right"
@@ -174,7 +174,8 @@ def _readable(path) -> Path:
     return path
 
 
-def read_gmsh(path, gdim: int = 2, comm=MPI.COMM_WORLD, size_factor: float = 1.0) -> Domain:
+def read_gmsh(path: str | Path, *, gdim: int = 2, comm: MPI.Comm = MPI.COMM_WORLD,
+              size_factor: float = 1.0) -> Domain:
     """Read a gmsh mesh: a ``.msh`` file, or a ``.geo`` script that gmsh meshes first.
 
     Physical groups of facets become named boundaries (physical names, or their tag
@@ -235,7 +236,7 @@ def _mesh_geo(path: Path, gdim: int, comm, size_factor: float = 1.0):
             gmsh.finalize()
 
 
-def write_annulus(path, R_in: float, R_out: float, h: float) -> Path:
+def write_annulus(path: str | Path, R_in: float, R_out: float, h: float) -> Path:
     """Write a gmsh ``.msh`` annulus R_in < r < R_out with element size h [m] and
     boundaries "inner" and "outer" (a ready user-style mesh for demos and tests)."""
     import gmsh
@@ -267,8 +268,8 @@ def write_annulus(path, R_in: float, R_out: float, h: float) -> Path:
     return path
 
 
-def read_xdmf(path, mesh_name: str = "mesh", facet_name: str | None = "facets",
-              names: dict[str, int] | None = None, comm=MPI.COMM_WORLD) -> Domain:
+def read_xdmf(path: str | Path, *, mesh_name: str = "mesh", facet_name: str | None = "facets",
+              names: dict[str, int] | None = None, comm: MPI.Comm = MPI.COMM_WORLD) -> Domain:
     """Read a mesh (and its facet tags, if ``facet_name``) from an XDMF file.
 
     XDMF stores no boundary names: pass ``names`` (name -> tag value) to use them.

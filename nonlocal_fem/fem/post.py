@@ -30,7 +30,8 @@ def gather_dofs(functions: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return allv[0], {k: allv[i + 1] for i, k in enumerate(functions)}
 
 
-def velocity_profile(y, gdot, sign, v0: float = 0.0, radial: bool = False) -> np.ndarray:
+def velocity_profile(y: np.ndarray, gdot: np.ndarray, sign, *, v0: float = 0.0,
+                     radial: bool = False) -> np.ndarray:
     """Velocity [m/s] from the shear rate by the trapezoid rule.
 
     Planar: ``v(y) = v0 + Int_{y[0]}^{y} sign gdot dy'``, with ``sign`` (of dv/dy) a
@@ -51,7 +52,7 @@ def velocity_profile(y, gdot, sign, v0: float = 0.0, radial: bool = False) -> np
     return y * (omega - omega[-1])
 
 
-def sample(function, points: np.ndarray) -> np.ndarray:
+def sample(function: dolfinx.fem.Function, points: np.ndarray) -> np.ndarray:
     """Values of a scalar Function at points (n, 3) [m], on every rank (NaN off-mesh)."""
     mesh = function.function_space.mesh
     points = np.ascontiguousarray(points, dtype=np.float64)

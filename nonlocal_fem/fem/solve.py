@@ -175,7 +175,8 @@ class Solution:
         y, vals = gather_dofs({k: f for k, f in self.fields().items()})
         flow = self.problem.flow
         sign = lambda yy: flow.shear_sign(np.vstack([yy, 0 * yy, 0 * yy]), 1)  # noqa: E731
-        vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign, self.problem.wall_velocity,
+        vals["velocity"] = velocity_profile(y, vals["shear_rate"], sign,
+                                            v0=self.problem.wall_velocity,
                                             radial=self.problem.flow.radial)
         return {"y": y, **vals}
 
@@ -245,7 +246,7 @@ class _Stage:
         return self.problem.model.closure.inv_ell2(gg, self.t0_f, self.problem.model.grain)
 
 
-def solve(problem: Problem, options: SolverOptions = SolverOptions(),
+def solve(problem: Problem, options: SolverOptions = SolverOptions(), *,
           progress: Callable[[str], None] | None = None) -> Solution:
     """Solve the non-local relation for the shear rate.
 

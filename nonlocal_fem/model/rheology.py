@@ -186,7 +186,7 @@ class JopLaw:
         return self.I0 * np.maximum(mu - self.mu_s, 0.0) / (self.mu_2 - mu)
 
 
-def local_shear_rate(law, grain: Grain, mu, P):
+def local_shear_rate(law: LocalLaw, grain: Grain, mu, P):
     """Bulk shear rate ``gdot_b = I_b(mu)/t0(P)`` [1/s] the local law predicts."""
     return law.inertial_number(mu) / grain.inertial_time(P)
 
