@@ -51,14 +51,7 @@ CASES = ("duct", "chute", "vchute")
 # [m^3/s]: the duct's flow rate by the solver before issue 19 (commit c7b015a, 1 rank), on
 # the meshes of n = 16 and 29 cells a side (``tests/coupled/test_reference_flow_rates.py``)
 REFERENCE_Q = {("duct", 3203): 2.002014630386589e-05, ("duct", 10327): 2.0957112752196305e-05}
-# the V-shaped chute: walls from the apex (0, 0) to the rim (+-20 mm, 15 mm), cell size h
-V_GEO = """h = {h};
-Point(1) = {{0, 0, 0, h}}; Point(2) = {{0.02, 0.015, 0, h}}; Point(3) = {{-0.02, 0.015, 0, h}};
-Line(1) = {{1, 2}}; Line(2) = {{2, 3}}; Line(3) = {{3, 1}};
-Curve Loop(1) = {{1, 2, 3}}; Plane Surface(1) = {{1}};
-Physical Curve("walls", 1) = {{1, 3}}; Physical Curve("surface", 2) = {{2}};
-Physical Surface("granular", 1) = {{1}};
-"""
+V_GEO_H = 1.2e-3  # [m], the cell size of nonlocal_fem/app/examples/meshes/v_chute.geo
 
 
 def duct(n: int):
@@ -76,19 +69,16 @@ def duct(n: int):
 
 def vchute(h: float):
     """The V-shaped chute with cells of size h [m]: the law, slope (24 degrees) and
-    pressure of the example trapezoidal channel (``trapezoid.toml``, Jop law)."""
-    import tempfile
-
+    pressure of the example trapezoidal channel (``trapezoid.toml``, Jop law), on the
+    example mesh ``meshes/v_chute.geo`` scaled by gmsh's size factor."""
+    from nonlocal_fem.app.tables import EXAMPLES
     from nonlocal_fem.coupled import AntiPlaneProblem, HydrostaticPressure, Wall
     from nonlocal_fem.fem.forms import Flux
     from nonlocal_fem.fem.mesh import read_gmsh
     from nonlocal_fem.model.rheology import ClusterLength, Grain, JopLaw, NonlocalModel
     model = NonlocalModel(Grain(1e-3, 2500.0), JopLaw(mu_s=0.266, mu_2=0.9, I0=0.4),
                           ClusterLength(0.55))
-    with tempfile.TemporaryDirectory() as tmp:  # one per rank; gmsh meshes rank 0's
-        path = Path(tmp) / "v.geo"
-        path.write_text(V_GEO.format(h=h))
-        dom = read_gmsh(path)
+    dom = read_gmsh(EXAMPLES / "meshes" / "v_chute.geo", size_factor=h / V_GEO_H)
     rho_phi_g = 14715.0  # [N/m^3]
     return AntiPlaneProblem(dom, model, rho_phi_g * np.sin(np.radians(24.0)),
                             HydrostaticPressure(rho_phi_g * np.cos(np.radians(24.0)), 5.0),

@@ -29,7 +29,6 @@ RTOL = 1e-3  # issue 19: the same flow rates as before to 1e-3
 CASE_FLOW_RATES = {"duct": 2.0319522127055096e-05, "chute": 6.45908906748482e-05,
                    "trapezoid": 3.0214027813801574e-05}
 DUCT_FLOW_RATES = {16: 2.002014630386589e-05, 29: 2.0957112752196305e-05}
-V_CHUTE_H = 1.2e-3  # [m], the cell size of the V-shaped chute's mesh
 V_CHUTE_FLOW_RATE = 1.7037520657982107e-05  # [m^3/s], 1,709 DOFs, at commit c7b015a
 
 MODEL = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
@@ -56,23 +55,10 @@ def test_benchmark_duct_flow_rate(n):
     assert solve(duct(n)).flow_rate() == pytest.approx(DUCT_FLOW_RATES[n], rel=RTOL)
 
 
-# benchmarks/bench_coupled.py's V-shaped chute: walls from the apex (0, 0) to the rim
-# (+-20 mm, 15 mm), a free surface between the rims
-V_GEO = """h = {h};
-Point(1) = {{0, 0, 0, h}}; Point(2) = {{0.02, 0.015, 0, h}}; Point(3) = {{-0.02, 0.015, 0, h}};
-Line(1) = {{1, 2}}; Line(2) = {{2, 3}}; Line(3) = {{3, 1}};
-Curve Loop(1) = {{1, 2, 3}}; Plane Surface(1) = {{1}};
-Physical Curve("walls", 1) = {{1, 3}}; Physical Curve("surface", 2) = {{2}};
-Physical Surface("granular", 1) = {{1}};
-"""
-
-
-def test_user_style_v_chute_flow_rate(tmp_path):
+def test_user_style_v_chute_flow_rate():
     """The benchmark's user-style section (Jop law, slope 24 degrees, hydrostatic pressure
-    with 5 Pa at the surface), meshed by gmsh at cell size V_CHUTE_H."""
-    path = tmp_path / "v.geo"
-    path.write_text(V_GEO.format(h=V_CHUTE_H))
-    dom = read_gmsh(path)
+    with 5 Pa at the surface): the example mesh ``meshes/v_chute.geo`` (cell size 1.2 mm)."""
+    dom = read_gmsh(EXAMPLES / "meshes" / "v_chute.geo")
     model = NonlocalModel(Grain(1e-3, 2500.0), JopLaw(mu_s=0.266, mu_2=0.9, I0=0.4),
                           ClusterLength(0.55))
     weight = 14715.0  # rho phi g [N/m^3]
