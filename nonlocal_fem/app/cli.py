@@ -45,7 +45,11 @@ SET_HELP = ("override a key of the case: the value is a TOML value (--set flow.H
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nonlocal-fem", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="nonlocal-fem", description="The non-local rheology of dense granular flows (eq. 4 of "
+        "Kharel & Rognon, 2017) with FEniCSx: solve and check TOML cases, write case templates, "
+        "run the demo, calibrate from DEM runs and validate against a DEM dataset. A bad case "
+        "or option is one line on stderr and exit code 2.")
     p.add_argument("--debug", action="store_true",
                    help="on an error, show the traceback (of the failing rank) too")
     common = argparse.ArgumentParser(add_help=False)
@@ -61,7 +65,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true",
                    help="no progress lines (errors are still printed)")
     k = sub.add_parser("check", help="read a TOML case and build its mesh and problem, with "
-                                     "every check of solve, without solving", parents=[common])
+                                     "every check of solve, without solving", parents=[common],
+                       description="Read a case (and its [params] from), build its mesh and "
+                       "problem with every check a solve makes (keys, types, ranges, boundary "
+                       "names, [flow] H against the mesh, the grain against the domain), and "
+                       "report it in a few lines; nothing is solved or written. Exit code 0 if "
+                       "the case is valid, 2 with a one-line error if not.")
     k.add_argument("case", type=Path, help="the TOML case file")
     k.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help=SET_HELP)
     from nonlocal_fem.app.schema import TEMPLATES
