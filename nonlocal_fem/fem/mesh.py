@@ -199,10 +199,7 @@ def read_gmsh(path: str | Path, *, gdim: int = 2, comm: MPI.Comm = MPI.COMM_WORL
                 raise ValueError(f"could not read gmsh mesh {str(path)!r}: not a .msh file (no "
                                  "$MeshFormat header); pass a .msh file or a .geo script")
     try:
-        if path.suffix == ".geo":
-            data = _mesh_geo(path, gdim, comm, size_factor)
-        else:
-            data = dolfinx.io.gmsh.read_from_msh(path, comm, rank=0, gdim=gdim)
+        data = _gmsh_model(path, gdim, comm, size_factor)
     except Exception as exc:  # gmsh raises bare Exceptions on unreadable files
         import gmsh
         if gmsh.isInitialized():  # a failed read leaves gmsh initialised
@@ -217,7 +214,9 @@ def read_gmsh(path: str | Path, *, gdim: int = 2, comm: MPI.Comm = MPI.COMM_WORL
     return Domain(data.mesh, data.facet_tags, names)
 
 
-def _mesh_geo(path: Path, gdim: int, comm, size_factor: float = 1.0):
+def _gmsh_model(path: Path, gdim: int, comm, size_factor: float = 1.0):
+    """gmsh, quiet, on rank 0: a ``.geo`` script meshed (its sizes times ``size_factor``)
+    or a ``.msh`` file read; the mesh distributed over ``comm``."""
     import gmsh
 
     initialized = gmsh.isInitialized()
@@ -225,10 +224,12 @@ def _mesh_geo(path: Path, gdim: int, comm, size_factor: float = 1.0):
         gmsh.initialize(interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
-        if comm.rank == 0:
+        if comm.rank == 0 and path.suffix == ".geo":
             gmsh.open(str(path))
             gmsh.option.setNumber("Mesh.MeshSizeFactor", float(size_factor))
             gmsh.model.mesh.generate(gdim)
+        elif comm.rank == 0:
+            gmsh.merge(str(path))
         return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
     finally:
         gmsh.clear()

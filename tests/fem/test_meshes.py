@@ -102,3 +102,20 @@ def test_xdmf_reader_refuses_other_files_and_names_them(tmp_path):
     (tmp_path / "m.h5").unlink()
     with pytest.raises(ValueError, match=r"could not read XDMF mesh '.*m.xdmf'"):
         read_xdmf(path, facet_name=None)
+
+
+def test_gmsh_reads_are_quiet(tmp_path, capfd):
+    """Neither a .msh file nor a .geo script prints gmsh's Info lines (to the terminal,
+    fd 1 and 2: gmsh writes there directly, past Python's streams)."""
+    msh = write_annulus(tmp_path / "a.msh", R_IN, R_OUT, 4e-3)
+    capfd.readouterr()
+    dom = read_gmsh(msh)
+    geo = tmp_path / "s.geo"
+    geo.write_text('Point(1) = {0, 0, 0, 0.2}; Point(2) = {1, 0, 0, 0.2}; Point(3) = {1, 1, 0, 0.2};\n'
+                   'Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 1}; Curve Loop(1) = {1, 2, 3};\n'
+                   'Plane Surface(1) = {1}; Physical Curve("edge", 1) = {1, 2, 3};\n'
+                   'Physical Surface("inside", 1) = {1};\n')
+    read_gmsh(geo)
+    out, err = capfd.readouterr()
+    assert set(dom.names) == {"inner", "outer"}
+    assert "Info" not in out + err and "Reading" not in out + err
