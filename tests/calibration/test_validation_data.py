@@ -39,7 +39,7 @@ MEASURED = {
     # law over its dense range (chi^2 probability >= 0.01), the cluster law where the size
     # is > 1.5x the floor and the largest cluster < 10 % of the grains
     "v1": {"mu0": (0.263, 0.0016), "b": (1.635, 0.091), "linear_I_max": 0.035, "alpha": None},
-    "v2": {"mu0": (0.262, 0.0027), "b": (1.722, 0.107), "linear_I_max": 0.031, "alpha": None},
+    "v2": {"mu0": (0.264, 0.0022), "b": (1.684, 0.103), "linear_I_max": 0.031, "alpha": None},
 }
 """Per bundled dataset: (value, one-sigma error) of each fit, pinned to within 3 sigma."""
 
@@ -99,9 +99,9 @@ def test_the_measured_wall_rates_carry_most_of_the_advantage(metrics):
 
 @pytest.mark.xfail(strict=True, reason=(
     "measured on the bundled data: the non-local model (cluster closure, fitted A) beats the "
-    "local law by 1.4-2.7x (RMS ratio per width), not 3x: within ~3 d of the rough walls the DEM is stronger than the "
-    "plane-shear law (mu_of_I.png), which neither model contains (README, 'Calibration and "
-    "validation from DEM')"))
+    "local law by 1.9-3.1x on v2 and 1.4-2.8x on v1 (RMS ratio per width), not 3x on every "
+    "width: within ~3 d of the rough walls the DEM is stronger than the plane-shear law "
+    "(mu_of_I.png), which neither model contains (docs/validation.md)"))
 def test_nonlocal_beats_local_threefold_on_every_width(metrics):
     for name, w in metrics["widths"].items():
         assert w["rms_local"] >= 3 * w["rms_nonlocal"], (name, w["rms_local"], w["rms_nonlocal"])
