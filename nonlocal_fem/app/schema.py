@@ -145,11 +145,13 @@ def parameters(target, skip=("comm",)) -> list[Key]:
     with the ranges the case module checks them against."""
     docs = doc_fields(target)
     ranges = {**tables.ranges().get(target, {}), **tables.mesh_ranges().get(target, {})}
+    choices = tables.mesh_choices().get(target, {})
     name = getattr(target, "__name__", "")
     rows = []
     for key, annotation, default in _signature(target, skip):
         meaning = docs.get(key) or _FALLBACK_OF.get(f"{name}.{key}") or FALLBACK.get(key, "")
-        allowed = str(ranges[key]) if key in ranges else ""
+        allowed = (str(ranges[key]) if key in ranges else
+                   "one of " + ", ".join(f'"{c}"' for c in choices[key]) if key in choices else "")
         rows.append(Key(key, type_text(annotation), default, allowed, meaning))
     return rows
 

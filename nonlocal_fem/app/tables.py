@@ -18,8 +18,8 @@ from nonlocal_fem.model import flows, rheology
 from nonlocal_fem.model.ranges import Range
 
 __all__ = ["BCS", "CLOSURES", "EXAMPLES", "FLOWS", "LAWS", "MESH_BUILDERS", "MESH_KINDS",
-           "OUTPUT_KEYS", "OUTPUT_MEANING", "PARAMS_TABLES", "Range", "TABLES", "mesh_ranges",
-           "ranges"]
+           "OUTPUT_KEYS", "OUTPUT_MEANING", "PARAMS_TABLES", "Range", "TABLES", "mesh_choices",
+           "mesh_ranges", "ranges"]
 
 EXAMPLES = Path(resources.files("nonlocal_fem.app") / "examples")
 """The example case files and meshes (package data; ``examples/`` in a clone)."""
@@ -111,6 +111,11 @@ def ranges() -> dict:
 
 
 @functools.lru_cache(maxsize=1)
+def mesh_choices() -> dict:
+    """{mesh builder: {key: allowed strings}} of mesh.py's own checks."""
+    return {mesh.rectangle: {"cell": mesh.CELL_KINDS, "diagonal": mesh.DIAGONALS}}
+
+
 def mesh_ranges() -> dict:
     """{mesh builder: {key: Range}}: the bounds of mesh.py's own checks (its lengths,
     coordinates and cell counts), and of the gmsh reader's options."""

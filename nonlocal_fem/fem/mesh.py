@@ -136,7 +136,10 @@ def interval(H: float, n: int, *, y0: float = 0.0, comm: MPI.Comm = MPI.COMM_WOR
     })
 
 
+CELL_KINDS = ("triangle", "quadrilateral")
+"""The cells of :func:`rectangle`."""
 DIAGONALS = ("right", "left", "crossed", "left/right", "right/left")
+"""How :func:`rectangle` cuts each square into triangles (DOLFINx's diagonal types)."""
 
 
 def rectangle(Lx: float, H: float, nx: int, ny: int, *, cell: str = "triangle",
@@ -148,16 +151,14 @@ def rectangle(Lx: float, H: float, nx: int, ny: int, *, cell: str = "triangle",
     the boundary; "crossed" (four triangles per square) has none, which matters when
     both sides are no-slip walls (:mod:`nonlocal_fem.coupled`)."""
     check_rectangle(Lx, H, nx, ny)
-    cells = {"triangle": dolfinx.mesh.CellType.triangle,
-             "quadrilateral": dolfinx.mesh.CellType.quadrilateral}
-    if cell not in cells:
-        raise ValueError(f"cell must be one of {sorted(cells)}, got {cell!r}")
+    if cell not in CELL_KINDS:
+        raise ValueError(f"cell must be one of {list(CELL_KINDS)}, got {cell!r}")
     if diagonal not in DIAGONALS:
         raise ValueError(f"diagonal must be one of {DIAGONALS}, got {diagonal!r}")
     extra = {} if cell != "triangle" else {
         "diagonal": getattr(dolfinx.mesh.DiagonalType, diagonal.replace("/", "_"))}
     mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [Lx, H]],
-                                         [nx, ny], cells[cell], **extra)
+                                         [nx, ny], getattr(dolfinx.mesh.CellType, cell), **extra)
     tx, ty = 1e-12 * Lx, 1e-12 * H
     return _tag_sides(mesh, {
         "left": (1, lambda x: np.isclose(x[0], 0.0, atol=tx)),

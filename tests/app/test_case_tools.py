@@ -66,6 +66,13 @@ def test_template_keys_carry_units_and_ranges():
     assert "# [params]" in text and '# from = "params.toml"' in text
 
 
+def test_string_options_list_their_choices():
+    from nonlocal_fem.fem.mesh import CELL_KINDS, DIAGONALS, rectangle
+    allowed = {k.name: k.allowed for k in schema.parameters(rectangle)}
+    for key, choices in (("cell", CELL_KINDS), ("diagonal", DIAGONALS)):
+        assert allowed[key].startswith("one of ") and all(f'"{c}"' in allowed[key] for c in choices)
+
+
 def test_new_refuses_to_overwrite_and_writes_to_stdout(tmp_path, capsys):
     out = tmp_path / "case.toml"
     out.write_text("mine")
