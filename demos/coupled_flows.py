@@ -60,8 +60,7 @@ def duct(side_d):
 
 
 def display(fig, name):
-    """Save a figure and show it (map_figure switches matplotlib to Agg, so the notebook
-    shows the saved PNG)."""
+    """Save a figure and show the saved PNG."""
     from IPython.display import Image, display as ipy_display
     path = OUT / f"{name}.png"
     fig.savefig(path, dpi=110)
@@ -70,8 +69,13 @@ def display(fig, name):
 
 
 def show(paths, titles, name):
-    fig, ax = plt.subplots(1, len(paths), figsize=(4.2 * len(paths), 3.6))
-    for a, p, t in zip(np.atleast_1d(ax), paths, titles):
+    """The saved maps side by side, at most three (two for four) a row."""
+    ncol = 2 if len(paths) == 4 else min(3, len(paths))
+    nrow = -(-len(paths) // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.9 * nrow), squeeze=False)
+    for a in ax.flat[len(paths):]:
+        a.axis("off")
+    for a, p, t in zip(ax.flat, paths, titles):
         a.imshow(plt.imread(p))
         a.set_title(t, fontsize=9)
         a.axis("off")
