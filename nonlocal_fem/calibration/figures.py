@@ -51,15 +51,21 @@ def fig_mu_of_I(cal, layers: dict, path):
 
 def fig_cluster_size(cl: dict, path):
     """Fig. 1b of one variant: grain-weighted and number-mean cluster sizes against I with
-    the shuffled-velocity floor, the points the fit kept, the fitted law and slope -1/2."""
+    the shuffled-velocity floor, the points the fit kept, each point's number of grains
+    ("2.5k"), the fitted law and slope -1/2."""
     from nonlocal_fem.plot import pyplot, save_figure
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.2, 4.8))
     I, keep = np.asarray(cl["I"]), np.asarray(cl["keep"], bool)
     e, ee = np.asarray(cl["ell_w_over_d"]), np.nan_to_num(cl["ell_w_err_over_d"])
-    ax.errorbar(I[keep], e[keep], ee[keep], fmt="o", color="C0", label=r"grain-weighted $\ell_w$ (fitted)")
-    ax.errorbar(I[~keep], e[~keep], ee[~keep], fmt="o", mfc="none", color="C0",
-                label=r"grain-weighted $\ell_w$ (excluded: floor or saturation)")
+    if keep.any():
+        ax.errorbar(I[keep], e[keep], ee[keep], fmt="o", color="C0", label=r"grain-weighted $\ell_w$ (fitted)")
+    if not keep.all():
+        ax.errorbar(I[~keep], e[~keep], ee[~keep], fmt="o", mfc="none", color="C0",
+                    label=r"grain-weighted $\ell_w$ (excluded: floor or saturation)")
+    for x, y, n in zip(I, e, cl["n_grains"]):     # the system size of each point
+        ax.annotate(f"{n / 1000:g}k", (x, y), textcoords="offset points", xytext=(5, 3),
+                    fontsize=6, color="C0")
     ax.errorbar(I, cl["ell_n_over_d"], np.nan_to_num(cl["ell_n_err_over_d"]), fmt="s", ms=4,
                 color="C2", label=r"number mean $\ell_n$")
     ax.errorbar(I, cl["floor_over_d"], np.nan_to_num(cl["floor_err_over_d"]), fmt="x", ls="none",
