@@ -252,7 +252,7 @@ def main() -> None:
                     got = run_worker(__file__, ranks, [d])
                 except RuntimeError as exc:
                     print(f"{case:>7} {ranks:>5} {d:>8}  failed: "
-                          f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
+                          f"{_last_line(exc)}", flush=True)
                     continue
                 for r in got:
                     rows.append(r)
@@ -264,6 +264,11 @@ def main() -> None:
         print(f"  {line}")
 
 
+def _last_line(exc: RuntimeError) -> str:
+    """The last line of a failed worker's stderr (run_worker's message), cut to 100 characters."""
+    return str(exc).strip().splitlines()[-1][:100]
+
+
 def decoupled_rows(ranks_list: list[int], dofs: float) -> list[dict]:
     """``bench_solver.py``'s 2D rows (non-linear and one linear solve) at ``dofs``."""
     rows = []
@@ -272,7 +277,7 @@ def decoupled_rows(ranks_list: list[int], dofs: float) -> list[dict]:
             rows += run_worker(str(ROOT / "benchmarks" / "bench_solver.py"), ranks, [int(dofs)])
         except RuntimeError as exc:
             print(f"decoupled, {ranks} rank(s): failed: "
-                  f"{str(exc).strip().splitlines()[-1][:100]}", flush=True)
+                  f"{_last_line(exc)}", flush=True)
     return rows
 
 
