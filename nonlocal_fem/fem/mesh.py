@@ -225,12 +225,20 @@ def _gmsh_model(path: Path, gdim: int, comm, size_factor: float = 1.0):
         gmsh.initialize(interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
-        if comm.rank == 0 and path.suffix == ".geo":
-            gmsh.open(str(path))
-            gmsh.option.setNumber("Mesh.MeshSizeFactor", float(size_factor))
-            gmsh.model.mesh.generate(gdim)
-        elif comm.rank == 0:
-            gmsh.merge(str(path))
+        failure = None
+        if comm.rank == 0:
+            try:
+                if path.suffix == ".geo":
+                    gmsh.open(str(path))
+                    gmsh.option.setNumber("Mesh.MeshSizeFactor", float(size_factor))
+                    gmsh.model.mesh.generate(gdim)
+                else:
+                    gmsh.merge(str(path))
+            except Exception as exc:  # gmsh raises bare Exceptions
+                failure = str(exc) or type(exc).__name__
+        failure = comm.bcast(failure, root=0)   # every rank raises, none waits in model_to_mesh
+        if failure is not None:
+            raise ValueError(failure)
         return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
     finally:
         gmsh.clear()
