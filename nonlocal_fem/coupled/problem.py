@@ -204,6 +204,9 @@ class CoupledOptions:
         flow_rule: How the non-local solve holds ``|grad w| = gdot`` (``coupled.forms``):
             "complementarity" (mu >= 0 by bounds, |grad w| < gdot allowed where mu = 0;
             the equality as a fallback if it fails) or "equality" (only).
+        stress_ratio_step: The largest change of the stress ratio mu [-] at any DOF in
+            one Newton step of the non-local stage (``coupled.step``: the step is scaled
+            before its line search); 0: no limit.
         petsc_options: Extra PETSc options (override the defaults).
     """
 
@@ -215,6 +218,7 @@ class CoupledOptions:
     linear_solver: str = "lu"
     negative_tol: float = 1e-6
     flow_rule: str = "complementarity"
+    stress_ratio_step: float = 0.05
     petsc_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -226,6 +230,10 @@ class CoupledOptions:
         if self.flow_rule not in ("complementarity", "equality"):
             raise ValueError(f"flow_rule must be 'complementarity' or 'equality', got "
                              f"{self.flow_rule!r}")
+        if not (isinstance(self.stress_ratio_step, (int, float))
+                and 0 <= self.stress_ratio_step < np.inf):
+            raise ValueError(f"stress_ratio_step must be a finite number >= 0 (0: no limit), "
+                             f"got {self.stress_ratio_step!r}")
         if self.linear_solver not in ("lu", "iterative"):
             raise ValueError(f"linear_solver must be 'lu' or 'iterative', got "
                              f"{self.linear_solver!r}")

@@ -25,7 +25,17 @@ together with the non-local relation; the residuals and the regularisation are i
    step too), and a step whose Newton stalls (3 iterations without halving the residual)
    is given up at once. One more Newton step follows from the converged field.
 
+Every Newton step of stage 3 is limited in its stress-ratio update
+(``CoupledOptions.stress_ratio_step``, default 0.05, a fifth of the yield ratio; 0 turns
+it off): before the backtracking line search on |F|^2, the search direction is scaled so
+that mu moves by at most that much at any DOF (:mod:`.step`), a damped Newton in mu.
+Where the corner plugs of a section form, in the first decade of the continuation in
+``I_reg``, the full step overshoots mu across the regularised law's yield surface and
+the line search fails, so that the continuation rejects the step and halves it; the
+limited step converges there.
+
 With ``initial`` (a solution on this or another mesh of the section) stages 1-2 are
+skipped: Newton starts from its field, interpolated if need be (:func:`solve_sequence`).
 
 The problem and its discretisation are in :mod:`.problem`, the starts in :mod:`.start`,
 the solution and its derived quantities in :mod:`.post`.
@@ -44,6 +54,7 @@ from nonlocal_fem._dolfinx import PETSc
 from nonlocal_fem.coupled.post import AntiPlaneSolution, finish
 from nonlocal_fem.coupled.problem import AntiPlaneProblem, CoupledOptions, Discrete, \
     discretise, petsc_options
+from nonlocal_fem.coupled.step import StressRatioStepLimit
 from nonlocal_fem.coupled.start import START_REG, STALL_IT, continue_in, local_flow, \
     newtonian_start, transfer
 from nonlocal_fem.errors import ConvergenceError, Interrupted
@@ -192,6 +203,9 @@ def _nonlocal_stage(d: Discrete, newton: NewtonRunner, rule: str,
     tag = "" if complementarity else "_eq"          # in the attempts' kinds
     saved = d.u.x.array.copy()
     newton.bounds = _stress_ratio_bounds(d.u, d.subs[2][1]) if complementarity else None
+    if options.stress_ratio_step > 0:
+        newton.precheck = StressRatioStepLimit(d.u, d.subs[2][1], options.stress_ratio_step,
+                                               bounded=complementarity)
     residual = Residual(d.residual(local=False, with_s=True, complementarity=complementarity))
     d.s_c.value = 1.0
     # the regularisation the initial solution was solved at (larger: continued from there)
@@ -251,7 +265,7 @@ def _final_step(d: Discrete, newton: NewtonRunner, ok: bool, residual: Residual,
             ok = True
     if not ok:
         u.x.array[:] = saved
-    newton.bounds = None
+    newton.bounds = newton.precheck = None
     return ok
 
 

@@ -91,7 +91,8 @@ def reason_name(reason: int) -> str:
 
 def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol: float,
                  convergence_test: Callable | None = None, bounds=None, force: bool = False,
-                 max_it: int | None = None, monitor: Callable | None = None) -> tuple[dict, bool]:
+                 max_it: int | None = None, monitor: Callable | None = None,
+                 precheck: Callable | None = None) -> tuple[dict, bool]:
     """One Newton attempt on ``F(u) = 0`` from the field in ``u`` (updated in place).
 
     Args:
@@ -106,6 +107,9 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
         force: At least one Newton step, also from a field that meets the tolerance.
         max_it: A lower iteration limit than the options'.
         monitor: ``monitor(iteration, residual norm)``, called by SNES at every iteration.
+        precheck: ``precheck(x, y)``, the line search's pre-check: called with the iterate
+            x and the search direction y (the step is ``x - lambda y``) before the line
+            search, it may scale y in place.
 
     Returns:
         The record ``{"kind", "reason", "reason_name", "iterations", "residuals"}``, and
@@ -131,6 +135,8 @@ def snes_attempt(F, u, bcs, *, kind: str, prefix: str, petsc_options: dict, atol
         snes.setConvergenceTest(convergence_test(snes))
     if monitor is not None:
         snes.setMonitor(lambda _snes, it, fnorm: monitor(it, fnorm))
+    if precheck is not None:
+        snes.setLineSearchPreCheck(precheck)
     try:
         prob.solve()
     except PETSc.Error as exc:
@@ -192,7 +198,8 @@ class NewtonRunner:
 
     The tolerance of an attempt is ``rtol`` times its :class:`Residual`'s reference.
     While ``bounds`` is set ((lower, upper) PETSc Vecs), the attempts are a
-    reduced-space variational-inequality Newton. ``floor``: an attempt also converges
+    reduced-space variational-inequality Newton; while ``precheck`` is set, it is every
+    attempt's line-search pre-check (:func:`snes_attempt`). ``floor``: an attempt also converges
     at the round-off floor of the residual (:func:`convergence_test`). ``progress``
     (a :class:`Progress`) receives a line per iteration, labelled with the attempt and
     the values of ``watch`` (``{name: Constant}``). ``converged`` keeps the field and
@@ -204,7 +211,7 @@ class NewtonRunner:
                  *, floor: bool = False, progress: Progress | None = None,
                  watch: dict | None = None):
         self.u, self.bcs, self.opts, self.rtol = u, bcs, petsc_options, rtol
-        self.bounds = None
+        self.bounds, self.precheck = None, None
         self.attempts = [] if attempts is None else attempts
         self.floor, self.watch = floor, dict(watch or {})
         self.progress = progress if progress is not None else Progress(None, u.function_space.mesh.comm)
@@ -257,7 +264,7 @@ class NewtonRunner:
             petsc_options=opts, atol=atol, bounds=self.bounds, force=force, max_it=max_it,
             convergence_test=lambda snes: convergence_test(snes, stall=stall, floor=self.floor,
                                                            force=force),
-            monitor=self.progress.monitor(label))
+            monitor=self.progress.monitor(label), precheck=self.precheck)
         record["seconds"] = time.perf_counter() - t
         self.attempts.append(record)
         # decided on all ranks: a NaN on one rank must not send the ranks down different
