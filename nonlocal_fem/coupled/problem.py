@@ -382,8 +382,6 @@ def petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:
     return base | linear | dict(opts.petsc_options)
 
 
-
-
 @dataclass
 class Discrete:
     """A coupled problem on its mesh, shared by the stages of a solve.

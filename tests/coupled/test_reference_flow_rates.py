@@ -2,10 +2,8 @@
 its performance (issue 19): the three anti-plane example cases, the benchmark's square
 duct on two meshes and its user-style V-shaped chute (gmsh, Jop law, free surface).
 
-The reference values were computed with the code at commit c7b015a (``git archive
-c7b015a``, then ``solve(problem, case.options)`` for each example case file of
-``nonlocal_fem/app/examples`` with ``case.problems()[-1]``, and ``solve(duct(n))`` for
-the duct and the V-shaped chute below, default CoupledOptions, 1 rank). The tolerance is the issue's, 1e-3
+The reference values (``nonlocal_fem.reference.flow_rates``, which says how they were
+computed) are those of the code at commit c7b015a. The tolerance is the issue's, 1e-3
 relative: the solver's Newton tolerance (rtol 1e-9) and regularisation are unchanged, so
 any root of the same discrete problem agrees to far better; a different root or a
 different discrete problem would not (the flow rate moves by 5 % from the 16- to the
@@ -21,15 +19,10 @@ from nonlocal_fem.coupled import AntiPlaneProblem, HydrostaticPressure, Wall, so
 from nonlocal_fem.fem.forms import Flux, ShearRate
 from nonlocal_fem.fem.mesh import rectangle, read_gmsh
 from nonlocal_fem.model.rheology import ClusterLength, Grain, JopLaw, LinearLaw, NonlocalModel
+from nonlocal_fem.reference.flow_rates import CASE_FLOW_RATES, DUCT_FLOW_RATES, RTOL, \
+    V_CHUTE_FLOW_RATE
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "nonlocal_fem" / "app" / "examples"
-RTOL = 1e-3  # issue 19: the same flow rates as before to 1e-3
-
-# [m^3/s], at commit c7b015a (module docstring)
-CASE_FLOW_RATES = {"duct": 2.0319522127055096e-05, "chute": 6.45908906748482e-05,
-                   "trapezoid": 3.0214027813801574e-05}
-DUCT_FLOW_RATES = {16: 2.002014630386589e-05, 29: 2.0957112752196305e-05}
-V_CHUTE_FLOW_RATE = 1.7037520657982107e-05  # [m^3/s], 1,709 DOFs, at commit c7b015a
 
 MODEL = NonlocalModel(Grain(1e-3, 2500.0), LinearLaw(), ClusterLength(0.55))
 SIDES = ("left", "right", "bottom", "top")
