@@ -24,13 +24,18 @@ The targets, each printed as met / NOT MET / not measured, per rank count: 1e5 D
 figure printed beside); Newton iterations (per method; the sequence's on its last mesh)
 within 1.5x from the smallest to the largest mesh (>= 1e4 DOFs); the coupled solve within
 1.5x of the local one; the flow rate of the duct's reference meshes as the solver's before
-issue 19 (``REFERENCE_Q``) to 1e-3; the decoupled non-linear solve within 3x of one linear
-solve. A target with no row to judge it by is "not measured". Timings on a loaded machine
+issue 19 (``nonlocal_fem.reference.flow_rates``) to 1e-3; the decoupled non-linear solve
+within 3x of one linear solve. A target with no row to judge it by is "not measured". Timings on a loaded machine
 are noisy: compare ratios from one run.
 
     .venv/bin/python benchmarks/bench_coupled.py [--max-dofs 1e5] [--min-dofs 1e4]
-        [--points 3] [--ranks 1 2] [--cases duct chute vchute] [--methods direct sequence]
-        [--skip-local] [--decoupled-dofs 2e5]
+        [--points 3] [--dofs 1e4 3e4 ...] [--ranks 1 2] [--cases duct chute vchute]
+        [--methods direct sequence] [--skip-local] [--decoupled-dofs 2e5]
+        [--stress-ratio-step 0.05]
+
+``--dofs`` gives the sizes instead of ``--min-dofs``/``--max-dofs``/``--points``;
+``--stress-ratio-step`` sets ``CoupledOptions.stress_ratio_step`` of every coupled solve
+(0: the Newton step not limited in mu; default: the solver's default).
 """
 
 from __future__ import annotations
@@ -48,9 +53,6 @@ EXAMPLES = ROOT / "nonlocal_fem" / "app" / "examples"
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
 SIDE = 20e-3
 CASES = ("duct", "chute", "vchute")
-# [m^3/s]: the duct's flow rate by the solver before issue 19 (commit c7b015a, 1 rank), on
-# the meshes of n = 16 and 29 cells a side (``tests/coupled/test_reference_flow_rates.py``)
-REFERENCE_Q = {("duct", 3203): 2.002014630386589e-05, ("duct", 10327): 2.0957112752196305e-05}
 V_GEO_H = 1.2e-3  # [m], the cell size of nonlocal_fem/app/examples/meshes/v_chute.geo
 
 
@@ -86,6 +88,20 @@ def vchute(h: float):
                             bcs=[Flux("surface", 0.0)])
 
 
+def duct_dofs(n: int) -> int:
+    """The mixed P2 x P1 x P1 DOFs of the duct on n x n crossed squares: (n + 1)^2 + n^2
+    vertices, 2 n (n + 1) + 4 n^2 edges."""
+    vertices = (n + 1) ** 2 + n ** 2
+    return 3 * vertices + 2 * n * (n + 1) + 4 * n ** 2
+
+
+def reference_flow_rates() -> dict:
+    """{(case, DOFs): flow rate [m^3/s]} of the solver before issue 19 on the benchmark's
+    meshes (``nonlocal_fem.reference.flow_rates``: the duct on two meshes)."""
+    from nonlocal_fem.reference.flow_rates import DUCT_FLOW_RATES
+    return {("duct", duct_dofs(n)): q for n, q in DUCT_FLOW_RATES.items()}
+
+
 def problem_of(case: str, dofs: float):
     """The case's problem on a mesh of about ``dofs`` mixed DOFs, and its options."""
     from nonlocal_fem.coupled import CoupledOptions
@@ -119,17 +135,22 @@ def timed(comm, fn):
 
 
 def worker(dofs_list: list[int], cases: list[str], methods: list[str],
-           local: bool = True) -> list[dict]:
+           local: bool = True, step: float | None = None) -> list[dict]:
     from nonlocal_fem._dolfinx import MPI
     from nonlocal_fem.coupled import solve, solve_sequence
     comm = MPI.COMM_WORLD
     rows = []
+
+    def options_of(opts):  # the stress-ratio step limit asked for, if any
+        return opts if step is None else replace(opts, stress_ratio_step=step)
+
     for case in cases:
         p, opts = problem_of(case, 3000)
-        solve(p, opts)  # JIT of the forms of this case
+        solve(p, options_of(opts))  # JIT of the forms of this case
         solve(replace(p, local=True, bcs=()), opts)
         for target in dofs_list:
             p, opts = problem_of(case, target)
+            opts = options_of(opts)
             row = {"case": case, "ranks": comm.size}
             if "direct" in methods:
                 sol, seconds = timed(comm, lambda: solve(p, opts))
@@ -179,13 +200,15 @@ def targets(rows: list[dict], decoupled: list[dict]) -> list[str]:
     out.append(f"coupled / local mu(I) <= 1.5 on every mesh: "
                f"{verdict(max(ratios) <= 1.5 if ratios else None)}"
                + (f" (ratios {min(ratios):.2f} .. {max(ratios):.2f})" if ratios else ""))
+    from nonlocal_fem.reference.flow_rates import RTOL
+    references = reference_flow_rates()
     for r in rows:
-        ref = REFERENCE_Q.get((r["case"], r["dofs"]))
+        ref = references.get((r["case"], r["dofs"]))
         for m in ("direct", "sequence"):
             if ref is not None and f"{m}_Q" in r:
                 dev = abs(r[f"{m}_Q"] / ref - 1)
-                out.append(f"flow rate as before issue 19 to 1e-3, {r['case']} {r['dofs']} DOFs, "
-                           f"{r['ranks']} rank(s), {m}: {verdict(dev <= 1e-3)} "
+                out.append(f"flow rate as before issue 19 to {RTOL:.0e}, {r['case']} {r['dofs']} "
+                           f"DOFs, {r['ranks']} rank(s), {m}: {verdict(dev <= RTOL)} "
                            f"(relative difference {dev:.1e})")
     for ranks in sorted({d["ranks"] for d in decoupled}) or [None]:
         ds = [d for d in decoupled if d["ranks"] == ranks]
@@ -231,15 +254,24 @@ def main() -> None:
                    help="no local mu(I) solve (a large point: its time is not needed)")
     p.add_argument("--decoupled-dofs", type=float, default=2e5,
                    help="DOFs of the decoupled solver's ratio (bench_solver.py's worker); 0: none")
+    p.add_argument("--dofs", type=float, nargs="+",
+                   help="the sizes (instead of --min-dofs, --max-dofs, --points)")
+    p.add_argument("--stress-ratio-step", type=float,
+                   help="CoupledOptions.stress_ratio_step (0: no limit; default: the solver's)")
     args = p.parse_args()
-    # the workers' cases, methods and local solve come from the environment (set below)
+    # the workers' cases, methods, local solve and step limit come from the environment
+    # (set below)
     if worker_mode(args, lambda dofs: worker(dofs, os.environ["BENCH_COUPLED_CASES"].split(),
                                              os.environ["BENCH_COUPLED_METHODS"].split(),
-                                             os.environ["BENCH_COUPLED_LOCAL"] == "1")):
+                                             os.environ["BENCH_COUPLED_LOCAL"] == "1",
+                                             _step_of(os.environ["BENCH_COUPLED_STEP"]))):
         return
     os.environ["BENCH_COUPLED_METHODS"] = " ".join(args.methods)
     os.environ["BENCH_COUPLED_LOCAL"] = "0" if args.skip_local else "1"
-    dofs = [int(d) for d in np.geomspace(args.min_dofs, args.max_dofs, args.points)]
+    os.environ["BENCH_COUPLED_STEP"] = "" if args.stress_ratio_step is None \
+        else repr(args.stress_ratio_step)
+    dofs = [int(d) for d in (args.dofs or np.geomspace(args.min_dofs, args.max_dofs,
+                                                        args.points))]
     print(f"{'case':>7} {'ranks':>5} {'DOFs':>8} {'direct: Newton':>14} {'[s]':>7} "
           f"{'sequence: Newton':>16} {'[s]':>7} {'local: Newton':>13} {'[s]':>7} "
           f"{'best/local':>10} {'flow rate [m^3/s]':>18}")
@@ -262,6 +294,11 @@ def main() -> None:
     print("\nTargets of issue 19:")
     for line in targets(rows, decoupled):
         print(f"  {line}")
+
+
+def _step_of(text: str) -> float | None:
+    """The worker's stress-ratio step limit from its environment ("": the default)."""
+    return float(text) if text else None
 
 
 def _last_line(exc: RuntimeError) -> str:
