@@ -22,7 +22,6 @@ from nonlocal_fem.model.rheology import JopLaw
 __all__ = ["AntiPlaneSolution", "vertex_average", "write_vtx", "section_cut", "finish"]
 
 
-
 @dataclass
 class AntiPlaneSolution:
     """Fields of a converged coupled solve (DOLFINx Functions on one Lagrange space).
@@ -85,7 +84,6 @@ class AntiPlaneSolution:
         return out
 
 
-
 def vertex_average(expr, V) -> np.ndarray:
     """At each node of the P1 space V, the area-weighted mean of the cells' values of
     ``expr`` there (for fields that jump between cells, as grad w): a lumped projection
@@ -98,7 +96,6 @@ def vertex_average(expr, V) -> np.ndarray:
         vec.scatter_reverse(dolfinx.la.InsertMode.add)
         vec.scatter_forward()
     return num.array / den.array
-
 
 
 def finish(d: Discrete, attempts: list, t_start: float) -> AntiPlaneSolution:

@@ -253,7 +253,6 @@ def integral(form, like) -> float:
     return comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(form)), op=MPI.SUM)
 
 
-
 def function_of(value, V, name):
     """A number, callable of x or Function as a Function on V."""
     f = dolfinx.fem.Function(V, name=name)
@@ -352,8 +351,6 @@ def free_corners(rate_dofs, Vg):
     count.x.scatter_forward()
     shared = count.x.array > 1.5
     return [(bc, [dw[~shared[dv]], dv[~shared[dv]]]) for bc, (dw, dv) in rate_dofs]
-
-
 
 
 def petsc_options(opts: CoupledOptions, spd: bool = False) -> dict:

@@ -114,7 +114,6 @@ def transfer(initial: AntiPlaneSolution, u, subs) -> None:
                          "converged solution")
 
 
-
 def newtonian_start(d: Discrete, I_reg: float, iterations: int = 8) -> None:
     """Stages 1-2 start: a Newtonian flow with viscosity ``P b_y t0`` (the law's slope at
     yield), then Picard (Kacanov) iterations of the local law with the secant viscosity
