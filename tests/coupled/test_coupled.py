@@ -531,8 +531,10 @@ def test_mesh_sequence_reaches_the_direct_solution():
     I_reg = 0.1, the last starts from their solution interpolated onto it and continues
     down to the target. At a tight tolerance (rtol 1e-12) it ends on the root of the
     direct solve on the same mesh (a different root would differ by far more than 1e-9
-    relative), it does start from the coarse field (no local start on the last mesh) and
-    it needs fewer Newton iterations there."""
+    relative) and it does start from the coarse field (no local start and no
+    continuation in s on the last mesh). (It no longer needs fewer Newton iterations
+    there: with the step limited in mu the direct solve converges at the target without
+    a continuation, 16 iterations against the sequence's 23 on the last mesh, measured.)"""
     problems = [_duct(n) for n in (6, 12, 24)]
     lines = []
     tight = CoupledOptions(rtol=1e-12)
@@ -547,7 +549,7 @@ def test_mesh_sequence_reaches_the_direct_solution():
         ["mesh 1/3", "mesh 2/3", "mesh 3/3"]
     kinds = [a["kind"] for a in seq.info["attempts"]]
     assert kinds[0] == "nonlocal_initial" and "local" not in kinds, kinds
-    assert levels[-1]["newton_iterations"] < direct.info["newton_iterations"]
+    assert not [k for k in kinds if "_s" in k], kinds
 
 
 def test_initial_on_another_mesh_is_interpolated():
