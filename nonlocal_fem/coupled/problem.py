@@ -205,8 +205,9 @@ class CoupledOptions:
             "complementarity" (mu >= 0 by bounds, |grad w| < gdot allowed where mu = 0;
             the equality as a fallback if it fails) or "equality" (only).
         stress_ratio_step: The largest change of the stress ratio mu [-] at any DOF in
-            one Newton step of the non-local stage (``coupled.step``: the step is scaled
-            before its line search); 0: no limit.
+            one Newton step of the non-local stage with the complementarity flow rule
+            (``coupled.step``: the step is scaled before its line search; the equality
+            fallback is not limited); 0: no limit.
         petsc_options: Extra PETSc options (override the defaults).
     """
 

@@ -25,7 +25,8 @@ together with the non-local relation; the residuals and the regularisation are i
    step too), and a step whose Newton stalls (3 iterations without halving the residual)
    is given up at once. One more Newton step follows from the converged field.
 
-Every Newton step of stage 3 is limited in its stress-ratio update
+Every Newton step of stage 3 (the complementarity form; its equality fallback is not
+limited) is limited in its stress-ratio update
 (``CoupledOptions.stress_ratio_step``, default 0.05, a fifth of the yield ratio; 0 turns
 it off): before the backtracking line search on |F|^2, the search direction is scaled so
 that mu moves by at most that much at any DOF (:mod:`.step`), a damped Newton in mu.
@@ -203,9 +204,11 @@ def _nonlocal_stage(d: Discrete, newton: NewtonRunner, rule: str,
     tag = "" if complementarity else "_eq"          # in the attempts' kinds
     saved = d.u.x.array.copy()
     newton.bounds = _stress_ratio_bounds(d.u, d.subs[2][1]) if complementarity else None
-    if options.stress_ratio_step > 0:
+    if options.stress_ratio_step > 0 and complementarity:
+        # the equality fallback runs unlimited (a duct whose moving wall meets still walls:
+        # limited, its mu crawls, 40 iterations without converging)
         newton.precheck = StressRatioStepLimit(d.u, d.subs[2][1], options.stress_ratio_step,
-                                               bounded=complementarity)
+                                               bounded=True)
     residual = Residual(d.residual(local=False, with_s=True, complementarity=complementarity))
     d.s_c.value = 1.0
     # the regularisation the initial solution was solved at (larger: continued from there)
