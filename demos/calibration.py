@@ -64,8 +64,8 @@ pois = [r for r in runs if r.kind == "poiseuille"]
 d = runs[0].d
 for r in plane:
     print(f"{r.name:18s} N = {r.n_grains:5d}  I = {r.I:.4f} +- {r.I_err:.4f}  mu = {r.mu:.3f} +- "
-          f"{r.mu_err:.3f}  ell_w/d = {r.ell_w / d:.2f}  floor/d = {r.floor_w / d:.2f}  "
-          f"largest = {r.largest_n:.0f}")
+          f"{r.mu_err:.3f}  ell_w/d = {r.cluster.ell_w / d:.2f}  floor/d = {r.cluster.floor_w / d:.2f}  "
+          f"largest = {r.cluster.largest_n:.0f}")
 for r in pois:
     print(f"{r.name:18s} H = {r.H / d:.1f} d  g = {r.g} m/s^2  phi = {r.phi:.3f}  wall rates = "
           f"{np.round(r.wall_rates, 1)} 1/s  slip = {np.round(r.slip, 3)} m/s")

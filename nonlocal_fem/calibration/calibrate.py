@@ -125,7 +125,7 @@ def fit_cluster_law(runs: Sequence) -> dict:
     d = runs[0].d
     keep, reasons = cluster_fit_mask(a["ell_w"], a["floor_w"], a["largest_fraction"])
     variant = {r.variant for r in runs}
-    label = {r.clusters[r.variant].label for r in runs if r.variant in r.clusters}
+    label = {r.cluster.label for r in runs}
     out = {"average": "grain-weighted: ell_w = sum_c n_c sqrt(n_c) d / sum_c n_c",
            "variant": ", ".join(sorted(variant)), "variant_label": "; ".join(sorted(label)),
            "names": a["names"], "I": a["I"], "ell_w_over_d": a["ell_w"] / d,

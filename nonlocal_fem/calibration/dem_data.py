@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +76,8 @@ class ClusterMeasure:
     largest_fraction: float
 
 
+_MEASURES = tuple(f.name for f in fields(ClusterMeasure) if f.name not in ("key", "label"))
+
 
 # ----------------------------------------------------------------------------- data classes
 @dataclass(frozen=True)
@@ -90,13 +92,9 @@ class PlaneShearData:
         lees_edwards: Bi-periodic homogeneous shear.
         d, rho: Mean diameter [m], density [kg/m^2].
         mu, mu_err, I, I_err, P, P_err: Band stress ratio, inertial number, pressure [N/m].
-        ell_w, ell_w_err: Grain-weighted mean cluster size [m].
-        ell_n, ell_n_err: Number-mean cluster size [m].
-        floor_w, floor_w_err: Grain-weighted size with shuffled velocities [m].
-        largest_n, largest_n_err: Grains in the largest cluster.
-        largest_fraction: Share of the grains in the largest cluster [-].
-        variant: Key of the cluster variant of the fields above (:meth:`with_variant`).
-        clusters: Every measured variant, key -> :class:`ClusterMeasure`.
+        clusters: Every measured cluster variant, key -> :class:`ClusterMeasure`.
+        variant: Key of the variant :attr:`cluster` gives (:meth:`with_variant`); None:
+            :data:`DEFAULT_VARIANT` if the run has it, else its first.
         steady: Whether the analysis detected the steady state (None: not known).
     """
 
@@ -113,39 +111,32 @@ class PlaneShearData:
     I_err: float
     P: float
     P_err: float
-    ell_w: float
-    ell_w_err: float
-    ell_n: float
-    ell_n_err: float
-    floor_w: float
-    floor_w_err: float
-    largest_n: float
-    largest_n_err: float
-    largest_fraction: float = float("nan")
-    variant: str = RECORDED
-    clusters: dict = field(default_factory=dict)
+    clusters: dict
+    variant: str | None = None
     steady: bool | None = None
     kind = "plane-shear"
 
     def __post_init__(self) -> None:
-        # data built by hand (no variants): its fields are the one variant it has
-        if np.isnan(self.largest_fraction) and self.n_grains > 0:
-            object.__setattr__(self, "largest_fraction", float(self.largest_n) / self.n_grains)
         if not self.clusters:
-            c = ClusterMeasure(self.variant, "given", **{f: getattr(self, f) for f in _MEASURE_FIELDS})
-            object.__setattr__(self, "clusters", {self.variant: c})
+            raise ValueError(f"run {self.name!r}: clusters must hold at least one variant")
+        if self.variant is None:
+            object.__setattr__(self, "variant", _default_variant(self.clusters))
+        elif self.variant not in self.clusters:
+            raise ValueError(f"run {self.name!r} has no cluster variant {self.variant!r}; it "
+                             f"has {sorted(self.clusters)}")
+
+    @property
+    def cluster(self) -> ClusterMeasure:
+        """The cluster statistics of the run's variant."""
+        return self.clusters[self.variant]
 
     def with_variant(self, key: str) -> "PlaneShearData":
-        """The same run with the cluster fields of variant ``key``.
+        """The same run with :attr:`cluster` of variant ``key``.
 
         Raises:
             ValueError: a variant the run does not have, naming those it has.
         """
-        if key not in self.clusters:
-            raise ValueError(f"run {self.name!r} has no cluster variant {key!r}; it has "
-                             f"{sorted(self.clusters)}")
-        c = self.clusters[key]
-        return replace(self, variant=key, **{f: getattr(c, f) for f in _MEASURE_FIELDS})
+        return replace(self, variant=key)
 
 
 @dataclass(frozen=True)
@@ -265,17 +256,13 @@ def load_run(run_dir, *, extract_missing: bool = True):
     if flow.kind == "plane-shear":
         st = _summary_stats(s)
         variants = _plane_variants(s, c, d, flow.n_grains)
-        run = PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
-                             mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
-                             I_err=st("inertial_number")[1], P=st("pressure")[0], P_err=st("pressure")[1],
-                             **{f: getattr(variants[_default_variant(variants)], f) for f in _MEASURE_FIELDS},
-                             variant=_default_variant(variants), clusters=variants)
-        return run
+        return PlaneShearData(**common, lees_edwards=bool(flow.lees_edwards),
+                              mu=st("mu")[0], mu_err=st("mu")[1], I=st("inertial_number")[0],
+                              I_err=st("inertial_number")[1], P=st("pressure")[0],
+                              P_err=st("pressure")[1], clusters=variants)
     return _poiseuille(common, flow, s, c, d)
 
 
-_MEASURE_FIELDS = ("ell_w", "ell_w_err", "ell_n", "ell_n_err", "floor_w", "floor_w_err",
-                   "largest_n", "largest_n_err", "largest_fraction")
 DEFAULT_VARIANT = "vertex"
 """The variant a run loads with when it has it: the paper's literal reading (clusters of
 grains joined through jammed triplets); else its first (:data:`RECORDED` for version 1)."""
@@ -467,8 +454,8 @@ def plane_shear_arrays(runs: Sequence, min_runs: int = 3, purpose: str = "the mu
                          f"{[r.name for r in runs]}")
     check_same_grains(runs)
     runs = sorted(runs, key=lambda r: r.I)
-    keys = ("I", "I_err", "mu", "mu_err", "P", "P_err", "ell_w", "ell_w_err", "ell_n", "ell_n_err",
-            "floor_w", "floor_w_err", "largest_n", "largest_n_err", "largest_fraction", "n_grains")
-    out = {k: np.array([getattr(r, k) for r in runs], float) for k in keys}
+    out = {k: np.array([getattr(r, k) for r in runs], float)
+           for k in ("I", "I_err", "mu", "mu_err", "P", "P_err", "n_grains")}
+    out |= {k: np.array([getattr(r.cluster, k) for r in runs], float) for k in _MEASURES}
     out["names"] = [r.name for r in runs]
     return out

@@ -146,7 +146,8 @@ def synthetic_runs(rng, model, alpha=0.5, c=1.3):
     the solver, with noise; a floor and a saturated point that the fitted range must drop."""
     from pathlib import Path
 
-    from nonlocal_fem.calibration.dem_data import PlaneShearData, PoiseuilleData
+    from nonlocal_fem.calibration.dem_data import RECORDED, ClusterMeasure, PlaneShearData, \
+        PoiseuilleData
     d = model.grain.d
     grain = {"diameter": d, "density": model.grain.rho, "friction": 0.5, "restitution": 0.5,
              "polydispersity": 0.2}
@@ -154,10 +155,12 @@ def synthetic_runs(rng, model, alpha=0.5, c=1.3):
     for k, I in enumerate(np.geomspace(0.002, 0.3, 9)):
         ell = c * d * I**-alpha * np.exp(rng.normal(0, 0.03))
         big = 5000.0 if k == 0 else 300.0                 # lowest I: system-size saturated
+        cluster = ClusterMeasure(RECORDED, "synthetic", ell, 0.03 * ell, 2.2 * d, 0.05 * d,
+                                 3.1 * d, 0.02 * d, big, 20.0, big / 10000)
         plane.append(PlaneShearData(
             f"ps{k}", Path("."), grain, 10000, True, d, model.grain.rho,
             model.law.mu(I) + rng.normal(0, 0.001), 0.001, I, 0.01 * I, 1000.0, 5.0,
-            ell, 0.03 * ell, 2.2 * d, 0.05 * d, 3.1 * d, 0.02 * d, big, 20.0))
+            {RECORDED: cluster}))
     pois = []
     for H, g in ((30e-3, 14.0), (45e-3, 10.0), (60e-3, 8.0)):
         flow = Poiseuille(H=H, P=1000.0, g=g, rho=2500.0, phi=0.8)

@@ -43,11 +43,12 @@ def test_loader_agrees_with_the_summary(dem_runs):
     assert r.kind == "plane-shear" and r.name == "ps_b"
     assert r.mu == s["mu"]["mean"] and r.I == s["inertial_number"]["mean"]
     assert r.P == s["pressure"]["mean"] and r.mu_err == s["mu"]["stderr"]
-    assert np.isclose(r.ell_w, s["cluster_ell_weighted_over_d"]["mean"] * 1e-3)
-    assert r.largest_n == s["largest_cluster_n"]["mean"]
+    c = r.cluster
+    assert np.isclose(c.ell_w, s["cluster_ell_weighted_over_d"]["mean"] * 1e-3)
+    assert c.largest_n == s["largest_cluster_n"]["mean"]
     # number mean below the grain-weighted one; the shuffled floor above one triangle
-    assert 0 < r.ell_n < r.ell_w and np.sqrt(3) * 1e-3 * 0.8 < r.floor_w
-    assert np.isfinite(r.floor_w_err)
+    assert 0 < c.ell_n < c.ell_w and np.sqrt(3) * 1e-3 * 0.8 < c.floor_w
+    assert np.isfinite(c.floor_w_err)
 
 
 def test_poiseuille_arrays(dem_runs):
@@ -214,8 +215,7 @@ def test_calibrate_reads_the_runs_without_writing_into_them(dem_runs, tmp_path):
     ref = {r.name: r for r in load_runs(sorted(dem_runs.iterdir()))}
     for r in runs:
         if r.kind == "plane-shear":
-            assert (r.mu, r.I, r.ell_w, r.ell_n, r.floor_w) == (ref[r.name].mu, ref[r.name].I, ref[r.name].ell_w,
-                                                                ref[r.name].ell_n, ref[r.name].floor_w)
+            assert (r.mu, r.I, r.cluster) == (ref[r.name].mu, ref[r.name].I, ref[r.name].cluster)
         else:
             assert np.array_equal(r.v, ref[r.name].v) and r.wall_rates.tolist() == ref[r.name].wall_rates.tolist()
         assert r.steady == ref[r.name].steady
