@@ -102,7 +102,7 @@ def ranges() -> dict:
         forms.Flux: {"value": Range(-1e9, 1e9, "1/(s m)")},
         forms.Robin: {"alpha": Range(0.0, 1e9, "1/m"), "value": SHEAR_RATE},
         SolverOptions: SOLVER_RANGES,
-        coupled.CoupledOptions: SOLVER_RANGES,
+        coupled.CoupledOptions: SOLVER_RANGES | {"stress_ratio_step": STRESS_RATIO},
         coupled.UniformPressure: {"P": PRESSURE},
         coupled.HydrostaticPressure: {"weight": _open(0.0, 1e8, "Pa/m"),
                                       "surface_pressure": PRESSURE, "level": COORDINATE,

@@ -264,3 +264,19 @@ Physical Surface("grains", 1) = {1};
 def test_api_objects_refuse_non_finite_values(make):
     with pytest.raises(ValueError, match="finite"):
         make()
+
+
+@pytest.mark.parametrize("value,ok", [(0.1, True), (0.0, True), (-0.05, False), (NAN, False)])
+def test_coupled_step_limit_is_checked(value, ok):
+    """[solver] stress_ratio_step of an anti-plane case: kept when in [0, 10] (0: no limit),
+    refused with its range otherwise, before any solve."""
+    import tomllib
+    examples = Path(__file__).parents[2] / "nonlocal_fem" / "app" / "examples"
+    data = tomllib.loads((examples / "duct.toml").read_text())
+    data.setdefault("solver", {})["stress_ratio_step"] = value
+    if ok:
+        assert parse_case(data, examples).options.stress_ratio_step == value
+    else:
+        with pytest.raises(CaseError, match=r"\[solver\]: stress_ratio_step = .* must be a number "
+                                            r"in \[0, 10\]"):
+            parse_case(data, examples)
