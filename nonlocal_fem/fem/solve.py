@@ -42,11 +42,12 @@ from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual, check_newt
     check_not_jammed, check_shear_rate, continuation, newton_failure, residual_norm
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
+from nonlocal_fem.fem.transfer import interpolate
 from nonlocal_fem.parallel import any_rank, collective, global_extrema, global_min
 from nonlocal_fem.model.rheology import NonlocalModel, ProfileLength, local_shear_rate
 
 __all__ = ["Problem", "SolverOptions", "Solution", "ResolutionWarning",
-           "solve", "MIN_DOFS_PER_ELL"]
+           "solve", "solve_sequence", "MIN_DOFS_PER_ELL"]
 
 # Fewer DOF intervals than this per smallest cluster size ell (where the non-local term
 # matters) triggers a ResolutionWarning. Measured L2 errors of the P1 shear rate against a
@@ -60,6 +61,18 @@ MIN_DOFS_PER_ELL = 2.0
 # rate scale: elsewhere the non-local correction, and so its discretisation error, is
 # below 1 % of the scale.
 NONLOCAL_FRACTION = 1e-2
+# The first linear tolerance of Eisenstat-Walker's inexact Newton in an attempt from a
+# given solution (``initial``): that start is inside Newton's quadratic range, where the
+# default (0.3) would waste the first steps on a linear rate.
+EW_RTOL0_FROM_INITIAL = 1e-2
+
+
+def quadrature_degree(degree: int) -> int | None:
+    """The quadrature degree of the non-linear forms for Lagrange degree ``degree``:
+    ``2 degree``, exact for the mass-type term ``(g - gdot_b) v / (c ell^2)`` at a
+    constant ell and for the stiffness term (degree ``2 degree - 2``); the product with
+    the closure's ``1/ell^2`` (linear in gdot and t0) is integrated at that degree."""
+    return 2 * degree
 
 
 class ResolutionWarning(UserWarning):
@@ -226,6 +239,7 @@ class _Stage:
     scale: float                # the rate scale of the data [1/s] (_check_drive)
     g: object = None            # the unknown shear rate
     weight: object = 1.0        # r in the 1D axisymmetric operator, else 1
+    dx: object = ufl.dx         # the cell measure, with its quadrature degree
     inv_fixed: object = None    # 1/ell^2 of a ProfileLength closure (a Function)
     dirichlet: list = field(default_factory=list)
     boundary_terms: list = field(default_factory=list)   # [(boundary measure, Flux/Robin)]
@@ -247,34 +261,139 @@ class _Stage:
 
 
 def solve(problem: Problem, options: SolverOptions = SolverOptions(), *,
-          progress: Callable[[str], None] | None = None) -> Solution:
+          progress: Callable[[str], None] | None = None,
+          initial: Solution | None = None) -> Solution:
     """Solve the non-local relation for the shear rate.
 
     Args:
         progress: Called on rank 0 with one line per Newton iteration (attempt,
             iteration, residual norm, elapsed seconds); None: silent.
+        initial: A Solution of the same domain (this mesh or another one covering it,
+            e.g. a coarser mesh) whose shear rate, interpolated onto this space with the
+            wall data imposed, is Newton's start (attempt ``nl_initial``). Should Newton
+            fail from there, the solve goes on as without it (from the local solution,
+            then the continuation). The tolerance does not depend on it.
 
     Raises:
-        ValueError: bad or non-driving data (before any solve).
+        ValueError: bad or non-driving data, or an ``initial`` that is not a finite
+            Solution on a mesh covering this one (before any solve).
         ConvergenceError: Newton and the continuation failed, or the result is unphysical.
         Interrupted: Ctrl-C; its ``state`` is the Solution of the last converged attempt
             (a stage of the closure continuation: ``info["stage"]``), or None.
     """
+    return _solve(problem, options, progress, initial)
+
+
+def _solve(problem: Problem, options: SolverOptions, progress, initial,
+           check_resolution: bool = True) -> Solution:
+    """:func:`solve`; ``check_resolution`` False: no resolution check (``dofs_per_ell``
+    None), for the coarse meshes of a sequence."""
     t_start = time.perf_counter()
     st = _local_fields(problem, options)
     _boundary_conditions(st)
     _initial_guess(st)
     _load(st)
+    start = None if initial is None else _transfer(initial, st.V)
     _runners(st, Progress(progress, st.V.mesh.comm))
     try:
-        ok = _newton(st, st.inv_ell2(st.g), "nl_direct")
+        ok = start is not None and _newton_from(st, start)
+        if not ok:
+            _initial_guess(st)
+            ok = _newton(st, st.inv_ell2(st.g), "nl_direct")
         if not ok and problem.model.closure.nonlinear and options.continuation_steps > 0:
             ok = _closure_continuation(st)
     except KeyboardInterrupt as exc:
         raise Interrupted(st.newton.current, _last_converged(st, t_start)) from exc
     if not ok:
         raise newton_failure(st.attempts)
-    return _solution(st, t_start)
+    return _solution(st, t_start, check_resolution)
+
+
+def solve_sequence(problems, options: SolverOptions = SolverOptions(), *,
+                   progress: Callable[[str], None] | None = None) -> Solution:
+    """Solve one problem on a sequence of meshes of its domain, coarse to fine (nested
+    iteration): the first mesh as :func:`solve` does, every later one from the solution
+    of the one before (``initial``), so that the last, fine mesh starts inside Newton's
+    quadratic range.
+
+    Args:
+        problems: Problems that differ only in their mesh, coarse to fine (a rectangle
+            or interval with fewer cells, a gmsh ``.geo`` meshed with a larger
+            ``size_factor``); only the last one's solution is returned.
+        options: For every mesh.
+        progress: Called on rank 0 with the lines of each mesh's :func:`solve`
+            (prefixed ``"mesh i/n: "``); None: silent.
+
+    The coarse meshes are not checked for resolution (:func:`resolution`): they only
+    give the start.
+
+    Returns:
+        The last mesh's Solution; ``info["sequence"]`` lists every mesh's DOFs, Newton
+        iterations and seconds, ``info["solve_seconds"]`` covers them all (the
+        meshes' construction excluded).
+
+    Raises:
+        Interrupted: Ctrl-C; its ``state`` is the last converged state of the mesh it
+            stopped on, else the Solution of the mesh before (None on the first).
+    """
+    problems = list(problems)
+    if not problems:
+        raise ValueError("solve_sequence needs at least one problem, got none")
+    t_start, sol, levels = time.perf_counter(), None, []
+    for i, p in enumerate(problems):
+        level = f"mesh {i + 1}/{len(problems)}"
+        say = None if progress is None else (lambda line, lv=level: progress(f"{lv}: {line}"))
+        try:
+            sol = _solve(p, options, say, sol, check_resolution=i == len(problems) - 1)
+        except Interrupted as exc:
+            raise Interrupted(f"{level}: {exc.stage}",
+                              exc.state if exc.state is not None else sol) from exc
+        levels.append({key: sol.info[key] for key in ("ndofs", "newton_iterations")}
+                      | {"seconds": sol.info["solve_seconds"]})
+    sol.info["sequence"] = levels
+    sol.info["solve_seconds"] = time.perf_counter() - t_start
+    return sol
+
+
+def _transfer(initial: Solution, V) -> np.ndarray:
+    """The shear rate of ``initial`` on the space V (this process's DOF values, ghosts
+    included): copied on the same space, else interpolated (another mesh of the domain,
+    or another degree), negative round-off clipped to 0. Raises TypeError for an
+    initial that is not a Solution, ValueError for one that is not finite or whose mesh
+    does not cover V's (by more than round-off: points outside it get no value)."""
+    if not isinstance(initial, Solution):
+        raise TypeError(f"initial must be a Solution of nonlocal_fem.fem.solve, got "
+                        f"{type(initial).__name__}")
+    src, comm = initial.gdot, V.mesh.comm
+    if not comm.allreduce(bool(np.all(np.isfinite(src.x.array))), op=MPI.LAND):
+        raise ValueError("the initial solution is not finite (NaN or infinite shear rates): "
+                         "give a converged solution")
+    if src.function_space == V:
+        values = src.x.array.copy()
+    else:
+        if src.function_space.mesh.topology.dim != V.mesh.topology.dim:
+            raise ValueError(f"initial solution is on a {src.function_space.mesh.topology.dim}D "
+                             f"mesh, this problem's is {V.mesh.topology.dim}D: give a solution "
+                             "of the same domain")
+        values = interpolate(src, V)
+    return np.maximum(values, 0.0)
+
+
+def _newton_from(st: _Stage, start: np.ndarray) -> bool:
+    """Newton from the shear rate ``start`` (the wall data imposed on it); an inexact
+    Newton (Eisenstat-Walker) starts with the linear tolerance
+    :data:`EW_RTOL0_FROM_INITIAL` unless the options set one."""
+    st.g.x.array[:] = start
+    for bc in st.dirichlet:
+        bc.set(st.g.x.array)
+    st.g.x.scatter_forward()
+    opts = st.newton.opts
+    if opts.get("snes_ksp_ew") and "snes_ksp_ew_rtol0" not in opts:
+        st.newton.opts = opts | {"snes_ksp_ew_rtol0": EW_RTOL0_FROM_INITIAL}
+    try:
+        return _newton(st, st.inv_ell2(st.g), "nl_initial")
+    finally:
+        st.newton.opts = opts
 
 
 def _runners(st: _Stage, progress: Progress) -> None:
@@ -323,6 +442,9 @@ def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
     gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
     scale = _check_drive(gb_max, problem.bcs)
     st = _Stage(problem, options, V, ufl.TestFunction(V), mu_f, P_f, t0_f, gb, scale)
+    q = quadrature_degree(options.degree)
+    st.dx = ufl.dx(domain=mesh) if q is None else \
+        ufl.dx(domain=mesh, metadata={"quadrature_degree": q})
     x = ufl.SpatialCoordinate(mesh)
     # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
     if problem.flow.radial and domain.gdim == 1:
@@ -366,10 +488,10 @@ def _load(st: _Stage) -> None:
     (creep driven by the walls), that of the initial guess (the wall data lifted)."""
     c = st.problem.model.c
     load = load_norm(st.gb, st.v, st.inv_ell2(st.gb), c, st.weight, st.boundary_terms,
-                     st.dirichlet)
+                     st.dirichlet, st.dx)
     if not load > 0:
         load = load_norm(st.g, st.v, st.inv_ell2(st.g), c, st.weight, st.boundary_terms,
-                         st.dirichlet)
+                         st.dirichlet, st.dx)
     if not (np.isfinite(load) and load > 0):
         raise ValueError(f"the load of the problem (the norm of its reaction term and boundary "
                          f"data) must be a finite number > 0, got {load!r}")
@@ -380,7 +502,7 @@ def _newton(st: _Stage, inv_ell2, kind: str, linear: bool = False) -> bool:
     """One Newton attempt on eq. 4 with the closure ``inv_ell2``; ``linear``: one linear
     solve (the closure frozen)."""
     F = nonlocal_residual(st.g, st.v, inv_ell2, st.gb, st.problem.model.c, st.weight,
-                          st.boundary_terms)
+                          st.boundary_terms, st.dx)
     return (st.linear if linear else st.newton)(Residual(F, reference=st.load), kind)
 
 
@@ -401,9 +523,9 @@ def _closure_continuation(st: _Stage) -> bool:
                         st.options.continuation_steps, geometric=False, min_fraction=1 / 64)
 
 
-def _solution(st: _Stage, t_start: float) -> Solution:
+def _solution(st: _Stage, t_start: float, check_resolution: bool = True) -> Solution:
     """The converged field checked (no negative or jammed root), its derived fields, the
-    resolution check and the diagnostics."""
+    resolution check (unless ``check_resolution`` is False) and the diagnostics."""
     g, V, comm = st.g, st.V, st.V.mesh.comm
     model = st.problem.model
     (gmin, gmax), = global_extrema(g.x.array, comm=comm)
@@ -420,14 +542,14 @@ def _solution(st: _Stage, t_start: float) -> Solution:
                          dtype=float)
     with np.errstate(divide="ignore"):
         ell_f.x.array[:] = np.minimum(1.0 / np.sqrt(inv), 1e30)
-    dofs_per_ell = resolution(V, g, st.gb, ell_f, st.scale)
-    if dofs_per_ell < MIN_DOFS_PER_ELL:
+    dofs_per_ell = resolution(V, g, st.gb, ell_f, st.scale) if check_resolution else None
+    if dofs_per_ell is not None and dofs_per_ell < MIN_DOFS_PER_ELL:
         warnings.warn(
             f"the mesh does not resolve the cluster size: {dofs_per_ell:.3g} DOF intervals per "
             f"smallest ell where the non-local term acts (need >= {MIN_DOFS_PER_ELL:g}: h <= "
             f"ell/{MIN_DOFS_PER_ELL:g}, with ell_min = {float(global_min(ell_f.x.array, comm)):.3g} m"
             f"); the shear rate may be wrong by 5-20 % or more. Refine the mesh near the walls.",
-            ResolutionWarning, stacklevel=3)
+            ResolutionWarning, stacklevel=4)
     opts = st.petsc_opts
     info = {"converged": True, "newton_iterations": sum(a["iterations"] for a in st.attempts),
             "load_norm": st.load, "atol": st.atol, "dofs_per_ell": dofs_per_ell,
@@ -439,14 +561,15 @@ def _solution(st: _Stage, t_start: float) -> Solution:
     return Solution(st.problem, g, st.gb, I_f, ell_f, st.mu_f, st.P_f, info)
 
 
-def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=()) -> float:
+def load_norm(g, v, inv_ell2, c, weight=1.0, boundary_terms=(), dirichlet=(),
+              dx=ufl.dx) -> float:
     """An absolute scale of the non-local residual: the norm of the assembled load
     ``Int (inv_ell2/c) g v w dx + Int |q| v w ds`` (the reaction term of eq. 4 at the
     field g, e.g. the local solution, whose source ``gdot_b/(c ell^2)`` drives the flow;
     and the boundary data q: Flux values, Robin ``alpha value``), Dirichlet rows
     excluded: a vector of the residual's kind (rows integrated over their supports), so
     that ``|F| <= rtol |L|`` means the same on every mesh."""
-    L = (inv_ell2 / c) * g * v * weight * ufl.dx
+    L = (inv_ell2 / c) * g * v * weight * dx
     for ds, bc in boundary_terms:
         q = abs(bc.value) if isinstance(bc, Flux) else abs(bc.alpha * bc.value)
         L = L + q * v * weight * ds
