@@ -38,8 +38,10 @@ MEASURED = {
     # what the bundled data gave (nonlocal-fem validate), with the stated rules: the linear
     # law over its dense range (chi^2 probability >= 0.01), the cluster law where the size
     # is > 1.5x the floor and the largest cluster < 10 % of the grains
-    "v1": {"mu0": (0.263, 0.0016), "b": (1.635, 0.091), "linear_I_max": 0.035, "alpha": None},
-    "v2": {"mu0": (0.264, 0.0022), "b": (1.684, 0.103), "linear_I_max": 0.031, "alpha": None},
+    "v1": {"mu0": (0.263, 0.0016), "b": (1.635, 0.091), "linear_I_max": 0.035, "alpha": None,
+           "A_profile": None},
+    "v2": {"mu0": (0.266, 0.0012), "b": (1.505, 0.061), "linear_I_max": 0.077, "alpha": None,
+           "A_profile": (1.479, 0.015)},
 }
 """Per bundled dataset: (value, one-sigma error) of each fit, pinned to within 3 sigma."""
 
@@ -51,6 +53,9 @@ def test_the_laws_are_what_the_bundled_data_give(metrics):
         assert abs(metrics[k] - v) < 3 * e and metrics[f"{k}_err"] < 2 * e, (k, metrics[k], metrics[f"{k}_err"])
     assert metrics["linear_fit_range_I"][1] == pytest.approx(exp["linear_I_max"], rel=0.1)
     assert metrics["local_law"] == "jop"     # the Poiseuille layers reach beyond the dense range
+    if exp["A_profile"] is not None:   # the vertex profiles' closure A ell_m(y)
+        v, e = exp["A_profile"]
+        assert abs(metrics["A_profile"] - v) < 3 * e, (metrics["A_profile"], metrics["A_profile_err"])
     if exp["alpha"] is None:
         assert metrics["alpha"] is None and sum(p["kept"] for p in metrics["cluster_points"].values()) < 3
     else:
@@ -91,7 +96,7 @@ def test_nonlocal_predicts_held_out_widths_better_than_the_local_law(metrics):
 
 def test_the_measured_wall_rates_carry_most_of_the_advantage(metrics):
     """The finding: with zero-flux walls the held-out prediction is worse than with the
-    measured wall rates (mean RMS ratio 0.53 on v1, 0.58 on v2: at most 0.75 here)."""
+    measured wall rates (mean RMS ratio 0.53 on v1, 0.60 on v2: at most 0.75 here)."""
     h = metrics["heldout"]
     assert h["measured"]["mean_rms_nonlocal"] < 0.75 * h["zero_flux"]["mean_rms_nonlocal"], h
     assert h["measured"]["mean_rms_nonlocal"] < 0.75 * h["measured"]["mean_rms_local"], h
@@ -99,7 +104,7 @@ def test_the_measured_wall_rates_carry_most_of_the_advantage(metrics):
 
 @pytest.mark.xfail(strict=True, reason=(
     "measured on the bundled data: the non-local model (cluster closure, fitted A) beats the "
-    "local law by 1.9-3.1x on v2 and 1.4-2.8x on v1 (RMS ratio per width), not 3x on every "
+    "local law by 1.8-3.0x on v2 and 1.4-2.8x on v1 (RMS ratio per width), not 3x on every "
     "width: within ~3 d of the rough walls the DEM is stronger than the plane-shear law "
     "(mu_of_I.png), which neither model contains (docs/validation.md)"))
 def test_nonlocal_beats_local_threefold_on_every_width(metrics):
