@@ -205,9 +205,9 @@ class CoupledOptions:
             "complementarity" (mu >= 0 by bounds, |grad w| < gdot allowed where mu = 0;
             the equality as a fallback if it fails) or "equality" (only).
         stress_ratio_step: The largest change of the stress ratio mu [-] at any DOF in
-            one Newton step of the non-local stage with the complementarity flow rule
-            (``coupled.step``: the step is scaled before its line search; the equality
-            fallback is not limited); 0: no limit.
+            one Newton step when a failed attempt of the non-local stage with the
+            complementarity flow rule is repeated (``coupled.step``: the step is scaled
+            before its line search; the equality fallback is not limited); 0: no retry.
         petsc_options: Extra PETSc options (override the defaults).
     """
 

@@ -25,15 +25,16 @@ together with the non-local relation; the residuals and the regularisation are i
    step too), and a step whose Newton stalls (3 iterations without halving the residual)
    is given up at once. One more Newton step follows from the converged field.
 
-Every Newton step of stage 3 (the complementarity form; its equality fallback is not
-limited) is limited in its stress-ratio update
-(``CoupledOptions.stress_ratio_step``, default 0.05, a fifth of the yield ratio; 0 turns
-it off): before the backtracking line search on |F|^2, the search direction is scaled so
-that mu moves by at most that much at any DOF (:mod:`.step`), a damped Newton in mu.
-Where the corner plugs of a section form, in the first decade of the continuation in
-``I_reg``, the full step overshoots mu across the regularised law's yield surface and
-the line search fails, so that the continuation rejects the step and halves it; the
-limited step converges there.
+A Newton attempt of stage 3 (the complementarity form; its equality fallback excepted)
+that fails is repeated once from its start with every step limited in its stress-ratio
+update (``CoupledOptions.stress_ratio_step``, default 0.05, a fifth of the yield ratio; 0
+turns it off): before the backtracking line search on |F|^2, the search direction is
+scaled so that mu moves by at most that much at any DOF (:mod:`.step`), a damped Newton in
+mu. Where the corner plugs of a section form, in the first decade of the continuation in
+``I_reg``, the full step overshoots mu across the regularised law's yield surface and the
+line search fails; the limited step converges there, so the continuation need not reject
+and halve its step. Attempts that converge unlimited (sections without corner plugs) keep
+their full steps.
 
 With ``initial`` (a solution on this or another mesh of the section) stages 1-2 are
 skipped: Newton starts from its field, interpolated if need be (:func:`solve_sequence`).
@@ -59,7 +60,7 @@ from nonlocal_fem.coupled.step import StressRatioStepLimit
 from nonlocal_fem.coupled.start import START_REG, STALL_IT, continue_in, local_flow, \
     newtonian_start, transfer
 from nonlocal_fem.errors import ConvergenceError, Interrupted
-from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual
+from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual, sequence_level
 
 __all__ = ["solve", "solve_sequence"]
 
@@ -205,10 +206,10 @@ def _nonlocal_stage(d: Discrete, newton: NewtonRunner, rule: str,
     saved = d.u.x.array.copy()
     newton.bounds = _stress_ratio_bounds(d.u, d.subs[2][1]) if complementarity else None
     if options.stress_ratio_step > 0 and complementarity:
-        # the equality fallback runs unlimited (a duct whose moving wall meets still walls:
-        # limited, its mu crawls, 40 iterations without converging)
-        newton.precheck = StressRatioStepLimit(d.u, d.subs[2][1], options.stress_ratio_step,
-                                               bounded=True)
+        # a failed attempt is retried limited; the equality fallback is not (a duct whose
+        # moving wall meets still walls: limited, its mu crawls, 40 iterations)
+        newton.retry_precheck = StressRatioStepLimit(d.u, d.subs[2][1],
+                                                     options.stress_ratio_step, bounded=True)
     residual = Residual(d.residual(local=False, with_s=True, complementarity=complementarity))
     d.s_c.value = 1.0
     # the regularisation the initial solution was solved at (larger: continued from there)
@@ -268,7 +269,7 @@ def _final_step(d: Discrete, newton: NewtonRunner, ok: bool, residual: Residual,
             ok = True
     if not ok:
         u.x.array[:] = saved
-    newton.bounds = newton.precheck = None
+    newton.bounds = newton.retry_precheck = None
     return ok
 
 
@@ -326,11 +327,8 @@ def solve_sequence(problems, options: CoupledOptions = CoupledOptions(),
         level = f"mesh {i + 1}/{len(problems)}"
         say = _prefixed(progress, f"{level}: ") if progress is not None and comm.rank == 0 \
             else None
-        try:
+        with sequence_level(level, sol):
             sol = solve(p, options if last else coarse, initial=sol, progress=say)
-        except Interrupted as exc:
-            raise Interrupted(f"{level}: {exc.stage}",
-                              exc.state if exc.state is not None else sol) from exc
         levels.append({"ndofs": sol.info["ndofs"], "I_reg": sol.info["I_reg"],
                        "newton_iterations": sol.info["newton_iterations"],
                        "seconds": sol.info["solve_seconds"]})

@@ -14,20 +14,21 @@ attempt's residual history (:func:`newton_failure`).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from nonlocal_fem._dolfinx import PETSc, dolfinx
 from nonlocal_fem.checks import clip_to_range
-from nonlocal_fem.errors import ConvergenceError
+from nonlocal_fem.errors import ConvergenceError, Interrupted
 from nonlocal_fem.parallel import any_rank
 
 __all__ = ["check_newton_options", "forget_options", "residual_norm", "reference_residual",
            "reason_name", "snes_attempt", "Residual", "Progress", "NewtonRunner",
            "convergence_test", "continuation", "newton_failure", "rejected", "check_shear_rate",
-           "check_not_jammed", "JAMMED_FRACTION"]
+           "check_not_jammed", "JAMMED_FRACTION", "sequence_level"]
 
 # A converged field whose largest shear rate is below this fraction of the rate scale of
 # the data is the jammed root gdot = 0, rejected.
@@ -199,7 +200,8 @@ class NewtonRunner:
     The tolerance of an attempt is ``rtol`` times its :class:`Residual`'s reference.
     While ``bounds`` is set ((lower, upper) PETSc Vecs), the attempts are a
     reduced-space variational-inequality Newton; while ``precheck`` is set, it is every
-    attempt's line-search pre-check (:func:`snes_attempt`). ``floor``: an attempt also converges
+    attempt's line-search pre-check (:func:`snes_attempt`); while ``retry_precheck`` is
+    set, a failed attempt is repeated once from its start with that pre-check. ``floor``: an attempt also converges
     at the round-off floor of the residual (:func:`convergence_test`). ``progress``
     (a :class:`Progress`) receives a line per iteration, labelled with the attempt and
     the values of ``watch`` (``{name: Constant}``). ``converged`` keeps the field and
@@ -211,7 +213,7 @@ class NewtonRunner:
                  *, floor: bool = False, progress: Progress | None = None,
                  watch: dict | None = None):
         self.u, self.bcs, self.opts, self.rtol = u, bcs, petsc_options, rtol
-        self.bounds, self.precheck = None, None
+        self.bounds, self.precheck, self.retry_precheck = None, None, None
         self.attempts = [] if attempts is None else attempts
         self.floor, self.watch = floor, dict(watch or {})
         self.progress = progress if progress is not None else Progress(None, u.function_space.mesh.comm)
@@ -237,18 +239,24 @@ class NewtonRunner:
         start = self.u.x.array.copy()
         self.current = kind
         for _ in range(3):
-            ok, out_of_memory = self._attempt(residual, kind, bcs, max_it, stall, force)
+            ok, out_of_memory = self._attempt(residual, kind, bcs, max_it, stall, force,
+                                              self.precheck)
             if not out_of_memory or "mat_mumps_icntl_14" not in self.opts:
                 break
             extra = self.opts["mat_mumps_icntl_14"]          # % over MUMPS's estimate
             self.opts = self.opts | {"mat_mumps_icntl_14": 2 * (100 + extra) - 100}
             self.attempts[-1]["kind"] += "_out_of_memory"
             self.u.x.array[:] = start
+        if not ok and self.retry_precheck is not None and not out_of_memory:
+            self.u.x.array[:] = start      # the same attempt again, its steps limited
+            ok, _ = self._attempt(residual, f"{kind}_limited", bcs, max_it, stall, force,
+                                  self.retry_precheck)
         if ok:
             self.converged = (kind, self.u.x.array.copy(), self.values())
         return ok
 
-    def _attempt(self, residual, kind, bcs, max_it, stall, force) -> tuple[bool, bool]:
+    def _attempt(self, residual, kind, bcs, max_it, stall, force,
+                 precheck) -> tuple[bool, bool]:
         self._count += 1
         bcs = self.bcs if bcs is None else bcs
         opts = self.opts
@@ -264,7 +272,7 @@ class NewtonRunner:
             petsc_options=opts, atol=atol, bounds=self.bounds, force=force, max_it=max_it,
             convergence_test=lambda snes: convergence_test(snes, stall=stall, floor=self.floor,
                                                            force=force),
-            monitor=self.progress.monitor(label), precheck=self.precheck)
+            monitor=self.progress.monitor(label), precheck=precheck)
         record["seconds"] = time.perf_counter() - t
         self.attempts.append(record)
         # decided on all ranks: a NaN on one rank must not send the ranks down different
@@ -417,3 +425,15 @@ def check_not_jammed(gmax: float, scale: float, attempts: Sequence[dict]) -> Non
     if gmax < JAMMED_FRACTION * scale:
         raise rejected(f"Newton converged to the jammed root (max shear rate {gmax:.3e} 1/s "
                        f"while the data drive flow at {scale:.3e} 1/s)", attempts)
+
+
+@contextmanager
+def sequence_level(level: str, previous) -> Iterator[None]:
+    """The solve of one mesh of a mesh sequence (``level``: ``"mesh i/n"``): Ctrl-C in it
+    raises :class:`~nonlocal_fem.errors.Interrupted` with the level named, its state the
+    level's last converged one, else ``previous`` (the solution of the mesh before)."""
+    try:
+        yield
+    except Interrupted as exc:
+        raise Interrupted(f"{level}: {exc.stage}",
+                          exc.state if exc.state is not None else previous) from exc

@@ -61,9 +61,10 @@ def test_largest_update_ignores_the_dofs_the_bound_stops():
     assert largest_update(mu, y, CAP, bounded=False) == pytest.approx(5.0)
 
 
-def stress_ratio_steps(monkeypatch, problem, options):
-    """Solve, recording the stress ratio at every Newton iterate of the non-local stage;
-    returns the solution and the largest change of mu at any DOF in each accepted step."""
+def stress_ratio_steps(monkeypatch, problem, options, kinds=("nonlocal",)):
+    """Solve, recording the stress ratio at every Newton iterate of the attempts whose kind
+    starts with one of ``kinds``; returns the solution and the largest change of mu at any
+    DOF in each step."""
     records = []
     original = newton_module.snes_attempt
 
@@ -76,7 +77,7 @@ def stress_ratio_steps(monkeypatch, problem, options):
         records.append([])
 
         def watch(it, fnorm):
-            if kind.startswith("nonlocal"):
+            if kind.startswith(kinds):
                 records[attempt].append(u.x.array[idx].copy())
             if monitor is not None:
                 monitor(it, fnorm)
@@ -89,16 +90,22 @@ def stress_ratio_steps(monkeypatch, problem, options):
     return sol, np.array(steps)
 
 
-def test_every_accepted_step_keeps_the_limit_and_the_flow_rate(monkeypatch):
+def test_a_failed_attempt_is_retried_limited_with_the_same_flow_rate(monkeypatch):
     """The 29-cell duct (10.3k DOFs): without the limit, Newton's steps change mu by more
-    than the cap (measured: up to 0.5, and the direct attempt at the target fails); with
-    it, no accepted step does, Newton needs fewer iterations (measured 15 against 27: the
-    direct attempt converges) and the flow rate is the same root's (measured 3e-16)."""
+    than the cap (measured: up to 0.5) and the direct attempt at the target fails; with the
+    limit, that attempt is repeated from its start with every step within the cap (measured:
+    the retry converges), Newton needs fewer iterations in all and the flow rate is the same
+    root's."""
     problem = duct(29)
     free, free_steps = stress_ratio_steps(monkeypatch, problem,
                                           replace(CoupledOptions(), stress_ratio_step=0.0))
-    limited, steps = stress_ratio_steps(monkeypatch, problem, CoupledOptions())
-    assert free_steps.max() > 2 * CAP
+    limited, _ = stress_ratio_steps(monkeypatch, problem, CoupledOptions())
+    kinds = [a["kind"] for a in limited.info["attempts"]]
+    retried = [k for k in kinds if k.endswith("_limited")]
+    assert free_steps.max() > 2 * CAP and retried, kinds
+    assert not any(k.endswith("_limited") for k in (a["kind"] for a in free.info["attempts"]))
+    _, steps = stress_ratio_steps(monkeypatch, problem, CoupledOptions(),
+                                  kinds=tuple(k for k in retried))
     assert len(steps) > 0 and steps.max() <= CAP * (1 + 1e-9)
     assert limited.info["newton_iterations"] < free.info["newton_iterations"]
     assert limited.flow_rate() == pytest.approx(free.flow_rate(), rel=1e-8)
