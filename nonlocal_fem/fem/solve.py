@@ -39,7 +39,8 @@ from nonlocal_fem.checks import clip_to_range
 from nonlocal_fem.fem.forms import Flux, Robin, ShearRate, nonlocal_residual
 from nonlocal_fem.errors import ConvergenceError, Interrupted
 from nonlocal_fem.fem.newton import NewtonRunner, Progress, Residual, check_newton_options, \
-    check_not_jammed, check_shear_rate, continuation, newton_failure, residual_norm
+    check_not_jammed, check_shear_rate, continuation, newton_failure, residual_norm, \
+    sequence_level
 from nonlocal_fem.model.flows import StressField
 from nonlocal_fem.fem.mesh import Domain
 from nonlocal_fem.fem.transfer import interpolate
@@ -343,11 +344,8 @@ def solve_sequence(problems, options: SolverOptions = SolverOptions(), *,
     for i, p in enumerate(problems):
         level = f"mesh {i + 1}/{len(problems)}"
         say = None if progress is None else (lambda line, lv=level: progress(f"{lv}: {line}"))
-        try:
+        with sequence_level(level, sol):
             sol = _solve(p, options, say, sol, check_resolution=i == len(problems) - 1)
-        except Interrupted as exc:
-            raise Interrupted(f"{level}: {exc.stage}",
-                              exc.state if exc.state is not None else sol) from exc
         levels.append({key: sol.info[key] for key in ("ndofs", "newton_iterations")}
                       | {"seconds": sol.info["solve_seconds"]})
     sol.info["sequence"] = levels
