@@ -68,7 +68,7 @@ NONLOCAL_FRACTION = 1e-2
 EW_RTOL0_FROM_INITIAL = 1e-2
 
 
-def quadrature_degree(degree: int) -> int | None:
+def quadrature_degree(degree: int) -> int:
     """The quadrature degree of the non-linear forms for Lagrange degree ``degree``:
     ``2 degree``, exact for the mass-type term ``(g - gdot_b) v / (c ell^2)`` at a
     constant ell and for the stiffness term (degree ``2 degree - 2``); the product with
@@ -299,7 +299,8 @@ def _solve(problem: Problem, options: SolverOptions, progress, initial,
     try:
         ok = start is not None and _newton_from(st, start)
         if not ok:
-            _initial_guess(st)
+            if start is not None:   # back to the local start after the failed attempt
+                _initial_guess(st)
             ok = _newton(st, st.inv_ell2(st.g), "nl_direct")
         if not ok and problem.model.closure.nonlinear and options.continuation_steps > 0:
             ok = _closure_continuation(st)
@@ -440,9 +441,7 @@ def _local_fields(problem: Problem, options: SolverOptions) -> _Stage:
     gb_max = comm.allreduce(float(np.max(gb.x.array, initial=0.0)), op=MPI.MAX)
     scale = _check_drive(gb_max, problem.bcs)
     st = _Stage(problem, options, V, ufl.TestFunction(V), mu_f, P_f, t0_f, gb, scale)
-    q = quadrature_degree(options.degree)
-    st.dx = ufl.dx(domain=mesh) if q is None else \
-        ufl.dx(domain=mesh, metadata={"quadrature_degree": q})
+    st.dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree(options.degree)})
     x = ufl.SpatialCoordinate(mesh)
     # the axisymmetric operator in 1D (coordinate r); a 2D mesh of the annulus needs none
     if problem.flow.radial and domain.gdim == 1:
